@@ -1,0 +1,255 @@
+"""Typed configuration shared by the reference trainer and the ROS nodes.
+
+One experiment file in ``config/`` is a ROS 2 parameter file::
+
+    /**:
+      ros__parameters: {...}      # CommonConfig: read by every node
+    env_node:
+      ros__parameters: {...}      # EnvConfig
+    fear_node:
+      ros__parameters: {...}      # FearConfig
+    agent_node:
+      ros__parameters: {...}      # AgentConfig
+
+Each section maps onto one dataclass below; the ROS nodes declare their parameters
+from these dataclasses (``fear_ros.nodes.parameters``) and the trainer reads the same
+file with :func:`load_experiment`, so names, defaults, ranges and help text live once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+#: ROS parameter-file section that applies to every node.
+COMMON_SECTION = "/**"
+
+
+def param(
+    default: Any,
+    help: str,
+    low: float | None = None,
+    high: float | None = None,
+    choices: tuple[str, ...] | None = None,
+) -> Any:
+    """A dataclass field carrying its help text and allowed range (used for ROS descriptors)."""
+    metadata = {"help": help, "low": low, "high": high, "choices": choices}
+    if isinstance(default, list):
+        return field(default_factory=lambda: list(default), metadata=metadata)
+    return field(default=default, metadata=metadata)
+
+
+@dataclass
+class CommonConfig:
+    """Parameters every node must agree on."""
+
+    seed: int = param(0, "Master random seed: env, networks, exploration and sampling.", 0, 2**31 - 1)
+    hidden_sizes: list[int] = param(
+        [128], "Hidden layer widths of the MLP shared by the Q-network and the fear model."
+    )
+    fear_sync_interval: int = param(
+        100,
+        "The agent's fear-model replica is refreshed every this many env steps "
+        "(the fear node publishes a snapshot at the same steps).",
+        1,
+        1_000_000,
+    )
+    device: str = param("auto", "Torch device: 'auto' (CUDA when present), 'cpu' or 'cuda'.",
+                        choices=("auto", "cpu", "cuda"))
+    torch_threads: int = param(1, "torch.set_num_threads per process (1 keeps runs deterministic).", 1, 256)
+
+
+@dataclass
+class EnvConfig:
+    """The environment and how its catastrophes are signalled."""
+
+    env_id: str = param("fear_ros/AdventureSeeker-v0", "Gymnasium id (built-ins, ALE/<Game>-v5, or any registered id).")
+    env_kwargs: str = param("{}", "JSON object of extra keyword arguments for gymnasium.make.")
+    env_modules: list[str] = param(
+        [""], "Python modules imported before gymnasium.make, so third-party envs can register ('' = none)."
+    )
+    max_episode_steps: int = param(
+        0, "Time limit (truncation) in env steps; 0 keeps the environment's own limit.", 0, 100_000_000
+    )
+    catastrophe: str = param(
+        "auto",
+        "Catastrophe signal: 'auto' (built-in labelling by env id), 'terminated', 'lives', or 'info:<key>'.",
+    )
+    reward_clip: float = param(0.0, "Clip rewards to [-c, c]; 0 disables (Atari uses 1).", 0.0, 1e9)
+    noop_max: int = param(30, "Atari: up to this many no-op actions at reset.", 0, 1000)
+    repeat_action_probability: float = param(
+        0.25, "Atari: sticky-action probability (ALE v5 default 0.25).", 0.0, 1.0
+    )
+
+
+@dataclass
+class FearConfig:
+    """The fear model F and its danger/safe buffers (Algorithm 1, D_D and D_S)."""
+
+    fear_radius: int = param(5, "k_r: states this close before a catastrophe are dangerous.", 1, 100_000)
+    danger_capacity: int = param(100_000, "Maximum states kept in the danger buffer D_D.", 1, 100_000_000)
+    safe_capacity: int = param(100_000, "Maximum states kept in the safe buffer D_S.", 1, 100_000_000)
+    buffer_policy: str = param(
+        "fifo", "How a full danger/safe buffer makes room: 'fifo' or 'reservoir'.", choices=("fifo", "reservoir")
+    )
+    fear_batch_size: int = param(32, "Fear minibatch size, drawn half from D_D and half from D_S.", 2, 65_536)
+    fear_learning_rate: float = param(1e-3, "Adam learning rate of the fear model.", 1e-8, 1.0)
+    fear_warmup_steps: int = param(0, "Env steps before the first fear update.", 0, 100_000_000)
+    fear_train_frequency: int = param(1, "One fear update every this many env steps.", 1, 1_000_000)
+    holdout_fraction: float = param(
+        0.1, "Share of labelled states kept out of training to measure fear accuracy.", 0.0, 0.5
+    )
+
+
+@dataclass
+class AgentConfig:
+    """The DQN learner with the intrinsic-fear target, and the run around it."""
+
+    fear_factor: float = param(40.0, "lambda: penalty weight of F(s'); 0 gives the plain DQN baseline.", 0.0, 1e6)
+    phase_in_steps: int = param(1000, "k_lambda: lambda_t = min(lambda, lambda * t / k_lambda).", 1, 1_000_000_000)
+    gamma: float = param(0.99, "Discount factor.", 0.0, 1.0)
+    learning_rate: float = param(1e-3, "Q-network learning rate.", 1e-8, 1.0)
+    optimizer: str = param("adam", "Q-network optimiser: 'adam' or 'rmsprop'.", choices=("adam", "rmsprop"))
+    batch_size: int = param(32, "Q-learning minibatch size.", 1, 65_536)
+    replay_capacity: int = param(100_000, "Replay buffer capacity (transitions).", 1, 100_000_000)
+    learning_starts: int = param(1000, "Env steps before the first Q update.", 0, 100_000_000)
+    train_frequency: int = param(1, "One Q update every this many env steps.", 1, 1_000_000)
+    target_update_interval: int = param(500, "Env steps between target-network syncs.", 1, 100_000_000)
+    epsilon_start: float = param(1.0, "Initial exploration rate.", 0.0, 1.0)
+    epsilon_end: float = param(0.05, "Final exploration rate.", 0.0, 1.0)
+    epsilon_decay_steps: int = param(10_000, "Env steps over which epsilon decays linearly.", 1, 1_000_000_000)
+    max_grad_norm: float = param(10.0, "Gradient-norm clip for the Q-network; 0 disables.", 0.0, 1e9)
+    double_dqn: bool = param(False, "Use the Double DQN target (online argmax, target value).")
+    catastrophe_is_terminal: bool = param(
+        True, "A catastrophe ends bootstrapping (life loss as terminal, the usual DQN practice)."
+    )
+    total_steps: int = param(20_000, "Env steps to train for.", 1, 10_000_000_000)
+    checkpoint_interval: int = param(10_000, "Env steps between checkpoints (0 = only at the end).", 0, 10_000_000_000)
+    output_dir: str = param("runs/latest", "Where metrics.csv, summary.json, curves.png and checkpoints go.")
+
+
+@dataclass
+class ExperimentConfig:
+    """Everything one experiment needs, as read from a parameter file."""
+
+    common: CommonConfig = field(default_factory=CommonConfig)
+    env: EnvConfig = field(default_factory=EnvConfig)
+    fear: FearConfig = field(default_factory=FearConfig)
+    agent: AgentConfig = field(default_factory=AgentConfig)
+
+
+#: Parameter-file section of each part of the experiment.
+SECTIONS: dict[str, str] = {
+    "common": COMMON_SECTION,
+    "env": "env_node",
+    "fear": "fear_node",
+    "agent": "agent_node",
+}
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown, of the wrong type or out of range."""
+
+
+def validate(config: Any) -> None:
+    """Raise :class:`ConfigError` naming the first field outside its declared range or choices."""
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        meta = f.metadata
+        if dataclasses.is_dataclass(value):
+            validate(value)
+            continue
+        low, high, choices = meta.get("low"), meta.get("high"), meta.get("choices")
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if value != value:  # NaN
+                raise ConfigError(f"parameter '{f.name}' is NaN")
+            if (low is not None and value < low) or (high is not None and value > high):
+                raise ConfigError(f"parameter '{f.name}' = {value} is outside the allowed range [{low}, {high}]")
+        if choices is not None and value not in choices:
+            raise ConfigError(f"parameter '{f.name}' = {value!r} is not one of {list(choices)}")
+    if isinstance(config, EnvConfig):
+        try:
+            kwargs = json.loads(config.env_kwargs)
+        except json.JSONDecodeError as err:
+            raise ConfigError(f"parameter 'env_kwargs' is not valid JSON: {err}") from None
+        if not isinstance(kwargs, dict):
+            raise ConfigError("parameter 'env_kwargs' must be a JSON object")
+        if not (config.catastrophe in ("auto", "terminated", "lives") or config.catastrophe.startswith("info:")):
+            raise ConfigError(
+                f"parameter 'catastrophe' = {config.catastrophe!r} must be 'auto', 'terminated', 'lives' or 'info:<key>'"
+            )
+    if isinstance(config, CommonConfig) and (not config.hidden_sizes or min(config.hidden_sizes) < 1):
+        raise ConfigError(f"parameter 'hidden_sizes' = {config.hidden_sizes} must be non-empty positive widths")
+
+
+def _coerce(cls: type, values: dict[str, Any], section: str) -> Any:
+    """Build ``cls`` from a parameter dict, rejecting unknown names and wrong types."""
+    known = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - set(known))
+    if unknown:
+        raise ConfigError(f"unknown parameter(s) {unknown} in section '{section}'; known: {sorted(known)}")
+    kwargs = {}
+    for name, value in values.items():
+        default = getattr(cls(), name)
+        if isinstance(default, bool):
+            ok = isinstance(value, bool)
+        elif isinstance(default, int):
+            ok = isinstance(value, int) and not isinstance(value, bool)
+        elif isinstance(default, float):
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+            value = float(value) if ok else value
+        elif isinstance(default, list):
+            ok = isinstance(value, list)
+        else:
+            ok = isinstance(value, str)
+        if not ok:
+            raise ConfigError(
+                f"parameter '{name}' in section '{section}' has type {type(value).__name__}, "
+                f"expected {type(default).__name__}"
+            )
+        kwargs[name] = value
+    return cls(**kwargs)
+
+
+def experiment_from_dict(document: dict[str, Any]) -> ExperimentConfig:
+    """Build and validate an :class:`ExperimentConfig` from a parsed ROS parameter file."""
+    parts = {}
+    for part, section in SECTIONS.items():
+        cls = {f.name: f.type for f in dataclasses.fields(ExperimentConfig)}[part]
+        cls = globals()[cls] if isinstance(cls, str) else cls
+        body = (document.get(section) or {}).get("ros__parameters", {}) or {}
+        parts[part] = _coerce(cls, body, section)
+    unknown = sorted(set(document) - set(SECTIONS.values()))
+    if unknown:
+        raise ConfigError(f"unknown section(s) {unknown}; expected {sorted(SECTIONS.values())}")
+    config = ExperimentConfig(**parts)
+    validate(config)
+    return config
+
+
+def load_experiment(path: str | Path) -> ExperimentConfig:
+    """Read an experiment parameter file (``config/<exp>.yaml``)."""
+    path = Path(path)
+    try:
+        document = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{path}: not valid YAML: {err}") from None
+    if not isinstance(document, dict):
+        raise ConfigError(f"{path}: expected a mapping of node sections")
+    try:
+        return experiment_from_dict(document)
+    except ConfigError as err:
+        raise ConfigError(f"{path}: {err}") from None
+
+
+def experiment_to_dict(config: ExperimentConfig) -> dict[str, Any]:
+    """The parameter-file form of ``config`` (inverse of :func:`experiment_from_dict`)."""
+    return {
+        section: {"ros__parameters": dataclasses.asdict(getattr(config, part))}
+        for part, section in SECTIONS.items()
+    }
