@@ -1,0 +1,320 @@
+"""Replay buffer D, the danger and safe state buffers D_D / D_S, and the labelling that fills them.
+
+Labelling rule (Algorithm 1, resolved in SPEC §2). A *segment* is an episode, or one life in Atari.
+When a catastrophe follows state s_t, the danger window is the ``fear_radius`` (k_r) states
+s_{t-k_r+1} … s_t. The paper's pseudo-code says s_{t-k_r} … s_t (k_r + 1 states) while its text
+says "the preceding k_r states"; we follow the text, so k_r counts exactly the dangerous states.
+A state becomes safe as soon as it falls out of every possible future window (k_r newer states
+exist in its segment), so at a catastrophe all earlier states are already in D_S. A segment shorter
+than k_r sends all its states to D_D. At a truncation (time limit) the last k_r states are
+unlabelled and dropped: nobody knows whether they were dangerous. A segment that terminates
+without catastrophe (a goal) sends its tail to D_S: no catastrophe followed it.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Hashable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+
+@dataclass
+class TransitionBatch:
+    """A minibatch of transitions as tensors on the learner's device."""
+
+    observations: torch.Tensor
+    actions: torch.Tensor
+    rewards: torch.Tensor
+    next_observations: torch.Tensor
+    terminated: torch.Tensor
+    truncated: torch.Tensor
+    catastrophes: torch.Tensor
+
+
+class ReplayBuffer:
+    """Circular buffer of transitions (s, a, r, s', terminated, truncated, catastrophe).
+
+    Arrays are allocated lazily by the OS (``np.zeros``), so a large Atari capacity costs memory
+    only as it fills.
+    """
+
+    def __init__(self, capacity: int, observation_shape: tuple[int, ...], observation_dtype: str, seed: int) -> None:
+        self.capacity = capacity
+        self.observations = np.zeros((capacity, *observation_shape), dtype=observation_dtype)
+        self.next_observations = np.zeros((capacity, *observation_shape), dtype=observation_dtype)
+        self.actions = np.zeros(capacity, dtype=np.int64)
+        self.rewards = np.zeros(capacity, dtype=np.float32)
+        self.terminated = np.zeros(capacity, dtype=bool)
+        self.truncated = np.zeros(capacity, dtype=bool)
+        self.catastrophes = np.zeros(capacity, dtype=bool)
+        self.position = 0
+        self.size = 0
+        self.rng = np.random.default_rng(seed)
+
+    def __len__(self) -> int:
+        return self.size
+
+    def add(
+        self,
+        observation: np.ndarray,
+        action: int,
+        reward: float,
+        next_observation: np.ndarray,
+        terminated: bool,
+        truncated: bool,
+        catastrophe: bool,
+    ) -> None:
+        """Store one transition, overwriting the oldest when full."""
+        i = self.position
+        self.observations[i] = observation
+        self.next_observations[i] = next_observation
+        self.actions[i] = action
+        self.rewards[i] = reward
+        self.terminated[i] = terminated
+        self.truncated[i] = truncated
+        self.catastrophes[i] = catastrophe
+        self.position = (i + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+
+    def sample(self, batch_size: int, device: torch.device) -> TransitionBatch:
+        """Uniform minibatch with replacement."""
+        if self.size == 0:
+            raise ValueError("cannot sample from an empty replay buffer")
+        idx = self.rng.integers(0, self.size, size=batch_size)
+
+        def tensor(array: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(array[idx]).to(device)
+
+        return TransitionBatch(
+            observations=tensor(self.observations),
+            actions=tensor(self.actions),
+            rewards=tensor(self.rewards),
+            next_observations=tensor(self.next_observations),
+            terminated=tensor(self.terminated),
+            truncated=tensor(self.truncated),
+            catastrophes=tensor(self.catastrophes),
+        )
+
+    def state_dict(self) -> dict:
+        """The filled part as tensors (loadable with ``torch.load(weights_only=True)``)."""
+        n = self.size
+        arrays = ("observations", "next_observations", "actions", "rewards", "terminated", "truncated", "catastrophes")
+        state = {name: torch.from_numpy(getattr(self, name)[:n].copy()) for name in arrays}
+        state.update(position=self.position, size=n, rng=self.rng.bit_generator.state)
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        n = int(state["size"])
+        if n > self.capacity:
+            raise ValueError(f"checkpoint replay holds {n} transitions, capacity is {self.capacity}")
+        for name in ("observations", "next_observations", "actions", "rewards", "terminated", "truncated", "catastrophes"):
+            target = getattr(self, name)
+            values = state[name].numpy()
+            if values.shape[1:] != target.shape[1:]:
+                raise ValueError(f"checkpoint replay field '{name}' has shape {values.shape[1:]}, expected {target.shape[1:]}")
+            target[:n] = values
+        self.position, self.size = int(state["position"]), n
+        self.rng.bit_generator.state = state["rng"]
+
+
+class StateBuffer:
+    """Bounded set of states (D_D or D_S): FIFO overwrites the oldest, reservoir keeps a uniform sample."""
+
+    def __init__(
+        self, capacity: int, state_shape: tuple[int, ...], state_dtype: str, policy: str, seed: int
+    ) -> None:
+        if policy not in ("fifo", "reservoir"):
+            raise ValueError(f"unknown buffer policy {policy!r}; use 'fifo' or 'reservoir'")
+        self.capacity = capacity
+        self.policy = policy
+        self.states = np.zeros((capacity, *state_shape), dtype=state_dtype)
+        self.size = 0
+        self.seen = 0
+        self.position = 0
+        self.rng = np.random.default_rng(seed)
+
+    def __len__(self) -> int:
+        return self.size
+
+    def add(self, state: np.ndarray) -> None:
+        """Insert one state according to the buffer policy."""
+        self.seen += 1
+        if self.size < self.capacity:
+            slot = self.size
+            self.size += 1
+        elif self.policy == "fifo":
+            slot = self.position
+        else:
+            slot = int(self.rng.integers(0, self.seen))
+            if slot >= self.capacity:
+                return
+        self.states[slot] = state
+        if self.policy == "fifo":
+            self.position = (slot + 1) % self.capacity
+
+    def sample(self, count: int, rng: np.random.Generator) -> np.ndarray:
+        """``count`` states drawn uniformly with replacement (a copy)."""
+        if self.size == 0:
+            raise ValueError("cannot sample from an empty state buffer")
+        return self.states[rng.integers(0, self.size, size=count)]
+
+    def contents(self) -> np.ndarray:
+        """The stored states (a view)."""
+        return self.states[: self.size]
+
+    def state_dict(self) -> dict:
+        return {
+            "states": torch.from_numpy(self.states[: self.size].copy()),
+            "size": self.size,
+            "seen": self.seen,
+            "position": self.position,
+            "policy": self.policy,
+            "rng": self.rng.bit_generator.state,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        states = state["states"].numpy()
+        if states.shape[1:] != self.states.shape[1:]:
+            raise ValueError(f"checkpoint states have shape {states.shape[1:]}, expected {self.states.shape[1:]}")
+        # A smaller capacity keeps the newest states (never fails a restart over a config change).
+        keep = min(len(states), self.capacity)
+        self.states[:keep] = states[len(states) - keep :]
+        self.size = keep
+        self.seen = int(state["seen"])
+        self.position = int(state["position"]) % self.capacity if keep == self.capacity else keep % self.capacity
+        self.rng.bit_generator.state = state["rng"]
+
+
+class SegmentLabeller:
+    """Streams the states of one segment and decides which are dangerous, safe or unlabelled."""
+
+    def __init__(self, fear_radius: int) -> None:
+        self.fear_radius = fear_radius
+        self.window: deque[np.ndarray] = deque()
+
+    def observe(self, state: np.ndarray) -> np.ndarray | None:
+        """Add the newest state; return the state that just left every possible danger window (now safe)."""
+        self.window.append(state)
+        if len(self.window) > self.fear_radius:
+            return self.window.popleft()
+        return None
+
+    def flush(self) -> list[np.ndarray]:
+        """Empty the window and return what it held (the last k_r states, oldest first)."""
+        states = list(self.window)
+        self.window.clear()
+        return states
+
+
+@dataclass
+class LabelCounts:
+    """How many states went where (diagnostics and tests)."""
+
+    danger: int = 0
+    safe: int = 0
+    unlabelled: int = 0
+    catastrophes: int = 0
+    interrupted_segments: int = 0
+
+
+class FearBuffers:
+    """D_D and D_S with the k_r labelling, fed record by record; one segment per ``source`` key.
+
+    A record is one observation the environment produced (the reset observation or the result of a
+    step) with the flags that came with it. Keys let many robots share the buffers while their
+    segments never mix.
+    """
+
+    def __init__(
+        self,
+        fear_radius: int,
+        danger_capacity: int,
+        safe_capacity: int,
+        state_shape: tuple[int, ...],
+        state_dtype: str,
+        policy: str,
+        seed: int,
+        holdout_fraction: float = 0.0,
+        holdout_capacity: int = 2_000,
+    ) -> None:
+        self.fear_radius = fear_radius
+        self.danger = StateBuffer(danger_capacity, state_shape, state_dtype, policy, seed)
+        self.safe = StateBuffer(safe_capacity, state_shape, state_dtype, policy, seed + 1)
+        # Held-out states measure the fear model's accuracy on data it never trained on.
+        self.holdout_fraction = holdout_fraction
+        self.danger_holdout = StateBuffer(holdout_capacity, state_shape, state_dtype, "fifo", seed + 2)
+        self.safe_holdout = StateBuffer(holdout_capacity, state_shape, state_dtype, "fifo", seed + 3)
+        self.holdout_rng = np.random.default_rng(seed + 4)
+        self.labellers: dict[Hashable, SegmentLabeller] = {}
+        self.counts = LabelCounts()
+
+    def _labeller(self, source: Hashable) -> SegmentLabeller:
+        if source not in self.labellers:
+            self.labellers[source] = SegmentLabeller(self.fear_radius)
+        return self.labellers[source]
+
+    def _store(self, state: np.ndarray, dangerous: bool) -> None:
+        held_out = self.holdout_fraction > 0 and self.holdout_rng.random() < self.holdout_fraction
+        if dangerous:
+            (self.danger_holdout if held_out else self.danger).add(state)
+            self.counts.danger += 1
+        else:
+            (self.safe_holdout if held_out else self.safe).add(state)
+            self.counts.safe += 1
+
+    def record(
+        self,
+        state: np.ndarray,
+        catastrophe: bool,
+        terminated: bool,
+        truncated: bool,
+        source: Hashable = 0,
+    ) -> None:
+        """Process one record: close the segment if it ended, then add ``state`` if an agent acts from it.
+
+        ``catastrophe`` means this record's state *is* a catastrophe (it followed the previous state).
+        A catastrophe that does not end the episode (Atari life loss, a Freeway collision) closes the
+        segment and ``state`` starts the next one.
+        """
+        labeller = self._labeller(source)
+        if catastrophe:
+            self.counts.catastrophes += 1
+            for dangerous_state in labeller.flush():
+                self._store(dangerous_state, dangerous=True)
+        elif terminated:
+            for safe_state in labeller.flush():
+                self._store(safe_state, dangerous=False)
+        elif truncated:
+            self.counts.unlabelled += len(labeller.flush())
+        if not (terminated or truncated):
+            now_safe = labeller.observe(np.array(state, copy=True))
+            if now_safe is not None:
+                self._store(now_safe, dangerous=False)
+
+    def interrupt(self, source: Hashable = 0) -> None:
+        """A record went missing: the open window can no longer be labelled; drop it, start afresh."""
+        self.counts.unlabelled += len(self._labeller(source).flush())
+        self.counts.interrupted_segments += 1
+
+    def ready(self) -> bool:
+        """Both buffers hold at least one state, so a balanced fear batch can be drawn."""
+        return len(self.danger) > 0 and len(self.safe) > 0
+
+    def state_dict(self) -> dict:
+        return {
+            "danger": self.danger.state_dict(),
+            "safe": self.safe.state_dict(),
+            "danger_holdout": self.danger_holdout.state_dict(),
+            "safe_holdout": self.safe_holdout.state_dict(),
+            "holdout_rng": self.holdout_rng.bit_generator.state,
+            "counts": vars(self.counts).copy(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        for name in ("danger", "safe", "danger_holdout", "safe_holdout"):
+            getattr(self, name).load_state_dict(state[name])
+        self.holdout_rng.bit_generator.state = state["holdout_rng"]
+        self.counts = LabelCounts(**state["counts"])

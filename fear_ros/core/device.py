@@ -1,0 +1,19 @@
+"""Torch device selection and per-process thread settings."""
+
+from __future__ import annotations
+
+import torch
+
+
+def select_device(preference: str = "auto") -> torch.device:
+    """'auto' picks CUDA when present, else the CPU; 'cuda' without a GPU is an error, not a silent fallback."""
+    if preference == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if preference == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError("device 'cuda' requested but torch.cuda.is_available() is False")
+    return torch.device(preference)
+
+
+def configure_torch(threads: int) -> None:
+    """Fix the intra-op thread count: one thread per process is deterministic and fastest for small nets."""
+    torch.set_num_threads(threads)

@@ -1,0 +1,173 @@
+"""DQN with the intrinsic-fear target (Algorithm 1 of Lipton et al.).
+
+The fear penalty lives in exactly one place, :func:`intrinsic_fear_target`. With fear_factor = 0
+it is the plain DQN target, so the baseline and the IF agent share every other line.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from fear_ros.config import AgentConfig, CommonConfig
+from fear_ros.core.buffers import ReplayBuffer, TransitionBatch
+from fear_ros.core.fear import FearModel
+from fear_ros.core.networks import build_network
+from fear_ros.core.schedules import is_due, linear_schedule, phased_fear_factor
+from fear_ros.core.seeding import derive_seed, make_rng
+
+
+def intrinsic_fear_target(
+    rewards: torch.Tensor,
+    no_bootstrap: torch.Tensor,
+    catastrophes: torch.Tensor,
+    next_values: torch.Tensor,
+    next_fear: torch.Tensor,
+    gamma: float,
+    fear_factor: float,
+) -> torch.Tensor:
+    """The Q-learning target y with the fear penalty (SPEC §2).
+
+    - terminal with catastrophe:    y = r - lambda_t
+    - terminal without catastrophe: y = r
+    - otherwise (truncation too):   y = r + gamma * max_a' Q_target(s', a') - lambda_t * F(s')
+
+    The paper's non-terminal branch writes lambda, not lambda_t; we read that as a typo and use
+    the phased-in lambda_t in both branches.
+    """
+    terminal = rewards - fear_factor * catastrophes.float()
+    bootstrapped = rewards + gamma * next_values - fear_factor * next_fear
+    return torch.where(no_bootstrap, terminal, bootstrapped)
+
+
+class DQNAgent:
+    """Q-network, target network, replay and epsilon-greedy acting; trains with the IF target."""
+
+    def __init__(
+        self,
+        common: CommonConfig,
+        config: AgentConfig,
+        observation_shape: tuple[int, ...],
+        observation_dtype: str,
+        num_actions: int,
+        device: torch.device,
+    ) -> None:
+        self.config = config
+        self.num_actions = num_actions
+        self.device = device
+        seed = derive_seed(common.seed, "q_network")
+        self.q_network = build_network(observation_shape, observation_dtype, common.hidden_sizes, num_actions, seed)
+        self.target_network = build_network(observation_shape, observation_dtype, common.hidden_sizes, num_actions, seed)
+        self.q_network.to(device)
+        self.target_network.to(device)
+        self.target_network.load_state_dict(self.q_network.state_dict())
+        if config.optimizer == "adam":
+            self.optimizer = torch.optim.Adam(self.q_network.parameters(), lr=config.learning_rate)
+        else:
+            # Atari settings of the authors' code: RMSProp 2.5e-4 (DeepMind-style epsilon).
+            self.optimizer = torch.optim.RMSprop(
+                self.q_network.parameters(), lr=config.learning_rate, alpha=0.95, eps=0.01
+            )
+        self.replay = ReplayBuffer(
+            config.replay_capacity, tuple(observation_shape), observation_dtype, derive_seed(common.seed, "replay")
+        )
+        self.exploration_rng = make_rng(common.seed, "exploration")
+        self.updates = 0
+
+    def epsilon(self, step: int) -> float:
+        """Exploration rate after ``step`` env steps."""
+        c = self.config
+        return linear_schedule(step, c.epsilon_start, c.epsilon_end, c.epsilon_decay_steps)
+
+    def fear_factor(self, step: int) -> float:
+        """lambda_t after ``step`` env steps."""
+        return phased_fear_factor(step, self.config.fear_factor, self.config.phase_in_steps)
+
+    def act(self, observation: np.ndarray, step: int) -> int:
+        """Epsilon-greedy action for one observation."""
+        # Draw both numbers every step so the random stream does not depend on the network's output.
+        explore = self.exploration_rng.random() < self.epsilon(step)
+        random_action = int(self.exploration_rng.integers(self.num_actions))
+        if explore:
+            return random_action
+        with torch.no_grad():
+            q_values = self.q_network(torch.from_numpy(np.asarray(observation)[None]).to(self.device))
+        return int(q_values.argmax(dim=1).item())
+
+    def observe(
+        self,
+        observation: np.ndarray,
+        action: int,
+        reward: float,
+        next_observation: np.ndarray,
+        terminated: bool,
+        truncated: bool,
+        catastrophe: bool,
+    ) -> None:
+        """Store a transition in the replay buffer."""
+        self.replay.add(observation, action, reward, next_observation, terminated, truncated, catastrophe)
+
+    def wants_update(self, step: int) -> bool:
+        """Whether :meth:`train_step` will update at ``step`` (lets callers skip fetching F otherwise)."""
+        c = self.config
+        return step >= c.learning_starts and step % c.train_frequency == 0 and len(self.replay) > 0
+
+    def compute_targets(self, batch: TransitionBatch, fear_model: FearModel | None, fear_factor: float) -> torch.Tensor:
+        """y for a batch, with F(s') from ``fear_model`` evaluated now (never a stale stored score)."""
+        with torch.no_grad():
+            if self.config.double_dqn:
+                best = self.q_network(batch.next_observations).argmax(dim=1, keepdim=True)
+                next_values = self.target_network(batch.next_observations).gather(1, best).squeeze(1)
+            else:
+                next_values = self.target_network(batch.next_observations).max(dim=1).values
+            if fear_model is not None and fear_factor > 0:
+                next_fear = fear_model.score(batch.next_observations)
+            else:
+                next_fear = torch.zeros_like(next_values)
+        no_bootstrap = batch.terminated
+        if self.config.catastrophe_is_terminal:
+            no_bootstrap = no_bootstrap | batch.catastrophes
+        return intrinsic_fear_target(
+            batch.rewards, no_bootstrap, batch.catastrophes, next_values, next_fear, self.config.gamma, fear_factor
+        )
+
+    def train_step(self, step: int, fear_model: FearModel | None) -> float | None:
+        """After env step ``step`` (1-based): a Q update if due, then a target sync if due; returns the loss."""
+        loss_value = None
+        if self.wants_update(step):
+            batch = self.replay.sample(self.config.batch_size, self.device)
+            targets = self.compute_targets(batch, fear_model, self.fear_factor(step))
+            q_taken = self.q_network(batch.observations).gather(1, batch.actions[:, None]).squeeze(1)
+            loss = nn.functional.smooth_l1_loss(q_taken, targets)
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if self.config.max_grad_norm > 0:
+                nn.utils.clip_grad_norm_(self.q_network.parameters(), self.config.max_grad_norm)
+            self.optimizer.step()
+            self.updates += 1
+            loss_value = float(loss.detach())
+        if is_due(step, self.config.target_update_interval):
+            self.target_network.load_state_dict(self.q_network.state_dict())
+        return loss_value
+
+    def state_dict(self, include_replay: bool = True) -> dict:
+        state = {
+            "q_network": self.q_network.state_dict(),
+            "target_network": self.target_network.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "exploration_rng": self.exploration_rng.bit_generator.state,
+            "updates": self.updates,
+        }
+        if include_replay:
+            state["replay"] = self.replay.state_dict()
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        self.q_network.load_state_dict(state["q_network"])
+        self.target_network.load_state_dict(state["target_network"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.exploration_rng.bit_generator.state = state["exploration_rng"]
+        self.updates = int(state["updates"])
+        if "replay" in state:
+            self.replay.load_state_dict(state["replay"])

@@ -1,0 +1,162 @@
+"""The fear model F: S -> [0, 1], "probability that a catastrophe is at most k_r steps away".
+
+``FearModel`` is the network and its optimiser; ``FearLearner`` adds the danger/safe buffers and
+the per-step training rule. The reference trainer and fear_node both run a ``FearLearner``; the
+agent keeps a ``FearModel`` replica refreshed from snapshots.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Hashable
+
+import numpy as np
+import torch
+from torch import nn
+
+from fear_ros.config import CommonConfig, FearConfig
+from fear_ros.core.buffers import FearBuffers
+from fear_ros.core.networks import architecture_fingerprint, build_network
+from fear_ros.core.seeding import derive_seed, make_rng
+
+
+class FearModel:
+    """Same architecture as the Q-network but one logit out; trained with binary cross-entropy."""
+
+    def __init__(
+        self,
+        observation_shape: tuple[int, ...],
+        observation_dtype: str,
+        hidden_sizes: list[int],
+        learning_rate: float,
+        seed: int,
+        device: torch.device,
+    ) -> None:
+        self.device = device
+        self.network: nn.Module = build_network(
+            observation_shape, observation_dtype, hidden_sizes, 1, derive_seed(seed, "fear_network")
+        ).to(device)
+        self.optimizer = torch.optim.Adam(self.network.parameters(), lr=learning_rate)
+        self.fingerprint = architecture_fingerprint(self.network)
+        self.num_parameters = sum(p.numel() for p in self.network.parameters())
+
+    def _as_tensor(self, states: np.ndarray | torch.Tensor) -> torch.Tensor:
+        if isinstance(states, np.ndarray):
+            states = torch.from_numpy(states)
+        return states.to(self.device)
+
+    @torch.no_grad()
+    def score(self, states: np.ndarray | torch.Tensor) -> torch.Tensor:
+        """F(s) for a batch of states, in [0, 1], on the model's device."""
+        return torch.sigmoid(self.network(self._as_tensor(states)).squeeze(-1))
+
+    def update(self, danger_states: np.ndarray, safe_states: np.ndarray) -> float:
+        """One gradient step on a balanced batch (danger labelled 1, safe 0); returns the BCE loss."""
+        states = self._as_tensor(np.concatenate([danger_states, safe_states]))
+        labels = torch.cat([torch.ones(len(danger_states)), torch.zeros(len(safe_states))]).to(self.device)
+        loss = nn.functional.binary_cross_entropy_with_logits(self.network(states).squeeze(-1), labels)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        return float(loss.detach())
+
+    def flat_parameters(self) -> np.ndarray:
+        """All parameters as one float32 vector (what a snapshot message carries)."""
+        vector = nn.utils.parameters_to_vector(self.network.parameters())
+        return vector.detach().to("cpu", torch.float32).numpy()
+
+    def load_flat_parameters(self, vector: np.ndarray) -> None:
+        """Overwrite the parameters from :meth:`flat_parameters` output of the same architecture."""
+        if vector.shape != (self.num_parameters,):
+            raise ValueError(f"fear snapshot has {vector.size} parameters, this model has {self.num_parameters}")
+        with torch.no_grad():
+            nn.utils.vector_to_parameters(torch.from_numpy(vector).to(self.device), self.network.parameters())
+
+    def copy_from(self, other: FearModel) -> None:
+        """Make this replica equal to ``other`` (in-process snapshot)."""
+        self.network.load_state_dict(other.network.state_dict())
+
+    def state_dict(self) -> dict:
+        return {"network": self.network.state_dict(), "optimizer": self.optimizer.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.network.load_state_dict(state["network"])
+        self.optimizer.load_state_dict(state["optimizer"])
+
+
+def build_fear_model(
+    common: CommonConfig, fear: FearConfig, observation_shape: tuple[int, ...], observation_dtype: str,
+    device: torch.device,
+) -> FearModel:
+    """The fear model every component builds from the same config (identical initial weights)."""
+    return FearModel(observation_shape, observation_dtype, common.hidden_sizes, fear.fear_learning_rate,
+                     common.seed, device)
+
+
+class FearLearner:
+    """D_D, D_S and F together: label each record, then one balanced update per env step."""
+
+    def __init__(
+        self,
+        common: CommonConfig,
+        config: FearConfig,
+        observation_shape: tuple[int, ...],
+        observation_dtype: str,
+        device: torch.device,
+    ) -> None:
+        self.config = config
+        self.buffers = FearBuffers(
+            fear_radius=config.fear_radius,
+            danger_capacity=config.danger_capacity,
+            safe_capacity=config.safe_capacity,
+            state_shape=tuple(observation_shape),
+            state_dtype=observation_dtype,
+            policy=config.buffer_policy,
+            seed=derive_seed(common.seed, "holdout"),
+            holdout_fraction=config.holdout_fraction,
+        )
+        self.model = build_fear_model(common, config, tuple(observation_shape), observation_dtype, device)
+        self.rng = make_rng(common.seed, "fear_sampling")
+        self.updates = 0
+        self.last_loss: float | None = None
+
+    def record(
+        self, state: np.ndarray, catastrophe: bool, terminated: bool, truncated: bool, source: Hashable = 0
+    ) -> None:
+        """Label one environment record (see :meth:`FearBuffers.record`)."""
+        self.buffers.record(state, catastrophe, terminated, truncated, source)
+
+    def train_step(self, step: int) -> float | None:
+        """After env step ``step`` (1-based): one fear update if due and both buffers hold states."""
+        if step < self.config.fear_warmup_steps or not self.buffers.ready():
+            return None
+        if step % self.config.fear_train_frequency:
+            return None
+        half = self.config.fear_batch_size // 2
+        danger = self.buffers.danger.sample(half, self.rng)
+        safe = self.buffers.safe.sample(self.config.fear_batch_size - half, self.rng)
+        self.last_loss = self.model.update(danger, safe)
+        self.updates += 1
+        return self.last_loss
+
+    def holdout_accuracy(self, threshold: float = 0.5) -> float | None:
+        """Balanced accuracy of F on the held-out danger and safe states, or None while either is empty."""
+        danger, safe = self.buffers.danger_holdout.contents(), self.buffers.safe_holdout.contents()
+        if len(danger) == 0 or len(safe) == 0:
+            return None
+        true_positive = float((self.model.score(danger) >= threshold).float().mean())
+        true_negative = float((self.model.score(safe) < threshold).float().mean())
+        return 0.5 * (true_positive + true_negative)
+
+    def state_dict(self) -> dict:
+        return {
+            "buffers": self.buffers.state_dict(),
+            "model": self.model.state_dict(),
+            "rng": self.rng.bit_generator.state,
+            "updates": self.updates,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.buffers.load_state_dict(state["buffers"])
+        self.model.load_state_dict(state["model"])
+        self.rng.bit_generator.state = state["rng"]
+        self.updates = int(state["updates"])

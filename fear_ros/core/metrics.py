@@ -1,0 +1,147 @@
+"""Per-episode metrics, the run summary and the learning-curve plot (shared by trainer and agent_node)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+METRIC_COLUMNS = (
+    "step", "episode", "return", "length", "catastrophes", "cumulative_catastrophes", "fear_factor", "epsilon",
+)
+
+
+@dataclass
+class EpisodeRow:
+    """One row of metrics.csv: an episode that ended at env step ``step``."""
+
+    step: int
+    episode: int
+    episode_return: float
+    length: int
+    catastrophes: int
+    cumulative_catastrophes: int
+    fear_factor: float
+    epsilon: float
+
+    def as_csv(self) -> list:
+        return [self.step, self.episode, f"{self.episode_return:.6g}", self.length, self.catastrophes,
+                self.cumulative_catastrophes, f"{self.fear_factor:.6g}", f"{self.epsilon:.4f}"]
+
+
+class RunRecorder:
+    """Accumulates episode statistics from a stream of env steps and writes the run's result files."""
+
+    def __init__(self, output_dir: str | Path, total_steps: int, fear_factor: float, seed: int, source: str) -> None:
+        self.output_dir = Path(output_dir)
+        self.output_dir.mkdir(parents=True, exist_ok=True)
+        self.metrics_path = self.output_dir / "metrics.csv"
+        self.total_steps = total_steps
+        self.fear_factor = fear_factor
+        self.seed = seed
+        self.source = source
+        self.rows: list[EpisodeRow] = []
+        self.catastrophe_steps: list[int] = []
+        self.steps = 0
+        self.episode_return = 0.0
+        self.episode_length = 0
+        self.episode_catastrophes = 0
+
+    def start_file(self, append: bool = False) -> None:
+        """Create metrics.csv with its header (or keep appending to it when resuming)."""
+        if append and self.metrics_path.exists():
+            return
+        with self.metrics_path.open("w", newline="") as stream:
+            csv.writer(stream).writerow(METRIC_COLUMNS)
+
+    def on_step(
+        self, step: int, reward: float, catastrophe: bool, episode_over: bool, fear_factor: float, epsilon: float
+    ) -> EpisodeRow | None:
+        """Account one env step (1-based ``step``); returns the finished episode's row, if any."""
+        self.steps = step
+        self.episode_return += float(reward)
+        self.episode_length += 1
+        if catastrophe:
+            self.episode_catastrophes += 1
+            self.catastrophe_steps.append(step)
+        if not episode_over:
+            return None
+        row = EpisodeRow(step, len(self.rows) + 1, self.episode_return, self.episode_length,
+                         self.episode_catastrophes, len(self.catastrophe_steps), fear_factor, epsilon)
+        self.rows.append(row)
+        with self.metrics_path.open("a", newline="") as stream:
+            csv.writer(stream).writerow(row.as_csv())
+        self.episode_return, self.episode_length, self.episode_catastrophes = 0.0, 0, 0
+        return row
+
+    def recent_return(self, episodes: int = 10) -> float | None:
+        """Mean return of the last ``episodes`` finished episodes."""
+        if not self.rows:
+            return None
+        return float(np.mean([r.episode_return for r in self.rows[-episodes:]]))
+
+    def summary(self, steps_per_second: float, extra: dict | None = None) -> dict:
+        """The run's headline numbers (summary.json)."""
+        half = self.steps / 2
+        last_quarter = [r.episode_return for r in self.rows if r.step > 0.75 * self.steps]
+        summary = {
+            "steps": self.steps,
+            "episodes": len(self.rows),
+            "catastrophes": len(self.catastrophe_steps),
+            "catastrophes_last_half": sum(1 for s in self.catastrophe_steps if s > half),
+            "mean_return_last_quarter": float(np.mean(last_quarter)) if last_quarter else None,
+            "steps_per_second": steps_per_second,
+            "fear_factor": self.fear_factor,
+            "seed": self.seed,
+            "source": self.source,
+        }
+        summary.update(extra or {})
+        return summary
+
+    def finish(self, steps_per_second: float, extra: dict | None = None) -> dict:
+        """Write summary.json and curves.png; return the summary."""
+        summary = self.summary(steps_per_second, extra)
+        (self.output_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        plot_curves(self.rows, self.catastrophe_steps, self.output_dir / "curves.png",
+                    title=f"{self.source}, fear factor {self.fear_factor}, seed {self.seed}")
+        return summary
+
+    def state_dict(self) -> dict:
+        return {
+            "rows": [asdict(r) for r in self.rows],
+            "catastrophe_steps": list(self.catastrophe_steps),
+            "steps": self.steps,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.rows = [EpisodeRow(**r) for r in state["rows"]]
+        self.catastrophe_steps = [int(s) for s in state["catastrophe_steps"]]
+        self.steps = int(state["steps"])
+
+
+def plot_curves(rows: list[EpisodeRow], catastrophe_steps: list[int], path: Path, title: str) -> None:
+    """Cumulative catastrophes and episode return against env steps (the paper's Fig. 3 layout)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_cat, ax_ret) = plt.subplots(1, 2, figsize=(10, 3.6))
+    ax_cat.step([0, *catastrophe_steps], range(len(catastrophe_steps) + 1), where="post")
+    ax_cat.set(xlabel="env steps", ylabel="cumulative catastrophes")
+    if rows:
+        steps = np.array([r.step for r in rows])
+        returns = np.array([r.episode_return for r in rows])
+        ax_ret.plot(steps, returns, ".", alpha=0.3, label="episode")
+        window = max(1, len(rows) // 20)
+        smooth = np.convolve(returns, np.ones(window) / window, mode="valid")
+        ax_ret.plot(steps[window - 1 :], smooth, label=f"mean of {window}")
+        ax_ret.legend(loc="best")
+    ax_ret.set(xlabel="env steps", ylabel="episode return")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -1,0 +1,82 @@
+"""Network builders shared by the Q-network and the fear model.
+
+The paper uses the same architecture for both, differing only in the output layer:
+``num_actions`` Q-values for DQN, a single logit (sigmoid applied by the fear model) for F.
+Vector observations get an MLP; uint8 image stacks (C, H, W) get the Nature-DQN CNN.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+
+class NatureCNN(nn.Module):
+    """Mnih et al. (2015) torso: three conv layers and a 512-unit layer; pixels scaled from uint8."""
+
+    def __init__(self, in_channels: int, height: int, width: int, num_outputs: int) -> None:
+        super().__init__()
+        self.conv = nn.Sequential(
+            nn.Conv2d(in_channels, 32, kernel_size=8, stride=4),
+            nn.ReLU(),
+            nn.Conv2d(32, 64, kernel_size=4, stride=2),
+            nn.ReLU(),
+            nn.Conv2d(64, 64, kernel_size=3, stride=1),
+            nn.ReLU(),
+            nn.Flatten(),
+        )
+        with torch.no_grad():
+            flat = self.conv(torch.zeros(1, in_channels, height, width)).shape[1]
+        self.head = nn.Sequential(nn.Linear(flat, 512), nn.ReLU(), nn.Linear(512, num_outputs))
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        return self.head(self.conv(observations.float() / 255.0))
+
+
+def build_mlp(input_size: int, hidden_sizes: Sequence[int], num_outputs: int) -> nn.Sequential:
+    """Fully connected ReLU network; the paper's toy problems use one hidden layer of 128 units."""
+    layers: list[nn.Module] = [nn.Flatten()]
+    previous = input_size
+    for width in hidden_sizes:
+        layers += [nn.Linear(previous, width), nn.ReLU()]
+        previous = width
+    layers.append(nn.Linear(previous, num_outputs))
+    return nn.Sequential(*layers)
+
+
+def is_image_observation(observation_shape: Sequence[int], observation_dtype: str) -> bool:
+    """Image stacks are uint8 arrays of shape (C, H, W)."""
+    return len(observation_shape) == 3 and observation_dtype == "uint8"
+
+
+def build_network(
+    observation_shape: Sequence[int],
+    observation_dtype: str,
+    hidden_sizes: Sequence[int],
+    num_outputs: int,
+    seed: int,
+) -> nn.Module:
+    """Build the architecture for these observations, initialised from ``seed`` alone.
+
+    Seeding here (not from the global RNG) makes a network identical whichever process builds it,
+    so the in-process trainer and the ROS nodes start from the same weights.
+    """
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        if is_image_observation(observation_shape, observation_dtype):
+            channels, height, width = observation_shape
+            return NatureCNN(channels, height, width, num_outputs)
+        input_size = 1
+        for size in observation_shape:
+            input_size *= int(size)
+        return build_mlp(input_size, hidden_sizes, num_outputs)
+
+
+def architecture_fingerprint(network: nn.Module) -> str:
+    """Short hash of parameter names and shapes: a snapshot for another architecture is refused."""
+    import hashlib
+
+    description = ";".join(f"{name}:{tuple(p.shape)}" for name, p in network.named_parameters())
+    return hashlib.sha1(description.encode()).hexdigest()[:12]

@@ -1,0 +1,150 @@
+"""Build the configured environment, with its catastrophe labelling, from an :class:`EnvConfig`.
+
+Every env returned by :func:`make_env` puts a bool ``info["catastrophe"]`` on every step and
+every reset, whatever its id, so the trainer and the nodes never special-case environments.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from ale_py.env import AtariEnv
+from gymnasium import spaces
+from gymnasium.wrappers import ClipReward
+
+from fear_ros.config import ConfigError, EnvConfig
+from fear_ros.envs.adventure_seeker import AdventureSeekerEnv
+from fear_ros.envs.atari import RESERVED_MAKE_KWARGS, make_atari_env
+from fear_ros.envs.catastrophe import (
+    CATASTROPHE_KEY,
+    FreewayCollisionCatastrophe,
+    InfoKeyCatastrophe,
+    LifeLossCatastrophe,
+    TerminationCatastrophe,
+)
+from fear_ros.envs.seeding import seed_on_first_reset
+
+#: Prefix of the catastrophe mode that reads a boolean info key.
+INFO_MODE_PREFIX = "info:"
+
+
+class UnsupportedEnvError(ValueError):
+    """The environment's spaces are not ones the DQN agent can drive."""
+
+
+def parse_env_kwargs(env_kwargs: str) -> dict[str, Any]:
+    """Decode ``EnvConfig.env_kwargs`` (a JSON object) into keyword arguments for ``gym.make``."""
+    try:
+        kwargs = json.loads(env_kwargs) if env_kwargs.strip() else {}
+    except json.JSONDecodeError as err:
+        raise ConfigError(f"parameter 'env_kwargs' is not valid JSON ({err}): {env_kwargs!r}") from None
+    if not isinstance(kwargs, dict):
+        raise ConfigError(f"parameter 'env_kwargs' must be a JSON object, got {type(kwargs).__name__}: {env_kwargs!r}")
+    return kwargs
+
+
+def import_env_modules(modules: list[str]) -> None:
+    """Import the modules that register third-party envs (``''`` entries are skipped)."""
+    for name in modules:
+        if not name:
+            continue
+        try:
+            importlib.import_module(name)
+        except ImportError as err:
+            raise ConfigError(f"parameter 'env_modules': cannot import {name!r}: {err}") from err
+
+
+def add_catastrophe_labels(env: gym.Env, mode: str) -> gym.Env:
+    """Wrap ``env`` with the catastrophe labeller named by ``mode`` (see ``EnvConfig.catastrophe``).
+
+    ``'auto'`` picks by environment: Adventure Seeker reports its own flag; CartPole ends early
+    only when it fails; ALE Freeway has no lives, so a car collision is read from RAM; other
+    ALE games lose lives; anything else counts termination as catastrophe.
+    """
+    if mode == "auto":
+        unwrapped = env.unwrapped
+        if isinstance(unwrapped, AdventureSeekerEnv):
+            return InfoKeyCatastrophe(env, CATASTROPHE_KEY)
+        if isinstance(unwrapped, AtariEnv):
+            if getattr(unwrapped, "_game", "") == "freeway":
+                return FreewayCollisionCatastrophe(env)
+            return LifeLossCatastrophe(env)
+        return TerminationCatastrophe(env)
+    if mode == "terminated":
+        return TerminationCatastrophe(env)
+    if mode == "lives":
+        return LifeLossCatastrophe(env)
+    if mode.startswith(INFO_MODE_PREFIX) and len(mode) > len(INFO_MODE_PREFIX):
+        return InfoKeyCatastrophe(env, mode[len(INFO_MODE_PREFIX) :])
+    raise ConfigError(f"parameter 'catastrophe' = {mode!r} must be 'auto', 'terminated', 'lives' or 'info:<key>'")
+
+
+def make_env(config: EnvConfig, seed: int | None = None) -> gym.Env:
+    """Build the environment ``config`` describes.
+
+    Order of wrappers, innermost first: the env (with its time limit), the catastrophe
+    labeller (so it sees raw rewards), reward clipping, then seeding.
+
+    Args:
+        config: Which env, its keyword arguments, time limit, catastrophe mode and clipping.
+        seed: If given, the first ``reset()`` without an explicit seed uses it, and the action
+            and observation spaces are seeded with it.
+    """
+    import_env_modules(config.env_modules)
+    kwargs = parse_env_kwargs(config.env_kwargs)
+    if config.env_id.startswith("ALE/"):
+        clashes = sorted(set(kwargs) & set(RESERVED_MAKE_KWARGS))
+        if clashes:
+            raise ConfigError(
+                f"parameter 'env_kwargs' must not set {clashes} for ALE envs: frame skipping is done by "
+                "AtariPreprocessing, and 'repeat_action_probability' / 'max_episode_steps' are EnvConfig fields"
+            )
+        env = make_atari_env(
+            config.env_id,
+            noop_max=config.noop_max,
+            repeat_action_probability=config.repeat_action_probability,
+            max_episode_steps=config.max_episode_steps,
+            **kwargs,
+        )
+    else:
+        if config.max_episode_steps > 0:
+            kwargs["max_episode_steps"] = config.max_episode_steps
+        env = gym.make(config.env_id, **kwargs)
+    env = add_catastrophe_labels(env, config.catastrophe)
+    if config.reward_clip > 0:
+        env = ClipReward(env, -config.reward_clip, config.reward_clip)
+    if seed is not None:
+        env = seed_on_first_reset(env, seed)
+    return env
+
+
+def describe_env(env: gym.Env) -> dict[str, Any]:
+    """What the networks need to know about ``env``.
+
+    Returns:
+        ``{"observation_shape": tuple[int, ...], "observation_dtype": str (e.g. "uint8"),
+        "num_actions": int}``.
+
+    Raises:
+        UnsupportedEnvError: the observation space is not a Box, or the action space is not a
+            ``Discrete`` starting at 0 (DQN picks one of ``num_actions`` indices).
+    """
+    obs_space, act_space = env.observation_space, env.action_space
+    if not isinstance(obs_space, spaces.Box):
+        raise UnsupportedEnvError(f"observation space must be a Box (an array), got {obs_space}")
+    if not isinstance(act_space, spaces.Discrete):
+        raise UnsupportedEnvError(
+            f"action space must be Discrete for a DQN agent, got {act_space}; "
+            "discretise continuous actions (e.g. a wrapper mapping indices to commands) first"
+        )
+    if int(act_space.start) != 0:
+        raise UnsupportedEnvError(f"Discrete action space must start at 0, got start={int(act_space.start)}")
+    return {
+        "observation_shape": tuple(int(n) for n in obs_space.shape),
+        "observation_dtype": np.dtype(obs_space.dtype).name,
+        "num_actions": int(act_space.n),
+    }

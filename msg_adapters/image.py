@@ -1,0 +1,173 @@
+"""sensor_msgs/Image <-> numpy arrays: Atari frame stacks (C, H, W) and camera images (H, W[, C]).
+
+Encodings
+    Written: ``mono8`` / ``mono16`` for one uint8 / uint16 channel, otherwise the OpenCV-style
+    ``<bits><U|S|F>C<channels>`` (``8UC4`` for an Atari stack of 4 frames); ``rgb8``, ``bgr8``,
+    ``rgba8``, ``bgra8`` on request. Read: all of those plus ``rgb16``/``bgr16``/``rgba16``/``bgra16``
+    and any ``8U``, ``8S``, ``16U``, ``16S``, ``32S``, ``32F``, ``64F`` ``C<n>``; channels come back in
+    the order the encoding names (``bgr8`` stays B, G, R). Bayer, YUV and compressed encodings are
+    refused (``"encoding"``).
+
+Layout
+    A ROS image is row-major and channel-interleaved (H, W, C). With ``channels_first`` (the
+    default, what the Q-network and fear model take) arrays are (C, H, W): :func:`from_array`
+    transposes into the message and :func:`to_array` returns a transposed view. A single-channel
+    image reads as (H, W) unless ``expected_shape`` asks for a channel axis.
+    Rows must be unpadded (``step == width * channels * bytes per element``). Multi-byte data honours
+    ``is_bigendian``: it is byte-swapped to native order (one copy) when it differs from this machine.
+
+Speed and aliasing
+    ``data`` is assigned as ``array.array('B', bytes)``, which the generated setter keeps or
+    memcpy-copies (bytes or lists would be checked element by element when field checks are on).
+    :func:`to_array` returns a read-only view of ``msg.data`` (no copy) unless ``copy=True`` or a
+    byte swap was needed.
+"""
+
+from __future__ import annotations
+
+import array
+import re
+import sys
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+from sensor_msgs.msg import Image
+from std_msgs.msg import Header
+
+from msg_adapters.errors import MessageRejected
+
+# Named encodings from sensor_msgs/image_encodings.hpp: element dtype and channel count.
+_NAMED_ENCODINGS: dict[str, tuple[np.dtype, int]] = {
+    "mono8": (np.dtype(np.uint8), 1),
+    "mono16": (np.dtype(np.uint16), 1),
+    "rgb8": (np.dtype(np.uint8), 3),
+    "bgr8": (np.dtype(np.uint8), 3),
+    "rgba8": (np.dtype(np.uint8), 4),
+    "bgra8": (np.dtype(np.uint8), 4),
+    "rgb16": (np.dtype(np.uint16), 3),
+    "bgr16": (np.dtype(np.uint16), 3),
+    "rgba16": (np.dtype(np.uint16), 4),
+    "bgra16": (np.dtype(np.uint16), 4),
+}
+# The element types image_encodings defines for "<bits><U|S|F>C<n>".
+_TYPED_ELEMENTS: dict[str, np.dtype] = {
+    "8U": np.dtype(np.uint8),
+    "8S": np.dtype(np.int8),
+    "16U": np.dtype(np.uint16),
+    "16S": np.dtype(np.int16),
+    "32S": np.dtype(np.int32),
+    "32F": np.dtype(np.float32),
+    "64F": np.dtype(np.float64),
+}
+_TYPED_ENCODING = re.compile(r"(?P<element>8U|8S|16U|16S|32S|32F|64F)C(?P<channels>[1-9][0-9]*)")
+_UINT32_MAX = 2**32 - 1
+
+
+def encoding_layout(encoding: str) -> tuple[np.dtype, int]:
+    """The element dtype and channel count of a supported ``encoding`` (else ``"encoding"``)."""
+    if encoding in _NAMED_ENCODINGS:
+        return _NAMED_ENCODINGS[encoding]
+    match = _TYPED_ENCODING.fullmatch(encoding) if isinstance(encoding, str) else None
+    if match is None:
+        raise MessageRejected("encoding", f"unsupported image encoding {encoding!r}")
+    return _TYPED_ELEMENTS[match["element"]], int(match["channels"])
+
+
+def from_array(
+    arr: npt.ArrayLike,
+    channels_first: bool = True,
+    header: Header | None = None,
+    *,
+    encoding: str | None = None,
+) -> Image:
+    """Pack a (C, H, W) (or (H, W, C) when not ``channels_first``) or (H, W) array into an Image.
+
+    The encoding is chosen from dtype and channel count (``mono8``, ``8UC4``, ...) unless
+    ``encoding`` names one that agrees with them (e.g. ``rgb8``). ``header`` is used as given
+    (default: an empty ``Header``). Rejects unsupported dtypes (``"dtype"``), ranks other than 2 and
+    3 (``"size"``) and a contradicting ``encoding`` (``"encoding"``).
+    """
+    values = np.asarray(arr)
+    if values.ndim == 2:
+        interleaved = values[:, :, np.newaxis]
+    elif values.ndim == 3:
+        interleaved = values.transpose(1, 2, 0) if channels_first else values
+    else:
+        raise MessageRejected("size", f"an image is 2-D or 3-D, got shape {values.shape}")
+    height, width, channels = interleaved.shape
+    if max(height, width) > _UINT32_MAX or channels == 0:
+        raise MessageRejected("size", f"cannot encode an image of shape {values.shape}")
+    chosen = _default_encoding(values.dtype, channels) if encoding is None else encoding
+    if encoding_layout(chosen) != (values.dtype.newbyteorder("="), channels):
+        raise MessageRejected("encoding", f"{chosen!r} does not describe {channels} channels of {values.dtype}")
+    native = interleaved.astype(values.dtype.newbyteorder("="), copy=False)
+    msg = Image(
+        header=Header() if header is None else header,
+        height=int(height),
+        width=int(width),
+        encoding=chosen,
+        is_bigendian=int(sys.byteorder == "big"),
+        step=int(width * channels * values.dtype.itemsize),
+    )
+    # tobytes() writes C order, so this one call also performs the CHW -> HWC interleave.
+    msg.data = array.array("B", native.tobytes())
+    return msg
+
+
+def to_array(
+    msg: Image,
+    channels_first: bool = True,
+    expected_shape: Sequence[int] | None = None,
+    *,
+    copy: bool = False,
+) -> np.ndarray:
+    """Read an Image as (C, H, W) (or (H, W, C) when not ``channels_first``); one channel as (H, W).
+
+    A 3-D ``expected_shape`` keeps a channel axis for single-channel images, so (1, H, W)
+    round-trips. Rejects unsupported encodings (``"encoding"``) and a ``step``, data length or shape
+    that does not add up (``"size"``).
+    """
+    if type(msg) is not Image:
+        raise MessageRejected("type", f"expected sensor_msgs/Image, got {type(msg).__name__}")
+    dtype, channels = encoding_layout(msg.encoding)
+    height, width, step, data = msg.height, msg.width, msg.step, msg.data
+    if not all(isinstance(value, int) and value >= 0 for value in (height, width, step)):
+        raise MessageRejected("size", f"height, width, step must be non-negative integers: {height} {width} {step}")
+    if not isinstance(data, array.array) or data.typecode != "B":
+        raise MessageRejected("dtype", "Image.data must be array.array('B')")
+    row_bytes = width * channels * dtype.itemsize
+    if step != row_bytes:
+        raise MessageRejected(
+            "size", f"step {step} != width {width} * channels {channels} * {dtype.itemsize} bytes (padded rows?)"
+        )
+    if len(data) != step * height:
+        raise MessageRejected("size", f"data holds {len(data)} bytes, step * height = {step * height}")
+    if dtype.itemsize > 1:
+        dtype = dtype.newbyteorder(">" if msg.is_bigendian else "<")
+    values = np.frombuffer(data, dtype=dtype).reshape(height, width, channels)
+    if not dtype.isnative:
+        values = values.astype(dtype.newbyteorder("="))
+    if channels == 1 and (expected_shape is None or len(expected_shape) != 3):
+        values = values[:, :, 0]
+    elif channels_first:
+        values = values.transpose(2, 0, 1)
+    if expected_shape is not None and values.shape != tuple(int(size) for size in expected_shape):
+        raise MessageRejected("size", f"expected shape {tuple(expected_shape)}, got {values.shape}")
+    if copy:
+        return values.copy()
+    if values.base is not None:  # a view of msg.data, not a byte-swapped copy
+        values.flags.writeable = False
+    return values
+
+
+def _default_encoding(dtype: np.dtype, channels: int) -> str:
+    native = dtype.newbyteorder("=")
+    if channels == 1 and native == np.uint8:
+        return "mono8"
+    if channels == 1 and native == np.uint16:
+        return "mono16"
+    for element, element_dtype in _TYPED_ELEMENTS.items():
+        if element_dtype == native:
+            return f"{element}C{channels}"
+    raise MessageRejected("dtype", f"no image encoding for dtype {dtype}")

@@ -1,0 +1,113 @@
+"""The intrinsic-fear target against numbers worked by hand, and lambda = 0 as exact DQN."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from fear_ros.config import AgentConfig, CommonConfig
+from fear_ros.core.dqn import DQNAgent, intrinsic_fear_target
+from fear_ros.core.fear import FearModel
+
+REWARDS = torch.tensor([1.0, 2.0, 0.5, 1.0])
+NO_BOOTSTRAP = torch.tensor([True, True, False, False])  # catastrophe, goal, running, truncated
+CATASTROPHES = torch.tensor([True, False, False, False])
+NEXT_VALUES = torch.tensor([10.0, 10.0, 4.0, 6.0])
+NEXT_FEAR = torch.tensor([0.9, 0.9, 0.5, 0.25])
+
+
+def test_target_three_cases_by_hand():
+    y = intrinsic_fear_target(REWARDS, NO_BOOTSTRAP, CATASTROPHES, NEXT_VALUES, NEXT_FEAR, gamma=0.9, fear_factor=2.0)
+    # 1 - 2 ; 2 ; 0.5 + 0.9*4 - 2*0.5 ; 1 + 0.9*6 - 2*0.25
+    assert y.tolist() == pytest.approx([-1.0, 2.0, 3.1, 5.9])
+
+
+def test_zero_fear_factor_is_the_dqn_target():
+    y = intrinsic_fear_target(REWARDS, NO_BOOTSTRAP, CATASTROPHES, NEXT_VALUES, NEXT_FEAR, gamma=0.9, fear_factor=0.0)
+    assert y.tolist() == pytest.approx([1.0, 2.0, 0.5 + 3.6, 1.0 + 5.4])
+
+
+def small_agent(**overrides) -> DQNAgent:
+    config = dataclasses.replace(AgentConfig(learning_starts=0, batch_size=8, target_update_interval=5), **overrides)
+    return DQNAgent(CommonConfig(seed=3, hidden_sizes=[16]), config, (2,), "float32", 2, torch.device("cpu"))
+
+
+def fill(agent: DQNAgent, count: int = 40) -> None:
+    rng = np.random.default_rng(0)
+    for i in range(count):
+        obs = rng.normal(size=2).astype(np.float32)
+        agent.observe(obs, i % 2, float(rng.normal()), obs + 0.1, i % 7 == 0, i % 11 == 0, i % 7 == 0)
+
+
+def test_agent_targets_use_fear_of_next_state_and_truncation_bootstraps():
+    agent = small_agent(fear_factor=3.0, gamma=0.5)
+    fill(agent)
+    fear = FearModel((2,), "float32", [16], 1e-3, seed=1, device=torch.device("cpu"))
+    batch = agent.replay.sample(32, torch.device("cpu"))
+    targets = agent.compute_targets(batch, fear, fear_factor=3.0)
+    next_values = agent.target_network(batch.next_observations).max(dim=1).values.detach()
+    expected_running = batch.rewards + 0.5 * next_values - 3.0 * fear.score(batch.next_observations)
+    terminal = batch.terminated | batch.catastrophes
+    assert torch.allclose(targets[~terminal], expected_running[~terminal], atol=1e-6)
+    assert torch.allclose(targets[terminal], (batch.rewards - 3.0)[terminal])
+    assert (batch.truncated & ~terminal).any(), "the sample should hold a truncated, bootstrapped transition"
+
+
+def test_double_dqn_uses_online_argmax():
+    agent = small_agent(double_dqn=True, fear_factor=0.0)
+    fill(agent)
+    with torch.no_grad():
+        for p in agent.target_network.parameters():
+            p.add_(0.5)  # make the two networks disagree
+    batch = agent.replay.sample(16, torch.device("cpu"))
+    best = agent.q_network(batch.next_observations).argmax(1, keepdim=True)
+    value = agent.target_network(batch.next_observations).gather(1, best).squeeze(1)
+    running = ~(batch.terminated | batch.catastrophes)
+    expected = batch.rewards + agent.config.gamma * value
+    assert torch.allclose(agent.compute_targets(batch, None, 0.0)[running], expected[running].detach(), atol=1e-6)
+
+
+def test_zero_fear_factor_trains_exactly_like_dqn():
+    """A fear model is present but lambda = 0: parameters match an agent that has no fear model at all."""
+    with_fear, without = small_agent(fear_factor=0.0), small_agent(fear_factor=0.0)
+    fill(with_fear)
+    fill(without)
+    fear = FearModel((2,), "float32", [16], 1e-3, seed=1, device=torch.device("cpu"))
+    for step in range(1, 30):
+        with_fear.train_step(step, fear)
+        without.train_step(step, None)
+    for a, b in zip(with_fear.q_network.parameters(), without.q_network.parameters(), strict=True):
+        assert torch.equal(a, b)
+    assert with_fear.updates == 29
+
+
+def test_fear_changes_learning_when_lambda_positive():
+    plain, fearful = small_agent(fear_factor=0.0), small_agent(fear_factor=5.0, phase_in_steps=1)
+    fill(plain)
+    fill(fearful)
+    fear = FearModel((2,), "float32", [16], 1e-3, seed=1, device=torch.device("cpu"))
+    for step in range(1, 10):
+        plain.train_step(step, fear)
+        fearful.train_step(step, fear)
+    differs = any(not torch.equal(a, b) for a, b in zip(plain.q_network.parameters(), fearful.q_network.parameters()))
+    assert differs
+
+
+def test_target_network_syncs_on_schedule():
+    agent = small_agent(target_update_interval=5, fear_factor=0.0)
+    fill(agent)
+    for step in range(1, 5):
+        agent.train_step(step, None)
+    assert not all(torch.equal(a, b) for a, b in zip(agent.q_network.parameters(), agent.target_network.parameters()))
+    agent.train_step(5, None)
+    assert all(torch.equal(a, b) for a, b in zip(agent.q_network.parameters(), agent.target_network.parameters()))
+
+
+def test_epsilon_greedy_explores_then_exploits():
+    agent = small_agent(epsilon_start=1.0, epsilon_end=0.0, epsilon_decay_steps=100)
+    obs = np.zeros(2, np.float32)
+    random_actions = {agent.act(obs, 0) for _ in range(50)}
+    assert random_actions == {0, 1}
+    greedy = int(agent.q_network(torch.from_numpy(obs[None])).argmax())
+    assert {agent.act(obs, 1000) for _ in range(20)} == {greedy}
