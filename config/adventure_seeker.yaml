@@ -7,13 +7,13 @@
     fear_sync_interval: 100
     device: auto
     torch_threads: 1
-env_node:
+/**/env_node:
   ros__parameters:
     env_id: fear_ros/AdventureSeeker-v0
     env_kwargs: "{}"
     max_episode_steps: 1000
     catastrophe: auto
-fear_node:
+/**/fear_node:
   ros__parameters:
     fear_radius: 5
     danger_capacity: 100000
@@ -23,7 +23,7 @@ fear_node:
     fear_learning_rate: 0.001
     fear_warmup_steps: 0
     holdout_fraction: 0.05
-agent_node:
+/**/agent_node:
   ros__parameters:
     fear_factor: 40.0
     phase_in_steps: 1000

@@ -8,13 +8,13 @@
     fear_sync_interval: 100
     device: auto
     torch_threads: 1
-env_node:
+/**/env_node:
   ros__parameters:
     env_id: CartPole-v0
     env_kwargs: "{}"
     max_episode_steps: 0
     catastrophe: auto
-fear_node:
+/**/fear_node:
   ros__parameters:
     fear_radius: 20
     danger_capacity: 100000
@@ -24,7 +24,7 @@ fear_node:
     fear_learning_rate: 0.001
     fear_warmup_steps: 0
     holdout_fraction: 0.05
-agent_node:
+/**/agent_node:
   ros__parameters:
     fear_factor: 5.0
     phase_in_steps: 20000

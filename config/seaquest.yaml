@@ -10,7 +10,7 @@
     fear_sync_interval: 1000
     device: auto
     torch_threads: 1
-env_node:
+/**/env_node:
   ros__parameters:
     env_id: ALE/Seaquest-v5
     env_kwargs: "{}"
@@ -19,7 +19,7 @@ env_node:
     reward_clip: 1.0
     noop_max: 30
     repeat_action_probability: 0.25
-fear_node:
+/**/fear_node:
   ros__parameters:
     fear_radius: 5
     danger_capacity: 100000
@@ -29,7 +29,7 @@ fear_node:
     fear_learning_rate: 0.00025
     fear_warmup_steps: 20000
     holdout_fraction: 0.02
-agent_node:
+/**/agent_node:
   ros__parameters:
     fear_factor: 0.5
     phase_in_steps: 1000000

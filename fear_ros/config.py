@@ -143,13 +143,23 @@ class ExperimentConfig:
     agent: AgentConfig = field(default_factory=AgentConfig)
 
 
-#: Parameter-file section of each part of the experiment.
+#: Parameter-file section of each part of the experiment. ``/**/env_node`` (not ``env_node``)
+#: so the section still applies when a node runs in a namespace (``-r __ns:=/robot1``).
 SECTIONS: dict[str, str] = {
     "common": COMMON_SECTION,
-    "env": "env_node",
-    "fear": "fear_node",
-    "agent": "agent_node",
+    "env": "/**/env_node",
+    "fear": "/**/fear_node",
+    "agent": "/**/agent_node",
 }
+
+
+def _section(document: dict[str, Any], section: str) -> dict[str, Any]:
+    """The ``ros__parameters`` of a section, accepting the plain node name (``env_node``) too."""
+    plain = section.removeprefix("/**/")
+    if section in document and plain in document and section != plain:
+        raise ConfigError(f"both '{section}' and '{plain}' sections given; keep one")
+    body = document.get(section, document.get(plain)) or {}
+    return body.get("ros__parameters", {}) or {}
 
 
 class ConfigError(ValueError):
@@ -222,9 +232,9 @@ def experiment_from_dict(document: dict[str, Any]) -> ExperimentConfig:
     for part, section in SECTIONS.items():
         cls = {f.name: f.type for f in dataclasses.fields(ExperimentConfig)}[part]
         cls = globals()[cls] if isinstance(cls, str) else cls
-        body = (document.get(section) or {}).get("ros__parameters", {}) or {}
-        parts[part] = _coerce(cls, body, section)
-    unknown = sorted(set(document) - set(SECTIONS.values()))
+        parts[part] = _coerce(cls, _section(document, section), section)
+    allowed = set(SECTIONS.values()) | {s.removeprefix("/**/") for s in SECTIONS.values()}
+    unknown = sorted(set(document) - allowed)
     if unknown:
         raise ConfigError(f"unknown section(s) {unknown}; expected {sorted(SECTIONS.values())}")
     config = ExperimentConfig(**parts)

@@ -38,7 +38,6 @@ import array
 import math
 import re
 from collections.abc import Sequence
-from typing import Union
 
 import numpy as np
 import numpy.typing as npt
@@ -59,18 +58,18 @@ from std_msgs.msg import (
 
 from msg_adapters.errors import MessageRejected
 
-ArrayMessage = Union[
-    Float32MultiArray,
-    Float64MultiArray,
-    Int8MultiArray,
-    Int16MultiArray,
-    Int32MultiArray,
-    Int64MultiArray,
-    UInt8MultiArray,
-    UInt16MultiArray,
-    UInt32MultiArray,
-    UInt64MultiArray,
-]
+ArrayMessage = (
+    Float32MultiArray
+    | Float64MultiArray
+    | Int8MultiArray
+    | Int16MultiArray
+    | Int32MultiArray
+    | Int64MultiArray
+    | UInt8MultiArray
+    | UInt16MultiArray
+    | UInt32MultiArray
+    | UInt64MultiArray
+)
 
 # The array.array typecode each generated setter uses (checked against rosidl's output for Jazzy).
 _ELEMENTS: dict[type, tuple[str, np.dtype]] = {
@@ -255,7 +254,7 @@ def _dimensions(shape: tuple[int, ...], labels: list[str]) -> list[MultiArrayDim
         raise MessageRejected("size", f"{strides[0]} elements exceed the uint32 sizes of MultiArrayLayout")
     return [
         MultiArrayDimension(label=label, size=int(size), stride=int(stride))
-        for label, size, stride in zip(labels, shape, strides)
+        for label, size, stride in zip(labels, shape, strides, strict=True)
     ]
 
 

@@ -35,6 +35,7 @@ import numpy.typing as npt
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
+from msg_adapters.arrays import numeric_array
 from msg_adapters.errors import MessageRejected
 
 # Named encodings from sensor_msgs/image_encodings.hpp: element dtype and channel count.
@@ -88,7 +89,9 @@ def from_array(
     (default: an empty ``Header``). Rejects unsupported dtypes (``"dtype"``), ranks other than 2 and
     3 (``"size"``) and a contradicting ``encoding`` (``"encoding"``).
     """
-    values = np.asarray(arr)
+    if header is not None and not isinstance(header, Header):
+        raise MessageRejected("type", f"header must be a std_msgs/Header, got {type(header).__name__}")
+    values = numeric_array(arr)
     if values.ndim == 2:
         interleaved = values[:, :, np.newaxis]
     elif values.ndim == 3:
@@ -101,7 +104,6 @@ def from_array(
     chosen = _default_encoding(values.dtype, channels) if encoding is None else encoding
     if encoding_layout(chosen) != (values.dtype.newbyteorder("="), channels):
         raise MessageRejected("encoding", f"{chosen!r} does not describe {channels} channels of {values.dtype}")
-    native = interleaved.astype(values.dtype.newbyteorder("="), copy=False)
     msg = Image(
         header=Header() if header is None else header,
         height=int(height),
@@ -110,8 +112,7 @@ def from_array(
         is_bigendian=int(sys.byteorder == "big"),
         step=int(width * channels * values.dtype.itemsize),
     )
-    # tobytes() writes C order, so this one call also performs the CHW -> HWC interleave.
-    msg.data = array.array("B", native.tobytes())
+    msg.data = array.array("B", _interleaved_bytes(interleaved))
     return msg
 
 
@@ -146,7 +147,8 @@ def to_array(
     if dtype.itemsize > 1:
         dtype = dtype.newbyteorder(">" if msg.is_bigendian else "<")
     values = np.frombuffer(data, dtype=dtype).reshape(height, width, channels)
-    if not dtype.isnative:
+    aliases_message = dtype.isnative
+    if not aliases_message:
         values = values.astype(dtype.newbyteorder("="))
     if channels == 1 and (expected_shape is None or len(expected_shape) != 3):
         values = values[:, :, 0]
@@ -154,11 +156,25 @@ def to_array(
         values = values.transpose(2, 0, 1)
     if expected_shape is not None and values.shape != tuple(int(size) for size in expected_shape):
         raise MessageRejected("size", f"expected shape {tuple(expected_shape)}, got {values.shape}")
+    if not aliases_message:
+        return values  # the byte swap already made an owned copy
     if copy:
         return values.copy()
-    if values.base is not None:  # a view of msg.data, not a byte-swapped copy
-        values.flags.writeable = False
+    values.flags.writeable = False
     return values
+
+
+def _interleaved_bytes(interleaved: np.ndarray) -> bytes:
+    """The (H, W, C) array as native-order, C-contiguous bytes."""
+    native = interleaved.dtype.newbyteorder("=")
+    if interleaved.flags.c_contiguous and interleaved.dtype == native:
+        return interleaved.tobytes()
+    # Copying channel planes one by one is about 3x faster than numpy's generic transposing copy
+    # (10 us instead of 30 us for a (4, 84, 84) stack).
+    out = np.empty(interleaved.shape, dtype=native)
+    for channel in range(interleaved.shape[2]):
+        out[:, :, channel] = interleaved[:, :, channel]
+    return out.tobytes()
 
 
 def _default_encoding(dtype: np.dtype, channels: int) -> str:

@@ -15,13 +15,19 @@
 set -euo pipefail
 
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+self="$root/scripts/$(basename "${BASH_SOURCE[0]}")"
 cd "$root"
 venv="${VENV:-$root/.venv}"
 python="${PYTHON:-python3}"
 stamp="$venv/.fear_ros-bootstrap"
 
-key="$( { cat requirements.txt setup.py setup.cfg "${BASH_SOURCE[0]}"; "$python" -VV; } | sha256sum | cut -d' ' -f1)"
-if [[ -x "$venv/bin/python" && -f "$stamp" && "$(cat "$stamp")" == "$key" ]]; then
+key="$( { cat requirements.txt setup.py setup.cfg "$self"; "$python" -VV; } | sha256sum | cut -d' ' -f1)"
+# The working tree is what the venv imports (an install into the venv, e.g. `pip install .`, would shadow it).
+imports_checkout() {
+    "$venv/bin/python" -I -c 'import sys, fear_ros; sys.exit(not fear_ros.__file__.startswith(sys.argv[1]))' \
+        "$root/fear_ros/" 2>/dev/null
+}
+if [[ -x "$venv/bin/python" && -f "$stamp" && "$(cat "$stamp")" == "$key" ]] && imports_checkout; then
     echo "bootstrap: $venv is up to date"
     exit 0
 fi

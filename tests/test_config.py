@@ -43,13 +43,13 @@ def test_parameter_names_are_unique_across_nodes():
 @pytest.mark.parametrize(
     ("section", "values", "message"),
     [
-        ("fear_node", {"fear_radius": 0}, r"'fear_radius' = 0 is outside the allowed range \[1, 100000\]"),
-        ("agent_node", {"gamma": 1.5}, r"'gamma' = 1.5 is outside the allowed range"),
-        ("agent_node", {"optimizer": "sgd"}, r"'optimizer' = 'sgd' is not one of"),
-        ("agent_node", {"fear_factr": 1.0}, r"unknown parameter\(s\) \['fear_factr'\]"),
-        ("agent_node", {"batch_size": "32"}, r"'batch_size' .* has type str, expected int"),
-        ("env_node", {"env_kwargs": "{oops"}, r"'env_kwargs' is not valid JSON"),
-        ("env_node", {"catastrophe": "crashed"}, r"'catastrophe' = 'crashed' must be"),
+        ("/**/fear_node", {"fear_radius": 0}, r"'fear_radius' = 0 is outside the allowed range \[1, 100000\]"),
+        ("/**/agent_node", {"gamma": 1.5}, r"'gamma' = 1.5 is outside the allowed range"),
+        ("/**/agent_node", {"optimizer": "sgd"}, r"'optimizer' = 'sgd' is not one of"),
+        ("/**/agent_node", {"fear_factr": 1.0}, r"unknown parameter\(s\) \['fear_factr'\]"),
+        ("/**/agent_node", {"batch_size": "32"}, r"'batch_size' .* has type str, expected int"),
+        ("/**/env_node", {"env_kwargs": "{oops"}, r"'env_kwargs' is not valid JSON"),
+        ("/**/env_node", {"catastrophe": "crashed"}, r"'catastrophe' = 'crashed' must be"),
         ("/**", {"hidden_sizes": []}, r"'hidden_sizes'"),
     ],
 )

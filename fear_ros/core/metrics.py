@@ -83,7 +83,7 @@ class RunRecorder:
             return None
         return float(np.mean([r.episode_return for r in self.rows[-episodes:]]))
 
-    def summary(self, steps_per_second: float, extra: dict | None = None) -> dict:
+    def summary(self, steps_per_second: float | None, extra: dict | None = None) -> dict:
         """The run's headline numbers (summary.json)."""
         half = self.steps / 2
         last_quarter = [r.episode_return for r in self.rows if r.step > 0.75 * self.steps]
@@ -101,7 +101,7 @@ class RunRecorder:
         summary.update(extra or {})
         return summary
 
-    def finish(self, steps_per_second: float, extra: dict | None = None) -> dict:
+    def finish(self, steps_per_second: float | None, extra: dict | None = None) -> dict:
         """Write summary.json and curves.png; return the summary."""
         summary = self.summary(steps_per_second, extra)
         (self.output_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -145,3 +145,29 @@ def plot_curves(rows: list[EpisodeRow], catastrophe_steps: list[int], path: Path
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+class StepTimer:
+    """Wall-clock throughput of a run, overall and after learning starts (the benchmark's figure)."""
+
+    def __init__(self, start_step: int, learning_starts: int) -> None:
+        import time
+
+        self._clock = time.perf_counter
+        self.start_step, self.start_time = start_step, self._clock()
+        self.learning_starts = learning_starts
+        self.learning_step: int | None = start_step if start_step >= learning_starts else None
+        self.learning_time = self.start_time
+
+    def tick(self, step: int) -> None:
+        """Call after each env step; remembers when ``learning_starts`` was reached."""
+        if self.learning_step is None and step >= self.learning_starts:
+            self.learning_step, self.learning_time = step, self._clock()
+
+    def rates(self, step: int) -> dict[str, float | None]:
+        now = self._clock()
+        overall = (step - self.start_step) / max(now - self.start_time, 1e-9)
+        learning = None
+        if self.learning_step is not None and step > self.learning_step:
+            learning = (step - self.learning_step) / max(now - self.learning_time, 1e-9)
+        return {"steps_per_second": overall, "steps_per_second_after_learning_starts": learning}

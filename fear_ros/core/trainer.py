@@ -8,7 +8,6 @@ so for one config and seed the two produce the same learning.
 from __future__ import annotations
 
 import signal
-import time
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +17,7 @@ from fear_ros.core.checkpoint import AGENT_CHECKPOINT, FEAR_CHECKPOINT, load_che
 from fear_ros.core.device import configure_torch, select_device
 from fear_ros.core.dqn import DQNAgent
 from fear_ros.core.fear import FearLearner, build_fear_model
-from fear_ros.core.metrics import RunRecorder
+from fear_ros.core.metrics import RunRecorder, StepTimer
 from fear_ros.core.progress import TrainingProgress
 from fear_ros.core.schedules import is_due
 from fear_ros.core.seeding import derive_seed
@@ -76,11 +75,12 @@ class Trainer:
         previous_handler = signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
         observation, _ = self.env.reset(seed=derive_seed(config.common.seed, "env"))
         self.fear.record(observation, False, False, False)
-        start_step, start_time = self.step, time.perf_counter()
+        timer = StepTimer(self.step, config.agent.learning_starts)
         interrupted = False
         try:
             while self.step < total:
                 observation = self._one_step(observation)
+                timer.tick(self.step)
                 if self.step % 200 == 0 or self.step == total:
                     bar.update(self.step, len(self.recorder.catastrophe_steps), self.agent.fear_factor(self.step),
                                self.recorder.recent_return())
@@ -91,13 +91,14 @@ class Trainer:
         finally:
             signal.signal(signal.SIGTERM, previous_handler)
             bar.close()
-        elapsed = max(time.perf_counter() - start_time, 1e-9)
+        rates = timer.rates(self.step)
         self.save()
         self.env.close()
         extra = {"env_id": config.env.env_id, "interrupted": interrupted,
                  "fear_updates": self.fear.updates, "q_updates": self.agent.updates,
-                 "danger_states": len(self.fear.buffers.danger), "safe_states": len(self.fear.buffers.safe)}
-        return self.recorder.finish((self.step - start_step) / elapsed, extra)
+                 "danger_states": len(self.fear.buffers.danger), "safe_states": len(self.fear.buffers.safe),
+                 "steps_per_second_after_learning_starts": rates["steps_per_second_after_learning_starts"]}
+        return self.recorder.finish(rates["steps_per_second"], extra)
 
     def _one_step(self, observation: np.ndarray) -> np.ndarray:
         """One env step in the pipeline's order; returns the observation to act from next."""

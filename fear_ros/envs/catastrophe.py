@@ -168,7 +168,9 @@ class FreewayCollisionCatastrophe(CatastropheWrapper):
             )
         game = getattr(env.unwrapped, "_game", "freeway")
         if game != "freeway":
-            raise CatastropheSignalError(f"FreewayCollisionCatastrophe reads Freeway's RAM layout; this env is {game!r}")
+            raise CatastropheSignalError(
+                f"FreewayCollisionCatastrophe reads Freeway's RAM layout; this env is {game!r}"
+            )
         self._ale = ale
         self._timer = 0
 

@@ -1,0 +1,49 @@
+# fear_ros: the commands a newcomer needs. Every target brings .venv up to date first
+# (scripts/bootstrap_venv.sh: a no-op when requirements.txt and setup.py are unchanged).
+#
+#   make test     lint + format check + the whole test suite (what CI runs)
+#   make run      the Adventure Seeker pipeline as ROS 2 nodes (env_node, fear_node, agent_node)
+#   make train    the same experiment with the in-process reference trainer
+#   make bench    the paper's experiments, writing BENCHMARKS.md numbers and plots
+
+VENV   ?= .venv
+PYTHON ?= python3
+CONFIG ?= config/adventure_seeker.yaml
+BIN    := $(VENV)/bin
+# Folders that may not exist yet in a fresh clone (git keeps no empty folders).
+SOURCES := $(wildcard fear_ros msg_adapters tests bench setup.py)
+
+.PHONY: help venv run train test lint format bench clean distclean
+
+help:  ## list the targets
+	@grep -E '^[a-z]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/'
+
+venv:  ## create or update .venv from requirements.txt (idempotent)
+	@VENV="$(VENV)" PYTHON="$(PYTHON)" bash scripts/bootstrap_venv.sh
+
+run: venv  ## start env_node, fear_node and agent_node on CONFIG
+	$(BIN)/fear-ros launch $(CONFIG)
+
+train: venv  ## train on CONFIG in one process, without ROS
+	$(BIN)/python -m fear_ros.train --config $(CONFIG)
+
+test: lint  ## lint, format check, then every test
+	$(BIN)/pytest -q
+
+lint: venv  ## ruff lint and format check (changes nothing)
+	$(BIN)/ruff check $(SOURCES)
+	$(BIN)/ruff format --check $(SOURCES)
+
+format: venv  ## apply ruff's formatting and safe fixes
+	$(BIN)/ruff format $(SOURCES)
+	$(BIN)/ruff check --fix $(SOURCES)
+
+bench: venv  ## reproduce the paper's experiments (long)
+	$(BIN)/python bench/learning.py
+
+clean:  ## remove build outputs and caches (keeps .venv and runs/)
+	rm -rf build install log .pytest_cache .ruff_cache *.egg-info
+	find . -path ./$(VENV) -prune -o -name __pycache__ -type d -prune -exec rm -rf {} +
+
+distclean: clean  ## also remove .venv
+	rm -rf $(VENV)

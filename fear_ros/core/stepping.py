@@ -1,0 +1,107 @@
+"""Exact lockstep pairing of the per-step messages the env node publishes on separate topics.
+
+Every record (one observation with its reward, catastrophe flag and episode event) is published as
+one message on each of several topics. Standard ``std_msgs`` types carry no header, so the key
+that ties the parts together is the DDS publication sequence number rclpy hands to a subscription
+callback: the env node publishes exactly one message per topic per record, so the n-th message of
+every topic belongs to record n. This module is the pure part: it assembles records from parts
+arriving in any cross-topic order, drops duplicates, and detects lost records. Reliable DDS keeps
+each topic in order, so once a later record is complete, any earlier incomplete one is lost.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import Any
+
+
+class StepEvent(IntEnum):
+    """What a record is, in the episode's life."""
+
+    STEP = 0  #: an ordinary step; the agent acts from this observation
+    RESET = 1  #: the first observation of an episode (no reward, no transition into it)
+    TERMINATED = 2  #: the episode ended (goal or catastrophe); no action follows
+    TRUNCATED = 3  #: the time limit ended the episode; no action follows
+
+    @property
+    def ends_episode(self) -> bool:
+        return self in (StepEvent.TERMINATED, StepEvent.TRUNCATED)
+
+
+RECORD_PARTS = ("observation", "reward", "catastrophe", "event")
+
+
+@dataclass
+class StepRecord:
+    """One complete record, released in publication order."""
+
+    index: int
+    observation: Any
+    reward: float
+    catastrophe: bool
+    event: StepEvent
+    #: records before this one were lost (or this is the first record a late subscriber saw)
+    gap_before: bool = False
+
+
+@dataclass
+class AssemblerStats:
+    """Counters a node reports in its diagnostics."""
+
+    released: int = 0
+    duplicates: int = 0
+    lost: int = 0
+    first_index: int | None = None
+
+
+@dataclass
+class StepAssembler:
+    """Assembles :class:`StepRecord` from parts keyed by record index."""
+
+    parts: tuple[str, ...] = RECORD_PARTS
+    max_pending: int = 256
+    pending: dict[int, dict[str, Any]] = field(default_factory=dict)
+    last_released: int | None = None
+    stats: AssemblerStats = field(default_factory=AssemblerStats)
+
+    def add(self, part: str, index: int, value: Any) -> list[StepRecord]:
+        """Add one part; return the records this completes, oldest first."""
+        if part not in self.parts:
+            raise ValueError(f"unknown record part {part!r}")
+        if self.last_released is not None and index <= self.last_released:
+            self.stats.duplicates += 1
+            return []
+        slot = self.pending.setdefault(index, {})
+        if part in slot:
+            self.stats.duplicates += 1
+            return []
+        slot[part] = value
+        if len(slot) < len(self.parts):
+            self._bound_pending()
+            return []
+        return self._release_through(index)
+
+    def _release_through(self, index: int) -> list[StepRecord]:
+        released = []
+        for earlier in sorted(i for i in self.pending if i < index):
+            del self.pending[earlier]  # incomplete while a later record is complete: lost
+        gap = self.last_released is None and index != 1 or (
+            self.last_released is not None and index != self.last_released + 1
+        )
+        if self.last_released is not None:
+            self.stats.lost += index - self.last_released - 1
+        else:
+            self.stats.first_index = index
+        parts = self.pending.pop(index)
+        released.append(
+            StepRecord(index, parts["observation"], parts["reward"], parts["catastrophe"], parts["event"], gap)
+        )
+        self.last_released = index
+        self.stats.released += 1
+        return released
+
+    def _bound_pending(self) -> None:
+        """A subscriber that keeps receiving parts of records that never complete must not grow forever."""
+        while len(self.pending) > self.max_pending:
+            del self.pending[min(self.pending)]

@@ -1,0 +1,190 @@
+"""Start the three nodes — as separate processes (default) or composed in one — and see a run through.
+
+For machines without ``ros2 launch``; users with a full ROS 2 install can use
+``launch/fear_pipeline.launch.py`` instead. Both read the same experiment parameter file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from fear_ros.config import ExperimentConfig, experiment_to_dict, load_experiment, validate
+
+NODE_MODULES = {
+    "env_node": "fear_ros.nodes.env_node",
+    "fear_node": "fear_ros.nodes.fear_node",
+    "agent_node": "fear_ros.nodes.agent_node",
+}
+
+#: How long nodes get to write their checkpoints after SIGINT before they are killed.
+STOP_GRACE_S = 5.0
+
+
+@dataclasses.dataclass
+class LaunchRequest:
+    """What ``fear-ros launch`` was asked to do."""
+
+    config_path: str
+    output_dir: str | None = None
+    steps: int | None = None
+    fear_factor: float | None = None
+    seed: int | None = None
+    composed: bool = False
+    progress: bool = True
+    step_log: bool = False
+
+
+def prepare_run(request: LaunchRequest) -> tuple[ExperimentConfig, Path, Path]:
+    """Apply the command-line overrides; write the run's complete parameter file into its output dir."""
+    config = load_experiment(request.config_path)
+    agent = config.agent
+    if request.steps is not None:
+        agent = dataclasses.replace(agent, total_steps=request.steps)
+    if request.fear_factor is not None:
+        agent = dataclasses.replace(agent, fear_factor=request.fear_factor)
+    if request.output_dir is not None:
+        agent = dataclasses.replace(agent, output_dir=request.output_dir)
+    common = config.common if request.seed is None else dataclasses.replace(config.common, seed=request.seed)
+    config = dataclasses.replace(config, agent=agent, common=common)
+    validate(config)
+    output_dir = Path(config.agent.output_dir).resolve()
+    output_dir.mkdir(parents=True, exist_ok=True)
+    document = experiment_to_dict(config)
+    document["/**/fear_node"]["ros__parameters"]["output_dir"] = str(output_dir)
+    document["/**/agent_node"]["ros__parameters"]["output_dir"] = str(output_dir)
+    document["/**/agent_node"]["ros__parameters"]["source"] = "composed" if request.composed else "multi-process"
+    if request.step_log:
+        document["/**/env_node"]["ros__parameters"]["step_log_path"] = str(output_dir / "env_steps.jsonl")
+    params_path = output_dir / "params.yaml"
+    params_path.write_text(yaml.safe_dump(document, sort_keys=False))
+    return config, output_dir, params_path
+
+
+def launch(request: LaunchRequest) -> dict[str, Any]:
+    """Run the pipeline to completion (or Ctrl-C / SIGTERM); return the agent's summary."""
+    config, output_dir, params_path = prepare_run(request)
+    ros_args = ["--ros-args", "--params-file", str(params_path)]
+    if request.composed:
+        _run_composed(config, ros_args, request.progress)
+    else:
+        _run_processes(config, ros_args, request.progress)
+    summary_path = output_dir / "summary.json"
+    if not summary_path.exists():
+        raise RuntimeError(f"the agent wrote no {summary_path}; see the node logs above")
+    import json
+
+    return json.loads(summary_path.read_text())
+
+
+def _run_composed(config: ExperimentConfig, ros_args: list[str], progress: bool) -> None:
+    """All three nodes in this process on one SingleThreadedExecutor."""
+    from fear_ros.core.progress import TrainingProgress
+    from fear_ros.nodes.agent_node import AgentNode
+    from fear_ros.nodes.env_node import EnvNode
+    from fear_ros.nodes.fear_node import FearNode
+    from fear_ros.nodes.node_main import run_nodes
+
+    bar = TrainingProgress(config.agent.total_steps, enabled=progress, description="composed")
+    nodes: dict[str, Any] = {}
+
+    def build(cls):
+        def factory():
+            nodes[cls.__name__] = cls()
+            return nodes[cls.__name__]
+
+        return factory
+
+    def report() -> bool:
+        agent = nodes.get("AgentNode")
+        if agent is not None and agent.agent is not None:
+            bar.update(agent.step, len(agent.recorder.catastrophe_steps), agent.agent.fear_factor(agent.step),
+                       agent.recorder.recent_return())
+        return False
+
+    previous = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    try:
+        code = run_nodes([build(EnvNode), build(FearNode), build(AgentNode)], ["fear_ros", *ros_args],
+                         stop_when=report)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        bar.close()
+    if code:
+        raise RuntimeError(f"composed pipeline failed with exit code {code}")
+
+
+def _run_processes(config: ExperimentConfig, ros_args: list[str], progress: bool) -> None:
+    """One process per node; the launcher watches the agent's diagnostics for the progress bar."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import ExternalShutdownException
+
+    from fear_ros.core.progress import TrainingProgress
+    from fear_ros.nodes import topics
+    from fear_ros.nodes.diagnostics import status_values
+    from fear_ros.nodes.qos import DIAGNOSTICS_QOS
+
+    processes = {
+        name: subprocess.Popen([sys.executable, "-m", module, *ros_args], env=os.environ.copy())
+        for name, module in NODE_MODULES.items()
+    }
+    bar = TrainingProgress(config.agent.total_steps, enabled=progress, description="multi-process")
+    stop_requested = False
+
+    def request_stop(signum, frame) -> None:
+        nonlocal stop_requested
+        stop_requested = True
+
+    previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=["fear_ros_launcher"], signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    node = rclpy.create_node("fear_ros_launcher")
+
+    def on_diagnostics(msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.name == "fear_ros/agent_node":
+                values = status_values(status)
+                recent = values.get("recent_return")
+                bar.update(int(values["step"]), int(values["catastrophes"]), float(values["fear_factor"]),
+                           float(recent) if recent else None)
+
+    node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics, DIAGNOSTICS_QOS)
+    try:
+        while not stop_requested and processes["agent_node"].poll() is None:
+            if any(p.poll() not in (None, 0) for p in processes.values()):
+                break  # a node failed: stop the others
+            rclpy.spin_once(node, timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        bar.close()
+        node.destroy_node()
+        rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        codes = stop_processes(processes)
+    failed = {name: code for name, code in codes.items() if code not in (0, -signal.SIGINT, -signal.SIGTERM)}
+    if failed:
+        raise RuntimeError(f"node(s) exited with errors: {failed}")
+
+
+def stop_processes(processes: dict[str, subprocess.Popen]) -> dict[str, int]:
+    """SIGINT every live node (they checkpoint on the way out), then kill whatever outlives the grace."""
+    for process in processes.values():
+        if process.poll() is None:
+            process.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + STOP_GRACE_S
+    for process in processes.values():
+        try:
+            process.wait(timeout=max(deadline - time.monotonic(), 0.01))
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+    return {name: process.returncode for name, process in processes.items()}

@@ -1,0 +1,215 @@
+"""agent_node: acts epsilon-greedily and trains DQN with the intrinsic-fear target.
+
+Transitions are assembled from the env's records (exactly, by publication sequence number); the
+fear penalty uses a replica of F that is refreshed from ``fear_model`` snapshots. In lockstep the
+agent waits, at each sync step, for the snapshot fear_node publishes for that very step, so the
+pipeline learns exactly as the in-process trainer does. Results (metrics.csv, summary.json,
+curves.png) and agent.pt are the trainer's files.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+from std_msgs.msg import Float32MultiArray, Int32
+
+from fear_ros.config import AgentConfig, CommonConfig, ExperimentConfig, FearConfig, experiment_to_dict, param
+from fear_ros.core.checkpoint import AGENT_CHECKPOINT, save_checkpoint
+from fear_ros.core.device import configure_torch, select_device
+from fear_ros.core.dqn import DQNAgent
+from fear_ros.core.fear import FearModel, build_fear_model
+from fear_ros.core.metrics import RunRecorder, StepTimer
+from fear_ros.core.schedules import is_due
+from fear_ros.core.stepping import StepEvent, StepRecord
+from fear_ros.nodes import topics
+from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
+from fear_ros.nodes.node_main import FearRosNode, run_nodes
+from fear_ros.nodes.parameters import declare_config
+from fear_ros.nodes.qos import ACTION_QOS, LATCHED_QOS
+from fear_ros.nodes.record_subscriber import EnvInfo, RecordSubscriber
+from msg_adapters import MessageRejected
+from msg_adapters.arrays import msg_to_flat_parameters
+from msg_adapters.scalars import action_to_msg
+
+
+@dataclass
+class AgentNodeOptions:
+    """Parameters of agent_node beyond the experiment's AgentConfig."""
+
+    snapshot_timeout_s: float = param(
+        10.0, "Lockstep: seconds to wait for the fear snapshot due at a sync step before training on the "
+        "older replica (counted as a stale sync).", 0.0, 3600.0,
+    )
+    source: str = param("multi-process", "How this run is deployed, written into summary.json.")
+
+
+class AgentNode(FearRosNode):
+    """Thin shell over DQNAgent: records in, actions out."""
+
+    def __init__(self) -> None:
+        super().__init__("agent_node")
+        self.common = declare_config(self, CommonConfig)
+        self.config = declare_config(self, AgentConfig)
+        self.options = declare_config(self, AgentNodeOptions)
+        configure_torch(self.common.torch_threads)
+        self.device = select_device(self.common.device)
+        self.rejections = RejectionCounter(self)
+        self.agent: DQNAgent | None = None
+        self.replica: FearModel | None = None
+        self.replica_step = -1
+        self.latest_snapshot: Float32MultiArray | None = None
+        self.recorder = RunRecorder(self.config.output_dir, self.config.total_steps, self.config.fear_factor,
+                                    self.common.seed, self.options.source)
+        self.timer = StepTimer(0, self.config.learning_starts)
+        self.step = 0
+        self.queue: deque[StepRecord] = deque()
+        self.previous: StepRecord | None = None
+        self.previous_action: int | None = None
+        self.ingested_index = 0
+        self.train_pending = False
+        self.blocked_since: float | None = None
+        self.stale_syncs = 0
+        self.action_publisher = self.create_publisher(Int32, topics.ACTION, ACTION_QOS)
+        self.create_subscription(Float32MultiArray, topics.FEAR_MODEL, self._on_snapshot, LATCHED_QOS)
+        self.diagnostics = DiagnosticsPublisher(self, "fear_ros/agent_node")
+        self.records = RecordSubscriber(self, self.rejections, self._on_env_info, self._on_record)
+        self.create_timer(0.5, self._publish_diagnostics)
+        self.create_timer(0.1, self._check_snapshot_timeout)
+
+    def _on_env_info(self, info: EnvInfo) -> None:
+        shape, dtype = info.observation_shape, info.observation_dtype
+        self.agent = DQNAgent(self.common, self.config, shape, dtype, info.num_actions, self.device)
+        # Learning rate is irrelevant for a replica; the architecture and seed make it equal to F at start.
+        self.replica = build_fear_model(self.common, FearConfig(), shape, dtype, self.device)
+        self.replica_step = 0
+        self.recorder.start_file()
+        self.timer = StepTimer(0, self.config.learning_starts)
+        if self.latest_snapshot is not None:
+            self._on_snapshot(self.latest_snapshot)
+
+    def _on_snapshot(self, msg: Float32MultiArray) -> None:
+        if self.replica is None:
+            self.latest_snapshot = msg
+            return
+        try:
+            vector, step = msg_to_flat_parameters(msg, self.replica.num_parameters, self.replica.fingerprint)
+        except MessageRejected as err:
+            self.rejections.reject(topics.FEAR_MODEL, err.kind, str(err))
+            return
+        if step >= self.replica_step:
+            self.replica.load_flat_parameters(vector)
+            self.replica_step = step
+        self._drain()
+
+    def _on_record(self, record: StepRecord) -> None:
+        self.queue.append(record)
+        self._drain()
+
+    def _drain(self) -> None:
+        while self.queue and not self.finished:
+            if not self._handle(self.queue[0]):
+                return
+            self.queue.popleft()
+
+    def _waiting_for_snapshot(self) -> bool:
+        """Lockstep exactness: at a sync step, train only with the snapshot of that very step."""
+        if self.config.fear_factor == 0 or not is_due(self.step, self.common.fear_sync_interval):
+            return False
+        if self.replica_step >= self.step:
+            return False
+        if self.blocked_since is None:
+            self.blocked_since = time.monotonic()
+        return time.monotonic() - self.blocked_since < self.options.snapshot_timeout_s
+
+    def _handle(self, record: StepRecord) -> bool:
+        """Ingest, train, act for one record; False while blocked on a snapshot (called again later)."""
+        if record.index != self.ingested_index:
+            self._ingest(record)
+        if self.train_pending:
+            if self._waiting_for_snapshot():
+                return False
+            if self.blocked_since is not None and self.replica_step < self.step:
+                self.stale_syncs += 1
+                self.get_logger().warning(f"no fear snapshot for step {self.step} in time; training on step "
+                                          f"{self.replica_step}'s replica")
+            self.blocked_since = None
+            self.train_pending = False
+            self.agent.train_step(self.step, self.replica)
+            self.timer.tick(self.step)
+            if is_due(self.step, self.config.checkpoint_interval):
+                self.save()
+            if self.step >= self.config.total_steps:
+                self.finished = True
+                return True
+        if record.event.ends_episode:
+            self.previous, self.previous_action = record, None
+            return True
+        action = self.agent.act(record.observation, self.step)
+        self.action_publisher.publish(action_to_msg(action, self.agent.num_actions, Int32))
+        self.previous, self.previous_action = record, action
+        return True
+
+    def _ingest(self, record: StepRecord) -> None:
+        """Turn (previous record, its action, this record) into a transition, if they belong together."""
+        self.ingested_index = record.index
+        previous, action = self.previous, self.previous_action
+        if record.gap_before or previous is None or action is None or previous.event.ends_episode:
+            return
+        self.step += 1
+        terminated = record.event == StepEvent.TERMINATED
+        truncated = record.event == StepEvent.TRUNCATED
+        self.agent.observe(previous.observation, action, record.reward, record.observation, terminated, truncated,
+                           record.catastrophe)
+        self.recorder.on_step(self.step, record.reward, record.catastrophe, record.event.ends_episode,
+                              self.agent.fear_factor(self.step), self.agent.epsilon(self.step))
+        self.train_pending = True
+
+    def _check_snapshot_timeout(self) -> None:
+        if self.blocked_since is not None:
+            self._drain()
+
+    def _publish_diagnostics(self) -> None:
+        stats = self.records.assembler.stats
+        fear_factor = self.agent.fear_factor(self.step) if self.agent else 0.0
+        epsilon = self.agent.epsilon(self.step) if self.agent else 1.0
+        self.diagnostics.publish({
+            "step": self.step, "total_steps": self.config.total_steps, "episodes": len(self.recorder.rows),
+            "catastrophes": len(self.recorder.catastrophe_steps), "fear_factor": f"{fear_factor:.6g}",
+            "epsilon": f"{epsilon:.4f}", "recent_return": self.recorder.recent_return(),
+            "lost_records": stats.lost, "duplicates": stats.duplicates, "rejected": self.rejections.total,
+            "stale_syncs": self.stale_syncs, "finished": self.finished,
+        })
+
+    def save(self) -> None:
+        if self.agent is None:
+            return
+        document = experiment_to_dict(ExperimentConfig(common=self.common, agent=self.config))
+        save_checkpoint(Path(self.config.output_dir) / AGENT_CHECKPOINT,
+                        {"format": "fear_ros.agent/1", "step": self.step, "agent": self.agent.state_dict(),
+                         "fear_replica": self.replica.state_dict()["network"],
+                         "recorder": self.recorder.state_dict(), "config": document})
+
+    def close(self) -> None:
+        """Final checkpoint and result files, whatever ended the run."""
+        if self.agent is None:
+            return
+        self.save()
+        rates = self.timer.rates(self.step)
+        stats = self.records.assembler.stats
+        self.recorder.finish(rates["steps_per_second"], {
+            "steps_per_second_after_learning_starts": rates["steps_per_second_after_learning_starts"],
+            "interrupted": self.step < self.config.total_steps, "q_updates": self.agent.updates,
+            "lost_records": stats.lost, "duplicates": stats.duplicates, "rejected": self.rejections.total,
+            "stale_syncs": self.stale_syncs,
+        })
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_nodes([AgentNode], args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,53 @@
+"""Diagnostics messages and the counting of rejected input, shared by every node."""
+
+from __future__ import annotations
+
+from collections import Counter
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.node import Node
+
+from fear_ros.nodes import topics
+from fear_ros.nodes.qos import DIAGNOSTICS_QOS
+
+
+class RejectionCounter:
+    """Counts rejected messages per (topic, kind) and logs the first of each kind, never crashing."""
+
+    def __init__(self, node: Node) -> None:
+        self.logger = node.get_logger()
+        self.counts: Counter[tuple[str, str]] = Counter()
+
+    def reject(self, topic: str, kind: str, reason: str) -> None:
+        key = (topic, kind)
+        if not self.counts[key]:
+            self.logger.warning(f"rejected a message on '{topic}' ({kind}): {reason}; further ones are only counted")
+        self.counts[key] += 1
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+
+class DiagnosticsPublisher:
+    """Publishes one DiagnosticStatus named after the node, with key/value pairs."""
+
+    def __init__(self, node: Node, name: str) -> None:
+        self.node = node
+        self.name = name
+        self.publisher = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
+
+    def publish(self, values: dict[str, Any], message: str = "ok", level: bytes = DiagnosticStatus.OK) -> None:
+        status = DiagnosticStatus(
+            level=level, name=self.name, message=message, hardware_id=self.node.get_fully_qualified_name(),
+            values=[KeyValue(key=k, value="" if v is None else str(v)) for k, v in values.items()],
+        )
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.node.get_clock().now().to_msg()
+        self.publisher.publish(array)
+
+
+def status_values(status: DiagnosticStatus) -> dict[str, str]:
+    """The key/value pairs of a status as a dict (for subscribers such as the launcher)."""
+    return {kv.key: kv.value for kv in status.values}

@@ -1,0 +1,136 @@
+"""env_node: wraps a gymnasium env and steps it exactly once per action (lockstep).
+
+Per record it publishes one message on each of ``observation``, ``reward``, ``catastrophe`` and
+``episode_event`` (always all four, so publication sequence numbers pair them), and ``env_info``
+once, latched. After a terminal step it resets at once and publishes the reset record.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from std_msgs.msg import Bool, Float32, Int32, String, UInt8
+
+from fear_ros.config import CommonConfig, EnvConfig, param
+from fear_ros.core.seeding import derive_seed
+from fear_ros.core.stepping import StepEvent
+from fear_ros.envs.factory import describe_env, make_env
+from fear_ros.nodes import topics
+from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
+from fear_ros.nodes.node_main import FearRosNode, run_nodes
+from fear_ros.nodes.parameters import declare_config
+from fear_ros.nodes.qos import ACTION_QOS, LATCHED_QOS, STEP_QOS
+from fear_ros.nodes.record_subscriber import EnvInfo
+from msg_adapters import MessageRejected
+from msg_adapters.observation import observation_message_type, observation_to_msg
+from msg_adapters.scalars import action_from_msg, event_to_msg, flag_to_msg, reward_to_msg
+
+
+@dataclass
+class EnvNodeOptions:
+    """Parameters of env_node beyond the experiment's EnvConfig."""
+
+    wait_for_subscribers: int = param(
+        2, "Start the first episode once this many nodes subscribe to every per-step topic.", 0, 1000
+    )
+    step_log_path: str = param("", "If set, append every published record as a JSON line here (tests, audits).")
+
+
+class EnvNode(FearRosNode):
+    """Publishes records of a gymnasium env and applies one action per record."""
+
+    def __init__(self) -> None:
+        super().__init__("env_node")
+        self.common = declare_config(self, CommonConfig)
+        self.config = declare_config(self, EnvConfig)
+        self.options = declare_config(self, EnvNodeOptions)
+        self.env = make_env(self.config, seed=derive_seed(self.common.seed, "env"))
+        spec = describe_env(self.env)
+        self.info = EnvInfo(self.config.env_id, tuple(spec["observation_shape"]), spec["observation_dtype"],
+                            spec["num_actions"])
+        obs_type = observation_message_type(self.info.observation_shape, self.info.observation_dtype)
+        self.step_publishers = [
+            self.create_publisher(obs_type, topics.OBSERVATION, STEP_QOS),
+            self.create_publisher(Float32, topics.REWARD, STEP_QOS),
+            self.create_publisher(Bool, topics.CATASTROPHE, STEP_QOS),
+            self.create_publisher(UInt8, topics.EPISODE_EVENT, STEP_QOS),
+        ]
+        self.info_publisher = self.create_publisher(String, topics.ENV_INFO, LATCHED_QOS)
+        self.info_publisher.publish(String(data=self.info.to_json()))
+        self.create_subscription(Int32, topics.ACTION, self._on_action, ACTION_QOS)
+        self.rejections = RejectionCounter(self)
+        self.diagnostics = DiagnosticsPublisher(self, "fear_ros/env_node")
+        self.step_log = open(self.options.step_log_path, "a") if self.options.step_log_path else None  # noqa: SIM115
+        self.started = False
+        self.awaiting_action = False
+        self.last_action_sequence = 0
+        self.records = 0
+        self.steps = 0
+        self.episodes = 0
+        self.start_timer = self.create_timer(0.05, self._start_when_subscribed)
+        self.create_timer(1.0, self._publish_diagnostics)
+        self.get_logger().info(f"env {self.info.env_id}: observation {self.info.observation_shape} "
+                               f"{self.info.observation_dtype}, {self.info.num_actions} actions")
+
+    def _start_when_subscribed(self) -> None:
+        needed = self.options.wait_for_subscribers
+        if any(p.get_subscription_count() < needed for p in self.step_publishers):
+            return
+        self.start_timer.cancel()
+        self.started = True
+        observation, _ = self.env.reset()
+        self._publish_record(observation, 0.0, False, StepEvent.RESET)
+
+    def _publish_record(self, observation: np.ndarray, reward: float, catastrophe: bool, event: StepEvent) -> None:
+        self.records += 1
+        messages = (observation_to_msg(observation), reward_to_msg(reward), flag_to_msg(catastrophe),
+                    event_to_msg(int(event)))
+        for publisher, message in zip(self.step_publishers, messages, strict=True):
+            publisher.publish(message)
+        self.awaiting_action = not event.ends_episode
+        if self.step_log is not None:
+            self.step_log.write(json.dumps({"index": self.records, "observation": np.asarray(observation).tolist(),
+                                            "reward": reward, "catastrophe": catastrophe, "event": int(event)}) + "\n")
+
+    def _on_action(self, msg: Int32, info: dict) -> None:
+        sequence = info["publication_sequence_number"]
+        if sequence <= self.last_action_sequence:
+            self.rejections.reject(topics.ACTION, "duplicate", f"action sequence {sequence} already applied")
+            return
+        try:
+            action = action_from_msg(msg, self.info.num_actions)
+        except MessageRejected as err:
+            self.rejections.reject(topics.ACTION, err.kind, str(err))
+            return
+        if not self.awaiting_action:
+            self.rejections.reject(topics.ACTION, "unexpected", "an action arrived while no record awaits one")
+            return
+        self.last_action_sequence = sequence
+        observation, reward, terminated, truncated, step_info = self.env.step(action)
+        self.steps += 1
+        event = StepEvent.TERMINATED if terminated else StepEvent.TRUNCATED if truncated else StepEvent.STEP
+        self._publish_record(observation, float(reward), bool(step_info["catastrophe"]), event)
+        if event.ends_episode:
+            self.episodes += 1
+            observation, _ = self.env.reset()
+            self._publish_record(observation, 0.0, False, StepEvent.RESET)
+
+    def _publish_diagnostics(self) -> None:
+        self.diagnostics.publish({"started": self.started, "records": self.records, "steps": self.steps,
+                                  "episodes": self.episodes, "rejected": self.rejections.total})
+
+    def close(self) -> None:
+        if self.step_log is not None:
+            self.step_log.close()
+        self.env.close()
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_nodes([EnvNode], args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,123 @@
+"""fear_node: keeps D_D / D_S, trains the fear model once per env step, publishes danger and snapshots.
+
+It runs the same :class:`fear_ros.core.fear.FearLearner` as the reference trainer, on the records
+the env node publishes. Every ``fear_sync_interval`` env steps it publishes the fear model as a flat
+parameter vector (``fear_model``, latched) for the agent's replica; every state gets a danger
+score on ``danger``. On exit (end, Ctrl-C, SIGTERM) the buffers are checkpointed to ``fear.pt``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from std_msgs.msg import Float32, Float32MultiArray
+
+from fear_ros.config import CommonConfig, FearConfig, experiment_to_dict, param
+from fear_ros.core.checkpoint import FEAR_CHECKPOINT, load_checkpoint, save_checkpoint
+from fear_ros.core.device import configure_torch, select_device
+from fear_ros.core.fear import FearLearner
+from fear_ros.core.schedules import is_due
+from fear_ros.core.stepping import StepEvent, StepRecord
+from fear_ros.nodes import topics
+from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
+from fear_ros.nodes.node_main import FearRosNode, run_nodes
+from fear_ros.nodes.parameters import declare_config
+from fear_ros.nodes.qos import DANGER_QOS, LATCHED_QOS
+from fear_ros.nodes.record_subscriber import EnvInfo, RecordSubscriber
+from msg_adapters.arrays import flat_parameters_to_msg
+
+
+@dataclass
+class FearNodeOptions:
+    """Parameters of fear_node beyond the experiment's FearConfig."""
+
+    output_dir: str = param("runs/latest", "Directory for fear.pt (the danger and safe buffers and the model).")
+    fear_checkpoint_interval: int = param(10_000, "Env steps between checkpoints (0 = only on exit).", 0, 10**12)
+    initial_fear_checkpoint: str = param("", "Start from this fear.pt (buffers and model), e.g. a previous run.")
+
+
+class FearNode(FearRosNode):
+    """Learns F from the env's records; thin shell over FearLearner."""
+
+    def __init__(self) -> None:
+        super().__init__("fear_node")
+        self.common = declare_config(self, CommonConfig)
+        self.config = declare_config(self, FearConfig)
+        self.options = declare_config(self, FearNodeOptions)
+        configure_torch(self.common.torch_threads)
+        self.device = select_device(self.common.device)
+        self.rejections = RejectionCounter(self)
+        self.learner: FearLearner | None = None
+        self.steps = 0
+        self.danger_publisher = self.create_publisher(Float32, topics.DANGER, DANGER_QOS)
+        self.snapshot_publisher = self.create_publisher(Float32MultiArray, topics.FEAR_MODEL, LATCHED_QOS)
+        self.diagnostics = DiagnosticsPublisher(self, "fear_ros/fear_node")
+        self.records = RecordSubscriber(self, self.rejections, self._on_env_info, self._on_record)
+        self.create_timer(1.0, self._publish_diagnostics)
+
+    def _on_env_info(self, info: EnvInfo) -> None:
+        self.learner = FearLearner(self.common, self.config, info.observation_shape, info.observation_dtype,
+                                   self.device)
+        if self.options.initial_fear_checkpoint:
+            state = load_checkpoint(self.options.initial_fear_checkpoint)
+            self.learner.load_state_dict(state["fear"])
+            self.get_logger().info(f"started from {self.options.initial_fear_checkpoint}: "
+                                   f"{len(self.learner.buffers.danger)} danger states")
+        self._publish_snapshot()  # the agent's replica starts equal to this model
+
+    def _on_record(self, record: StepRecord) -> None:
+        learner = self.learner
+        if record.gap_before:
+            learner.buffers.interrupt()
+        terminated = record.event == StepEvent.TERMINATED
+        truncated = record.event == StepEvent.TRUNCATED
+        learner.record(record.observation, record.catastrophe, terminated, truncated)
+        self.danger_publisher.publish(Float32(data=float(learner.model.score(record.observation[None])[0])))
+        if record.event == StepEvent.RESET:
+            return
+        self.steps += 1
+        learner.train_step(self.steps)
+        if is_due(self.steps, self.common.fear_sync_interval):
+            self._publish_snapshot()
+        if is_due(self.steps, self.options.fear_checkpoint_interval):
+            self.save()
+
+    def _publish_snapshot(self) -> None:
+        model = self.learner.model
+        self.snapshot_publisher.publish(flat_parameters_to_msg(model.flat_parameters(), self.steps, model.fingerprint))
+
+    def _publish_diagnostics(self) -> None:
+        learner = self.learner
+        stats = self.records.assembler.stats
+        values = {"steps": self.steps, "lost_records": stats.lost, "duplicates": stats.duplicates,
+                  "rejected": self.rejections.total}
+        if learner is not None:
+            counts = learner.buffers.counts
+            values.update(danger_size=len(learner.buffers.danger), safe_size=len(learner.buffers.safe),
+                          catastrophes=counts.catastrophes, unlabelled=counts.unlabelled,
+                          fear_updates=learner.updates, fear_loss=learner.last_loss,
+                          holdout_accuracy=learner.holdout_accuracy())
+        self.diagnostics.publish(values)
+
+    def save(self) -> None:
+        """Checkpoint the buffers and model (the danger buffer is the run's most valuable data)."""
+        if self.learner is None:
+            return
+        from fear_ros.config import ExperimentConfig
+
+        document = experiment_to_dict(ExperimentConfig(common=self.common, fear=self.config))
+        save_checkpoint(Path(self.options.output_dir) / FEAR_CHECKPOINT,
+                        {"format": "fear_ros.fear/1", "step": self.steps, "fear": self.learner.state_dict(),
+                         "config": document})
+
+    def close(self) -> None:
+        self.save()
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_nodes([FearNode], args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

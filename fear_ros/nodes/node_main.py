@@ -1,0 +1,60 @@
+"""The one ``main`` shape every fear_ros node uses (ros2/demos style), and the composed runner."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Sequence
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+from fear_ros.config import ConfigError
+from fear_ros.core.checkpoint import CheckpointError
+
+
+class FearRosNode(Node):
+    """Base for fear_ros nodes: ``finished`` ends the spin loop; ``close`` saves what must survive."""
+
+    finished: bool = False
+
+    def close(self) -> None:
+        """Called once on the way out (end of run, Ctrl-C, SIGTERM): write checkpoints and results."""
+
+
+def spin_nodes(nodes: Sequence[FearRosNode], stop_when: Callable[[], bool] | None = None) -> None:
+    """Spin ``nodes`` on one SingleThreadedExecutor until a node finishes or ROS shuts down."""
+    executor = SingleThreadedExecutor()
+    for node in nodes:
+        executor.add_node(node)
+    try:
+        while rclpy.ok() and not any(node.finished for node in nodes) and not (stop_when and stop_when()):
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+
+
+def run_nodes(
+    factories: Sequence[Callable[[], FearRosNode]],
+    args: list[str] | None = None,
+    stop_when: Callable[[], bool] | None = None,
+) -> int:
+    """Init ROS, build the nodes, spin, and always close, destroy and shut down; returns an exit code."""
+    rclpy.init(args=args)
+    nodes: list[FearRosNode] = []
+    code = 0
+    try:
+        for factory in factories:
+            nodes.append(factory())
+        spin_nodes(nodes, stop_when)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ConfigError, CheckpointError) as err:
+        print(f"[fear_ros] fatal: {err}", file=sys.stderr)
+        code = 2
+    finally:
+        for node in reversed(nodes):
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

@@ -1,0 +1,11 @@
+"""Topic names (relative, so a namespace per robot works; remap any of them with ``-r name:=other``)."""
+
+OBSERVATION = "observation"  #: std_msgs/Float32MultiArray or sensor_msgs/Image, env -> fear, agent
+REWARD = "reward"  #: std_msgs/Float32, env -> agent
+CATASTROPHE = "catastrophe"  #: std_msgs/Bool, env -> fear, agent
+EPISODE_EVENT = "episode_event"  #: std_msgs/UInt8 (StepEvent), env -> fear, agent
+ENV_INFO = "env_info"  #: std_msgs/String (JSON), latched, env -> fear, agent
+ACTION = "action"  #: std_msgs/Int32, agent -> env
+DANGER = "danger"  #: std_msgs/Float32, one per observation, fear -> anyone
+FEAR_MODEL = "fear_model"  #: std_msgs/Float32MultiArray snapshot, latched, fear -> agent
+DIAGNOSTICS = "diagnostics"  #: diagnostic_msgs/DiagnosticArray, every node -> anyone

@@ -1,0 +1,231 @@
+"""msg_adapters.arrays on real std_msgs messages: shapes survive, bad layouts and values are refused."""
+
+from __future__ import annotations
+
+import array
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+from rclpy.serialization import deserialize_message, serialize_message
+from sensor_msgs.msg import Image
+from std_msgs.msg import (
+    ByteMultiArray,
+    Float32MultiArray,
+    Float64MultiArray,
+    Int8MultiArray,
+    Int16MultiArray,
+    Int32MultiArray,
+    Int64MultiArray,
+    MultiArrayDimension,
+    UInt8MultiArray,
+    UInt16MultiArray,
+    UInt32MultiArray,
+    UInt64MultiArray,
+)
+
+from msg_adapters import MessageRejected
+from msg_adapters.arrays import flat_parameters_to_msg, from_array, msg_to_flat_parameters, to_array
+
+
+def rejected_kind(call: Callable[..., object], *args: object, **kwargs: object) -> str:
+    """The ``kind`` of the MessageRejected that ``call`` raises."""
+    with pytest.raises(MessageRejected) as caught:
+        call(*args, **kwargs)
+    return caught.value.kind
+
+
+@pytest.mark.parametrize("shape", [(7,), (2, 3, 4), (4, 84, 84), (0, 3), (1, 1, 1, 1)])
+def test_round_trip_keeps_values_and_shape(shape: tuple[int, ...]) -> None:
+    values = np.random.default_rng(0).standard_normal(shape).astype(np.float32)
+    msg = from_array(values)
+    result = to_array(msg)
+    assert result.shape == shape
+    assert result.dtype == np.float32
+    np.testing.assert_array_equal(result, values)
+
+
+def test_layout_records_labels_sizes_and_row_major_strides() -> None:
+    msg = from_array(np.zeros((2, 3, 4)), labels=["channel", "height", "width"])
+    assert [(d.label, d.size, d.stride) for d in msg.layout.dim] == [
+        ("channel", 2, 24),
+        ("height", 3, 12),
+        ("width", 4, 4),
+    ]
+    assert msg.layout.data_offset == 0
+
+
+def test_data_is_assigned_as_array_array_that_the_checked_setter_keeps() -> None:
+    msg = from_array(np.arange(6, dtype=np.float64).reshape(2, 3))
+    assert type(msg.data) is array.array
+    assert msg.data.typecode == "f"
+    # With ROS_PYTHON_CHECK_FIELDS on, the generated setter takes an array.array of its own
+    # typecode as is; anything else would be checked element by element (or refused).
+    checked = Float32MultiArray(check_fields=True)
+    checked.data = msg.data
+    assert checked.data is msg.data
+
+
+def test_result_is_a_read_only_view_unless_copied() -> None:
+    msg = from_array(np.arange(6, dtype=np.float32).reshape(2, 3))
+    view = to_array(msg)
+    assert np.shares_memory(view, np.frombuffer(msg.data, dtype=np.float32))
+    assert not view.flags.writeable
+    with pytest.raises(ValueError):
+        view[0, 0] = 9.0
+    owned = to_array(msg, copy=True)
+    assert owned.flags.writeable
+    assert not np.shares_memory(owned, np.frombuffer(msg.data, dtype=np.float32))
+
+
+def test_survives_rclpy_serialization() -> None:
+    values = np.arange(24, dtype=np.float32).reshape(2, 3, 4)
+    received = deserialize_message(serialize_message(from_array(values, labels=["a", "b", "c"])), Float32MultiArray)
+    np.testing.assert_array_equal(to_array(received), values)
+    assert [d.label for d in received.layout.dim] == ["a", "b", "c"]
+
+
+@pytest.mark.parametrize(
+    ("msg_type", "dtype"),
+    [
+        (Float64MultiArray, np.float64),
+        (Int8MultiArray, np.int8),
+        (Int16MultiArray, np.int16),
+        (Int32MultiArray, np.int32),
+        (Int64MultiArray, np.int64),
+        (UInt8MultiArray, np.uint8),
+        (UInt16MultiArray, np.uint16),
+        (UInt32MultiArray, np.uint32),
+        (UInt64MultiArray, np.uint64),
+    ],
+)
+def test_other_element_types_round_trip(msg_type: type, dtype: type) -> None:
+    values = np.array([[0, 1, 2], [3, 4, 5]], dtype=dtype)
+    msg = from_array(values, msg_type=msg_type)
+    assert type(msg) is msg_type
+    received = deserialize_message(serialize_message(msg), msg_type)
+    result = to_array(received)
+    assert result.dtype == dtype
+    np.testing.assert_array_equal(result, values)
+
+
+def test_dims_product_must_match_data_length() -> None:
+    msg = from_array(np.zeros((2, 3), dtype=np.float32))
+    msg.layout.dim[0].size = 3  # 3 * 3 = 9 elements described, 6 present
+    assert rejected_kind(to_array, msg) == "layout"
+
+
+def test_padded_strides_are_refused_but_missing_strides_accepted() -> None:
+    msg = from_array(np.zeros((2, 3), dtype=np.float32))
+    msg.layout.dim[1].stride = 4
+    assert rejected_kind(to_array, msg) == "layout"
+    for dim in msg.layout.dim:
+        dim.stride = 0
+    assert to_array(msg).shape == (2, 3)
+
+
+def test_data_offset_skips_leading_elements() -> None:
+    msg = Float32MultiArray()
+    msg.data = array.array("f", [99.0, 1.0, 2.0, 3.0, 4.0])
+    msg.layout.data_offset = 1
+    msg.layout.dim = [MultiArrayDimension(label="", size=2, stride=4), MultiArrayDimension(label="", size=2, stride=2)]
+    np.testing.assert_array_equal(to_array(msg), [[1.0, 2.0], [3.0, 4.0]])
+
+
+def test_message_without_dims_is_flat_or_takes_the_expected_shape() -> None:
+    msg = Float32MultiArray()
+    msg.data = array.array("f", [1.0, 2.0, 3.0, 4.0, 5.0, 6.0])
+    assert to_array(msg).shape == (6,)
+    np.testing.assert_array_equal(to_array(msg, expected_shape=(2, 3)), [[1, 2, 3], [4, 5, 6]])
+    assert rejected_kind(to_array, msg, expected_shape=(4,)) == "size"
+
+
+def test_expected_shape_must_match_the_layout() -> None:
+    msg = from_array(np.zeros((2, 3)))
+    assert to_array(msg, expected_shape=[2, 3]).shape == (2, 3)
+    assert rejected_kind(to_array, msg, expected_shape=(3, 2)) == "size"
+    assert rejected_kind(to_array, msg, expected_shape=(6,)) == "size"
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_values_are_refused_unless_allowed(bad: float) -> None:
+    msg = from_array(np.array([0.0, bad, 1.0]))
+    assert rejected_kind(to_array, msg) == "nan"
+    assert np.isnan(to_array(msg, allow_nan=True)[1]) == np.isnan(bad)
+
+
+def test_casts_that_change_values_are_refused() -> None:
+    assert rejected_kind(from_array, np.array([256]), msg_type=UInt8MultiArray) == "range"
+    assert rejected_kind(from_array, np.array([-1]), msg_type=UInt32MultiArray) == "range"
+    assert rejected_kind(from_array, np.array([1.5]), msg_type=Int32MultiArray) == "dtype"
+    assert rejected_kind(from_array, np.array([np.nan]), msg_type=Int64MultiArray) == "nan"
+    assert rejected_kind(from_array, np.array([2.0**63]), msg_type=Int64MultiArray) == "range"
+    assert rejected_kind(from_array, np.array([1e300]), msg_type=Float32MultiArray) == "range"
+    np.testing.assert_array_equal(to_array(from_array(np.array([3.0, 255.0]), msg_type=UInt8MultiArray)), [3, 255])
+
+
+def test_bad_inputs_raise_only_message_rejected() -> None:
+    assert rejected_kind(from_array, np.array(["a", "b"])) == "dtype"
+    assert rejected_kind(from_array, [[1.0, 2.0], [3.0]]) == "dtype"
+    assert rejected_kind(from_array, np.zeros((2, 2)), labels=["only one"]) == "layout"
+    assert rejected_kind(from_array, np.zeros(2), labels="x") == "layout"
+    assert rejected_kind(from_array, np.zeros(2), msg_type=ByteMultiArray) == "type"
+    assert rejected_kind(to_array, Image()) == "type"
+    assert rejected_kind(to_array, ByteMultiArray()) == "type"
+
+
+def test_snapshot_round_trip_and_label_format() -> None:
+    vector = np.linspace(-1.0, 1.0, 10, dtype=np.float32)
+    msg = flat_parameters_to_msg(vector, step=1200, fingerprint="0a1b2c3d4e5f")
+    assert isinstance(msg, Float32MultiArray)
+    assert [(d.label, d.size, d.stride) for d in msg.layout.dim] == [
+        ("fear_parameters step=1200 fingerprint=0a1b2c3d4e5f", 10, 10)
+    ]
+    received = deserialize_message(serialize_message(msg), Float32MultiArray)
+    parameters, step = msg_to_flat_parameters(received, expected_size=10, fingerprint="0a1b2c3d4e5f")
+    assert step == 1200
+    np.testing.assert_array_equal(parameters, vector)
+    assert parameters.flags.writeable  # owned: it is loaded into a model with torch.from_numpy
+
+
+def test_snapshot_of_another_network_is_refused() -> None:
+    msg = flat_parameters_to_msg(np.zeros(10, dtype=np.float32), step=5, fingerprint="abc")
+    assert rejected_kind(msg_to_flat_parameters, msg, 10, "abd") == "fingerprint"
+    assert rejected_kind(msg_to_flat_parameters, msg, 11, "abc") == "size"
+
+
+def test_snapshot_with_broken_layout_or_values_is_refused() -> None:
+    msg = flat_parameters_to_msg(np.zeros(4, dtype=np.float32), step=0, fingerprint="ff")
+    msg.data = array.array("f", [0.0, np.nan, 0.0, 0.0])
+    assert rejected_kind(msg_to_flat_parameters, msg, 4, "ff") == "nan"
+    msg.data = array.array("f", [0.0, 0.0, 0.0])
+    assert rejected_kind(msg_to_flat_parameters, msg, 4, "ff") == "layout"
+    msg.layout.dim[0].label = "fear_parameters step=-1 fingerprint=ff"
+    assert rejected_kind(msg_to_flat_parameters, msg, 4, "ff") == "layout"
+    plain = from_array(np.zeros((2, 2), dtype=np.float32))
+    assert rejected_kind(msg_to_flat_parameters, plain, 4, "ff") == "layout"
+    assert rejected_kind(msg_to_flat_parameters, Float64MultiArray(), 4, "ff") == "type"
+
+
+def test_snapshot_sender_validates_its_inputs() -> None:
+    assert rejected_kind(flat_parameters_to_msg, np.array([0.0, np.inf]), 1, "ff") == "nan"
+    assert rejected_kind(flat_parameters_to_msg, np.zeros((2, 2)), 1, "ff") == "size"
+    assert rejected_kind(flat_parameters_to_msg, np.zeros(2), -1, "ff") == "range"
+    assert rejected_kind(flat_parameters_to_msg, np.zeros(2), 1.0, "ff") == "range"
+    assert rejected_kind(flat_parameters_to_msg, np.zeros(2), 1, "not hex") == "fingerprint"
+    assert rejected_kind(flat_parameters_to_msg, np.zeros(2), 1, "FF") == "fingerprint"
+
+
+def test_fear_model_snapshot_loads_into_a_twin() -> None:
+    torch = pytest.importorskip("torch")
+    from fear_ros.core.fear import FearModel
+
+    def model(seed: int) -> FearModel:
+        return FearModel((4,), "float32", [8], 1e-3, seed=seed, device=torch.device("cpu"))
+
+    source, target = model(1), model(2)
+    msg = flat_parameters_to_msg(source.flat_parameters(), step=7, fingerprint=source.fingerprint)
+    parameters, step = msg_to_flat_parameters(msg, target.num_parameters, target.fingerprint)
+    target.load_flat_parameters(parameters)
+    np.testing.assert_array_equal(target.flat_parameters(), source.flat_parameters())
+    assert step == 7
