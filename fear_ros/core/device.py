@@ -17,3 +17,8 @@ def select_device(preference: str = "auto") -> torch.device:
 def configure_torch(threads: int) -> None:
     """Fix the intra-op thread count: one thread per process is deterministic and fastest for small nets."""
     torch.set_num_threads(threads)
+
+
+def fused_if_supported(device: torch.device) -> dict[str, bool]:
+    """Optimizer kwargs for the fused Adam kernel (one kernel instead of a Python loop over tensors)."""
+    return {"fused": True} if device.type in ("cpu", "cuda") else {}

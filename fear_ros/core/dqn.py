@@ -13,6 +13,7 @@ from torch import nn
 from fear_ros.config import AgentConfig, CommonConfig
 from fear_ros.core.buffers import ReplayBuffer, TransitionBatch
 from fear_ros.core.fear import FearModel
+from fear_ros.core.device import fused_if_supported
 from fear_ros.core.networks import build_network
 from fear_ros.core.schedules import is_due, linear_schedule, phased_fear_factor
 from fear_ros.core.seeding import derive_seed, make_rng
@@ -63,7 +64,7 @@ class DQNAgent:
         self.target_network.to(device)
         self.target_network.load_state_dict(self.q_network.state_dict())
         if config.optimizer == "adam":
-            self.optimizer = torch.optim.Adam(self.q_network.parameters(), lr=config.learning_rate)
+            self.optimizer = torch.optim.Adam(self.q_network.parameters(), lr=config.learning_rate, **fused_if_supported(device))
         else:
             # Atari settings of the authors' code: RMSProp 2.5e-4 (DeepMind-style epsilon).
             self.optimizer = torch.optim.RMSprop(

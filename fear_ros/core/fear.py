@@ -15,6 +15,7 @@ from torch import nn
 
 from fear_ros.config import CommonConfig, FearConfig
 from fear_ros.core.buffers import FearBuffers
+from fear_ros.core.device import fused_if_supported
 from fear_ros.core.networks import architecture_fingerprint, build_network
 from fear_ros.core.seeding import derive_seed, make_rng
 
@@ -35,7 +36,7 @@ class FearModel:
         self.network: nn.Module = build_network(
             observation_shape, observation_dtype, hidden_sizes, 1, derive_seed(seed, "fear_network")
         ).to(device)
-        self.optimizer = torch.optim.Adam(self.network.parameters(), lr=learning_rate)
+        self.optimizer = torch.optim.Adam(self.network.parameters(), lr=learning_rate, **fused_if_supported(device))
         self.fingerprint = architecture_fingerprint(self.network)
         self.num_parameters = sum(p.numel() for p in self.network.parameters())
 

@@ -24,6 +24,8 @@ class FearRosNode(Node):
 
 def spin_nodes(nodes: Sequence[FearRosNode], stop_when: Callable[[], bool] | None = None) -> None:
     """Spin ``nodes`` on one SingleThreadedExecutor until a node finishes or ROS shuts down."""
+    # rclpy's EventsExecutor is faster but fails (SystemError) on callbacks that take MessageInfo,
+    # which the lockstep pairing needs.
     executor = SingleThreadedExecutor()
     for node in nodes:
         executor.add_node(node)
