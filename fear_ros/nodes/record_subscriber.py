@@ -63,9 +63,11 @@ class RecordSubscriber:
         self.assembler = StepAssembler()
         self.env_info: EnvInfo | None = None
         self._subscriptions: list[Any] = []
-        node.create_subscription(String, topics.ENV_INFO, self._on_env_info, LATCHED_QOS)
+        self.decoders: dict[str, tuple[str, type, Callable[[Any], Any]]] = {}
+        node.create_subscription(String, topics.ENV_INFO, self.receive_env_info, LATCHED_QOS)
 
-    def _on_env_info(self, msg: String) -> None:
+    def receive_env_info(self, msg: String) -> None:
+        """Handle the env description; the per-step subscriptions are made once it is known."""
         try:
             info = EnvInfo.from_json(msg.data)
         except MessageRejected as err:
@@ -82,28 +84,30 @@ class RecordSubscriber:
         def decode_observation(msg: Any) -> Any:
             return msg_to_observation(msg, info.observation_shape, info.observation_dtype)
 
-        for part, topic, msg_type, decode in (
-            ("observation", topics.OBSERVATION, obs_type, decode_observation),
-            ("reward", topics.REWARD, Float32, reward_from_msg),
-            ("catastrophe", topics.CATASTROPHE, Bool, flag_from_msg),
-            ("event", topics.EPISODE_EVENT, UInt8, lambda m: StepEvent(int(event_from_msg(m)))),
-        ):
+        self.decoders = {
+            "observation": (topics.OBSERVATION, obs_type, decode_observation),
+            "reward": (topics.REWARD, Float32, reward_from_msg),
+            "catastrophe": (topics.CATASTROPHE, Bool, flag_from_msg),
+            "event": (topics.EPISODE_EVENT, UInt8, lambda m: StepEvent(int(event_from_msg(m)))),
+        }
+        for part, (topic, msg_type, _) in self.decoders.items():
             self._subscriptions.append(
-                self.node.create_subscription(msg_type, topic, self._part_callback(part, topic, decode), STEP_QOS)
+                self.node.create_subscription(msg_type, topic, self._part_callback(part), STEP_QOS)
             )
 
-    def _part_callback(self, part: str, topic: str, decode: Callable[[Any], Any]) -> Callable[[Any, dict], None]:
+    def _part_callback(self, part: str) -> Callable[[Any, dict], None]:
         def callback(msg: Any, info: dict) -> None:
-            self.add_part(part, topic, info["publication_sequence_number"], msg, decode)
+            self.receive(part, msg, info["publication_sequence_number"])
 
         return callback
 
-    def add_part(self, part: str, topic: str, index: int, msg: Any, decode: Callable[[Any], Any]) -> None:
-        """Decode one message (rejecting bad ones, counted) and release whatever records it completes."""
+    def receive(self, part: str, msg: Any, sequence_number: int) -> None:
+        """Decode one message (rejecting bad ones, counted) and hand on whatever records it completes."""
+        topic, _, decode = self.decoders[part]
         try:
             value = decode(msg)
         except MessageRejected as err:
             self.rejections.reject(topic, err.kind, str(err))
             return
-        for record in self.assembler.add(part, index, value):
+        for record in self.assembler.add(part, sequence_number, value):
             self.on_record(record)

@@ -1,0 +1,105 @@
+"""Helpers shared by the benchmark scripts: import path, machine description, statistics, markdown tables.
+
+Every script in ``bench/`` is run as ``python bench/<name>.py`` from any directory. The checkout
+root is put on ``sys.path`` and on ``PYTHONPATH``, so the scripts, the processes they start
+(seed workers, ROS nodes spawned by the launcher) all import the working tree's ``fear_ros``
+without an install step.
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+import platform
+import subprocess
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: The checkout root (the folder that holds ``fear_ros/`` and ``bench/``).
+REPO_ROOT = Path(__file__).resolve().parents[1]
+#: The experiment parameter files.
+CONFIG_DIR = REPO_ROOT / "config"
+#: Default home of everything a benchmark writes (git-ignored, see bench/.gitignore).
+RESULTS_DIR = REPO_ROOT / "bench" / "results"
+#: Commit-worthy copies of the plots and result tables.
+FIGURES_DIR = REPO_ROOT / "bench" / "figures"
+
+
+def use_checkout() -> None:
+    """Make this process and its children import ``fear_ros`` from this checkout."""
+    root = str(REPO_ROOT)
+    if root not in sys.path:
+        sys.path.insert(0, root)
+    parts = [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
+    if root not in parts:
+        os.environ["PYTHONPATH"] = os.pathsep.join([root, *parts])
+
+
+def machine_info() -> dict[str, Any]:
+    """Date, CPU model, core count and software versions, for every results.json."""
+    model = platform.processor() or "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    info: dict[str, Any] = {
+        "date_utc": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M:%S UTC"),
+        "cpu_model": model,
+        "nproc": os.cpu_count(),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+    }
+    try:
+        import torch
+
+        info["torch"] = torch.__version__
+        info["cuda"] = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
+    except ImportError:  # pragma: no cover - torch is a hard dependency of fear_ros
+        info["torch"] = None
+    try:
+        commit = subprocess.run(["git", "-C", str(REPO_ROOT), "rev-parse", "--short", "HEAD"],
+                                capture_output=True, text=True, timeout=10, check=False)
+        dirty = subprocess.run(["git", "-C", str(REPO_ROOT), "status", "--porcelain", "--", "fear_ros"],
+                               capture_output=True, text=True, timeout=10, check=False)
+        info["git_commit"] = commit.stdout.strip() + ("+dirty(fear_ros)" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.TimeoutExpired):
+        info["git_commit"] = None
+    return info
+
+
+def mean_std(values: Sequence[float | None]) -> dict[str, float | int | None]:
+    """Mean and sample standard deviation (ddof 1; 0 for a single value) of the non-missing values."""
+    kept = np.array([v for v in values if v is not None], dtype=float)
+    if kept.size == 0:
+        return {"mean": None, "std": None, "n": 0}
+    std = float(kept.std(ddof=1)) if kept.size > 1 else 0.0
+    return {"mean": float(kept.mean()), "std": std, "n": int(kept.size)}
+
+
+def format_mean_std(stat: dict[str, Any], digits: int = 1) -> str:
+    """``12.3 ± 4.5`` (or ``n/a``) for a :func:`mean_std` result."""
+    if stat.get("mean") is None:
+        return "n/a"
+    return f"{stat['mean']:.{digits}f} ± {stat['std']:.{digits}f}"
+
+
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    """A GitHub-flavoured markdown table."""
+    lines = ["| " + " | ".join(str(h) for h in header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def band_plot(ax: Any, grid: np.ndarray, curves: np.ndarray, label: str, color: str | None = None) -> None:
+    """Mean line and a ±1 std band over runs (rows of ``curves``), the paper's Fig. 3 style."""
+    mean = np.nanmean(curves, axis=0)
+    std = np.nanstd(curves, axis=0)
+    (line,) = ax.plot(grid, mean, label=label, color=color, linewidth=1.6)
+    ax.fill_between(grid, mean - std, mean + std, color=line.get_color(), alpha=0.2, linewidth=0)

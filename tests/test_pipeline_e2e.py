@@ -1,0 +1,105 @@
+"""The three nodes end to end: identical learning to the in-process trainer, clean stops, short runs."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import psutil
+import pytest
+import yaml
+
+from fear_ros.config import load_experiment
+from fear_ros.core.checkpoint import AGENT_CHECKPOINT, FEAR_CHECKPOINT, load_checkpoint
+from fear_ros.core.trainer import Trainer
+from fear_ros.launcher import LaunchRequest, launch
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
+
+
+def small_config(tmp_path: Path, name: str, **agent_overrides) -> Path:
+    """A copy of a shipped experiment with a smaller budget (sections keyed as in the shipped files)."""
+    document = yaml.safe_load((CONFIG_DIR / f"{name}.yaml").read_text())
+    document["/**/agent_node"]["ros__parameters"].update(agent_overrides)
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(document))
+    return path
+
+
+def atari_config(tmp_path: Path, game: str, steps: int) -> Path:
+    document = yaml.safe_load((CONFIG_DIR / f"{game}.yaml").read_text())
+    document["/**"]["ros__parameters"]["fear_sync_interval"] = 50
+    document["/**/fear_node"]["ros__parameters"].update(fear_warmup_steps=20, danger_capacity=2000,
+                                                         safe_capacity=2000)
+    document["/**/agent_node"]["ros__parameters"].update(
+        total_steps=steps, learning_starts=50, replay_capacity=2000, phase_in_steps=100, epsilon_decay_steps=100,
+        target_update_interval=100, checkpoint_interval=0)
+    path = tmp_path / f"{game}.yaml"
+    path.write_text(yaml.safe_dump(document))
+    return path
+
+
+@pytest.mark.parametrize("composed", [False, True], ids=["multi-process", "composed"])
+def test_pipeline_learns_exactly_like_the_reference_trainer(tmp_path, composed):
+    """Deterministic design: same config and seed give identical per-episode metrics."""
+    config_path = small_config(tmp_path, "adventure_seeker", total_steps=2500, checkpoint_interval=0)
+    reference = Trainer(load_experiment(config_path), tmp_path / "trainer").run(progress=False)
+    summary = launch(LaunchRequest(str(config_path), str(tmp_path / "pipeline"), composed=composed,
+                                   progress=False))
+    assert reference["catastrophes"] >= 3, "the budget should include catastrophes to compare"
+    assert (tmp_path / "pipeline" / "metrics.csv").read_text() == (tmp_path / "trainer" / "metrics.csv").read_text()
+    for key in ("steps", "episodes", "catastrophes", "catastrophes_last_half", "mean_return_last_quarter"):
+        assert summary[key] == reference[key], key
+    assert summary["lost_records"] == 0 and summary["stale_syncs"] == 0
+    assert summary["source"] == ("composed" if composed else "multi-process")
+    for name in ("summary.json", "curves.png", AGENT_CHECKPOINT, FEAR_CHECKPOINT, "params.yaml"):
+        assert (tmp_path / "pipeline" / name).stat().st_size > 0
+
+
+def test_cartpole_pipeline_short_run(tmp_path):
+    config_path = small_config(tmp_path, "cartpole", total_steps=800, learning_starts=200, checkpoint_interval=0)
+    summary = launch(LaunchRequest(str(config_path), str(tmp_path / "out"), progress=False))
+    assert summary["steps"] == 800 and summary["catastrophes"] > 5
+    assert summary["q_updates"] == 601
+
+
+def test_atari_pipeline_short_run(tmp_path):
+    """Frames as sensor_msgs/Image, CNN fear snapshots of 1.7M parameters, through separate processes."""
+    summary = launch(LaunchRequest(str(atari_config(tmp_path, "freeway", 150)), str(tmp_path / "out"),
+                                   progress=False))
+    assert summary["steps"] == 150 and summary["q_updates"] > 0 and summary["stale_syncs"] == 0
+    fear = load_checkpoint(tmp_path / "out" / FEAR_CHECKPOINT)
+    assert fear["fear"]["buffers"]["safe"]["states"].shape[1:] == (4, 84, 84)
+
+
+@pytest.mark.parametrize("stop_signal", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_signal_stops_every_node_quickly_and_leaves_loadable_checkpoints(tmp_path, processes, stop_signal):
+    out = tmp_path / "out"
+    launcher = processes([sys.executable, "-m", "fear_ros.cli", "launch", str(CONFIG_DIR / "adventure_seeker.yaml"),
+                          "--steps", "1000000", "--out", str(out), "--no-progress"],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=dict(os.environ))
+    tree = psutil.Process(launcher.pid)
+    deadline = time.monotonic() + 60
+    children = []
+    while time.monotonic() < deadline and not (out / "metrics.csv").exists():
+        time.sleep(0.2)
+    children = tree.children(recursive=True)
+    assert len([c for c in children if "fear_ros.nodes" in " ".join(c.cmdline())]) == 3
+    time.sleep(3)  # let it train a while: there is a danger buffer worth keeping
+    started = time.monotonic()
+    launcher.send_signal(stop_signal)
+    launcher.wait(timeout=15)
+    _, still_alive = psutil.wait_procs(children, timeout=max(0.1, 5 - (time.monotonic() - started)))
+    assert time.monotonic() - started < 5.5
+    assert not still_alive, f"orphans: {still_alive}"
+    agent = load_checkpoint(out / AGENT_CHECKPOINT)
+    fear = load_checkpoint(out / FEAR_CHECKPOINT)
+    assert agent["step"] > 100 and fear["step"] > 100  # the fear node may be a record or two behind
+    assert fear["fear"]["buffers"]["safe"]["size"] > 0
+    # and the reference trainer can resume from what the pipeline left
+    config = load_experiment(CONFIG_DIR / "adventure_seeker.yaml")
+    trainer = Trainer(config, tmp_path / "resumed")
+    trainer.resume(out)
+    assert trainer.step == agent["step"]

@@ -1,0 +1,154 @@
+"""Injected reordering, duplicates, loss and a late join: agent and fear node see exactly the env's records."""
+
+import random
+
+import numpy as np
+import pytest
+import rclpy
+from std_msgs.msg import String
+
+from fear_ros.config import EnvConfig
+from fear_ros.core.buffers import FearBuffers
+from fear_ros.core.stepping import RECORD_PARTS, StepEvent
+from fear_ros.envs.factory import describe_env, make_env
+from fear_ros.nodes.record_subscriber import EnvInfo
+from msg_adapters.observation import observation_to_msg
+from msg_adapters.scalars import event_to_msg, flag_to_msg, reward_to_msg
+
+FEAR_RADIUS = 5
+LOST = {40: "reward", 77: "observation"}  # record index -> the one message of it that is lost
+LATE_JOIN = 3  # the subscribers join while record 3 is being published
+
+
+def env_log(count: int = 150) -> tuple[EnvInfo, list[dict]]:
+    """Records as env_node produces them (CartPole, random actions: short episodes, many catastrophes)."""
+    env = make_env(EnvConfig(env_id="CartPole-v0"), seed=1)
+    spec = describe_env(env)
+    rng = np.random.default_rng(0)
+    observation, _ = env.reset()
+    log = [{"observation": observation, "reward": 0.0, "catastrophe": False, "event": StepEvent.RESET}]
+    while len(log) < count:
+        observation, reward, terminated, truncated, info = env.step(int(rng.integers(2)))
+        event = StepEvent.TERMINATED if terminated else StepEvent.TRUNCATED if truncated else StepEvent.STEP
+        log.append({"observation": observation, "reward": float(reward), "catastrophe": info["catastrophe"],
+                    "event": event})
+        if event.ends_episode:
+            observation, _ = env.reset()
+            log.append({"observation": observation, "reward": 0.0, "catastrophe": False, "event": StepEvent.RESET})
+    info = EnvInfo("CartPole-v0", spec["observation_shape"], spec["observation_dtype"], spec["num_actions"])
+    return info, log
+
+
+def injected_stream(log: list[dict], seed: int = 0) -> list[tuple[str, object, int]]:
+    """(part, message, sequence number) with cross-topic reordering, duplicates, losses and a late join."""
+    per_topic: dict[str, list] = {part: [] for part in RECORD_PARTS}
+    for index, record in enumerate(log, start=1):
+        messages = {"observation": observation_to_msg(record["observation"]),
+                    "reward": reward_to_msg(record["reward"]), "catastrophe": flag_to_msg(record["catastrophe"]),
+                    "event": event_to_msg(int(record["event"]))}
+        for position, part in enumerate(RECORD_PARTS):
+            if index < LATE_JOIN or (index == LATE_JOIN and position < 2) or LOST.get(index) == part:
+                continue
+            per_topic[part].append((part, messages[part], index))
+    rng = random.Random(seed)
+    stream = []
+    while any(per_topic.values()):
+        part = rng.choice([p for p, queue in per_topic.items() if queue])
+        stream.append(per_topic[part].pop(0))  # each topic stays in order, as reliable DDS delivers it
+        if rng.random() < 0.05:
+            stream.append(stream[-1])  # a duplicated message
+    return stream
+
+
+def delivered_indices(log: list[dict]) -> list[int]:
+    return [i for i in range(1, len(log) + 1) if i > LATE_JOIN and i not in LOST]
+
+
+@pytest.fixture
+def ros(tmp_path):
+    args = ["test", "--ros-args", "-p", f"fear_radius:={FEAR_RADIUS}", "-p", "fear_factor:=0.0",
+            "-p", "learning_starts:=1000000", "-p", "holdout_fraction:=0.0", "-p", f"output_dir:={tmp_path}"]
+    rclpy.init(args=args)
+    yield
+    rclpy.try_shutdown()
+
+
+def feed(node, info: EnvInfo, stream) -> None:
+    node.records.receive_env_info(String(data=info.to_json()))
+    for part, message, index in stream:
+        node.records.receive(part, message, index)
+
+
+def test_agent_assembles_exactly_the_env_transitions(ros):
+    from fear_ros.nodes.agent_node import AgentNode
+
+    info, log = env_log()
+    node = AgentNode()
+    actions: dict[int, int] = {}
+    publish = node.action_publisher.publish
+
+    def remember(msg):
+        actions[node.queue[0].index] = msg.data  # the record being handled
+        publish(msg)
+
+    node.action_publisher.publish = remember
+    feed(node, info, injected_stream(log))
+    kept = delivered_indices(log)
+    expected = [(i - 1, i) for i in kept if i - 1 in kept and not log[i - 2]["event"].ends_episode]
+    replay = node.agent.replay
+    assert len(replay) == len(expected) == node.step
+    for slot, (before, after) in enumerate(expected):
+        assert np.array_equal(replay.observations[slot], log[before - 1]["observation"])
+        assert np.array_equal(replay.next_observations[slot], log[after - 1]["observation"])
+        assert replay.rewards[slot] == log[after - 1]["reward"]
+        assert replay.catastrophes[slot] == log[after - 1]["catastrophe"]
+        assert replay.terminated[slot] == (log[after - 1]["event"] == StepEvent.TERMINATED)
+        assert replay.truncated[slot] == (log[after - 1]["event"] == StepEvent.TRUNCATED)
+        assert replay.actions[slot] == actions[before]
+    stats = node.records.assembler.stats
+    assert stats.lost == len(LOST) and stats.duplicates > 0
+    node.destroy_node()
+
+
+def test_fear_node_labels_exactly_the_env_states(ros):
+    from fear_ros.nodes.fear_node import FearNode
+
+    info, log = env_log()
+    node = FearNode()
+    feed(node, info, injected_stream(log, seed=1))
+    # Reference: the delivered records straight from the log, the open window dropped at each gap.
+    reference = FearBuffers(FEAR_RADIUS, 100_000, 100_000, info.observation_shape, "float32", "fifo", seed=0)
+    kept = delivered_indices(log)
+    for position, index in enumerate(kept):
+        if position > 0 and kept[position - 1] != index - 1:
+            reference.interrupt()
+        record = log[index - 1]
+        reference.record(record["observation"], record["catastrophe"], record["event"] == StepEvent.TERMINATED,
+                         record["event"] == StepEvent.TRUNCATED)
+    buffers = node.learner.buffers
+    assert reference.counts.catastrophes > 3 and len(reference.danger) > 10
+    assert np.array_equal(buffers.danger.contents(), reference.danger.contents())
+    assert np.array_equal(buffers.safe.contents(), reference.safe.contents())
+    logged = {tuple(r["observation"].tolist()) for r in log}
+    lost_states = {tuple(log[i - 1]["observation"].tolist()) for i in LOST}
+    for state in np.concatenate([buffers.danger.contents(), buffers.safe.contents()]):
+        assert tuple(state.tolist()) in logged and tuple(state.tolist()) not in lost_states
+    node.destroy_node()
+
+
+def test_malformed_messages_are_rejected_and_counted_not_crashing(ros):
+    from std_msgs.msg import Float32, Float32MultiArray
+
+    from fear_ros.nodes.fear_node import FearNode
+
+    info, log = env_log(20)
+    node = FearNode()
+    node.records.receive_env_info(String(data=info.to_json()))
+    node.records.receive("observation", Float32MultiArray(data=[1.0, 2.0]), 1)  # wrong size
+    nan = Float32()
+    nan.data = float("nan")
+    node.records.receive("reward", nan, 1)
+    node.records.receive_env_info(String(data="{not json"))
+    assert node.rejections.total == 3
+    assert len(node.learner.buffers.safe) == 0 and len(node.learner.buffers.danger) == 0
+    node.destroy_node()
