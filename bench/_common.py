@@ -13,6 +13,7 @@ import os
 import platform
 import subprocess
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -99,7 +100,9 @@ def markdown_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
 
 def band_plot(ax: Any, grid: np.ndarray, curves: np.ndarray, label: str, color: str | None = None) -> None:
     """Mean line and a ±1 std band over runs (rows of ``curves``), the paper's Fig. 3 style."""
-    mean = np.nanmean(curves, axis=0)
-    std = np.nanstd(curves, axis=0)
+    with warnings.catch_warnings():  # all-NaN columns (no episode finished yet) are expected
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean = np.nanmean(curves, axis=0)
+        std = np.nanstd(curves, axis=0)
     (line,) = ax.plot(grid, mean, label=label, color=color, linewidth=1.6)
     ax.fill_between(grid, mean - std, mean + std, color=line.get_color(), alpha=0.2, linewidth=0)

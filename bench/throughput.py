@@ -1,0 +1,476 @@
+"""Throughput benchmark: in-process trainer, composed pipeline, multi-process pipeline and SB3 DQN, one run.
+
+All four train CartPole-v0 with the same settings (``config/cartpole.yaml``: MLP [128], batch 32, one
+Q update per env step, the same learning starts); the three fear_ros modes train the fear model every
+step too (IF on), SB3 has no fear model. Each mode runs in its own child process, one after another
+(``--repeats`` rounds, round-robin, the median reported), so no two compete for the 2 cores and each
+one's memory is its own.
+
+Measured per mode:
+- env steps/s after learning starts (``summary.json``'s ``steps_per_second_after_learning_starts``);
+- peak RSS and CPU (seconds, and % of one core over the process's life) per process, sampled with
+  psutil: the trainer, the composed process, the launcher and each ``fear_ros.nodes.<node>`` child;
+- danger-score latency (composed and multi-process): a probe node in this process subscribes to
+  ``observation`` and ``danger`` in the run's ROS domain; danger message n answers observation n
+  (both paired by DDS publication sequence number). Two figures: *pipeline* = danger published −
+  observation published (both stamped by their publishers: what the fear node adds), and *probe* =
+  danger received by the probe − observation published (end to end, one more cross-process hop).
+
+Usage::
+
+    python bench/throughput.py                  # 5000 steps per mode
+    python bench/throughput.py --steps 20000 --repeats 3
+    python bench/throughput.py --quick          # smoke test (600 steps, learning starts 200)
+
+SB3 is run in this interpreter if it imports stable_baselines3, else in ``--sb3-python`` (default
+``/tmp/benchvenv/bin/python`` when it exists; install ``bench/requirements.txt`` into a venv), else
+the SB3 row says why it is missing. Writes ``results.json``, ``throughput.md`` and the per-mode run
+folders under ``--out`` (default ``bench/results/throughput``), copies the table and results.json to
+``--figures`` unless ``--no-figures``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import shlex
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import _common  # bench/ is sys.path[0] when this file runs as a script
+import numpy as np
+
+_common.use_checkout()
+
+MODES = ("in-process", "composed", "multi-process", "sb3")
+#: Modes whose danger-score latency the probe measures.
+PROBED_MODES = ("composed", "multi-process")
+DEFAULT_SB3_PYTHON = "/tmp/benchvenv/bin/python"
+SB3_SCRIPT = Path(__file__).resolve().parent / "sb3_dqn.py"
+NODE_NAMES = ("env_node", "fear_node", "agent_node")
+
+
+@dataclass
+class Args:
+    """Command-line settings of the throughput benchmark."""
+
+    config: Path = _common.CONFIG_DIR / "cartpole.yaml"
+    steps: int = 5000
+    learning_starts: int | None = None
+    modes: list[str] = field(default_factory=lambda: list(MODES))
+    repeats: int = 1
+    sb3_python: str | None = None
+    out: Path = _common.RESULTS_DIR / "throughput"
+    figures: Path | None = _common.FIGURES_DIR
+    quick: bool = False
+    timeout_s: float = 900.0
+    sample_interval_s: float = 0.1
+
+
+def parse_args(argv: list[str] | None = None) -> Args | argparse.Namespace:
+    """Parse the command line into :class:`Args` (a plain namespace for an internal ``--worker`` call)."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--config", type=Path, default=Args.config, help="experiment file (CartPole-v0 by default)")
+    parser.add_argument("--steps", type=int, help="env steps per mode (default 5000; 600 with --quick)")
+    parser.add_argument("--learning-starts", type=int, help="override learning_starts (default: the config's; "
+                        "200 with --quick)")
+    parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
+    parser.add_argument("--repeats", type=int, default=1, help="rounds over the modes; the median is reported")
+    parser.add_argument("--sb3-python", help=f"interpreter with stable-baselines3 (default: this one if it has "
+                        f"it, else {DEFAULT_SB3_PYTHON} if present)")
+    parser.add_argument("--out", type=Path, default=Args.out)
+    parser.add_argument("--figures", type=Path, default=_common.FIGURES_DIR)
+    parser.add_argument("--no-figures", action="store_true")
+    parser.add_argument("--quick", action="store_true", help="tiny run (smoke test)")
+    parser.add_argument("--timeout-s", type=float, default=Args.timeout_s, help="limit per mode run")
+    parser.add_argument("--worker", choices=MODES[:3], help=argparse.SUPPRESS)
+    parser.add_argument("--run-dir", type=Path, help=argparse.SUPPRESS)
+    ns = parser.parse_args(argv)
+    if ns.worker:
+        return ns
+    steps = ns.steps if ns.steps is not None else (600 if ns.quick else 5000)
+    learning_starts = ns.learning_starts if ns.learning_starts is not None else (200 if ns.quick else None)
+    return Args(ns.config, steps, learning_starts, ns.modes, max(1, ns.repeats), ns.sb3_python, ns.out,
+                None if ns.no_figures else ns.figures, ns.quick, ns.timeout_s)
+
+
+# --------------------------------------------------------------------------------------------- worker
+
+
+def worker_main(mode: str, config_path: Path, run_dir: Path) -> int:
+    """Run one fear_ros mode to completion in this (child) process; results land in ``run_dir``."""
+    from fear_ros.config import load_experiment
+
+    if mode == "in-process":
+        from fear_ros.core.trainer import Trainer
+
+        Trainer(load_experiment(config_path), run_dir, source="in-process").run(progress=False)
+    else:
+        from fear_ros.launcher import LaunchRequest, launch
+
+        launch(LaunchRequest(str(config_path), str(run_dir), composed=mode == "composed", progress=False))
+    return 0
+
+
+# ------------------------------------------------------------------------------------ process sampling
+
+
+class ProcessSampler(threading.Thread):
+    """Samples RSS and CPU time of a process and all its descendants until stopped."""
+
+    def __init__(self, pid: int, interval_s: float) -> None:
+        super().__init__(daemon=True)
+        import psutil
+
+        self.psutil = psutil
+        self.root = psutil.Process(pid)
+        self.interval_s = interval_s
+        self.stats: dict[int, dict[str, Any]] = {}
+        self._stop_event = threading.Event()
+
+    def _sample(self) -> None:
+        try:
+            processes = [self.root, *self.root.children(recursive=True)]
+        except self.psutil.NoSuchProcess:
+            return
+        now = time.time()
+        for process in processes:
+            try:
+                with process.oneshot():
+                    rss = process.memory_info().rss
+                    cpu = process.cpu_times()
+                    entry = self.stats.get(process.pid)
+                    if entry is None:
+                        entry = self.stats[process.pid] = {"name": _process_name(process.cmdline()),
+                                                           "created": process.create_time(), "peak_rss": 0}
+                    entry["peak_rss"] = max(entry["peak_rss"], rss)
+                    entry["cpu_s"] = cpu.user + cpu.system
+                    entry["last_seen"] = now
+            except (self.psutil.NoSuchProcess, self.psutil.AccessDenied, self.psutil.ZombieProcess):
+                continue
+
+    def run(self) -> None:
+        while not self._stop_event.is_set():
+            self._sample()
+            self._stop_event.wait(self.interval_s)
+
+    def stop(self) -> list[dict[str, Any]]:
+        """Stop sampling; one entry per process seen: name, peak RSS (MiB), CPU s and % of one core."""
+        self._stop_event.set()
+        self.join(timeout=5)
+        report = []
+        for entry in self.stats.values():
+            alive = max(entry["last_seen"] - entry["created"], 1e-9)
+            report.append({"process": entry["name"], "peak_rss_mib": entry["peak_rss"] / 2**20,
+                           "cpu_s": entry["cpu_s"], "cpu_percent": 100 * entry["cpu_s"] / alive,
+                           "alive_s": alive})
+        return sorted(report, key=lambda r: r["process"])
+
+
+def _process_name(cmdline: list[str]) -> str:
+    """A readable role for a benchmark child process from its command line."""
+    text = " ".join(cmdline)
+    for node in NODE_NAMES:
+        if f"fear_ros.nodes.{node}" in text:
+            return node
+    if "--worker" in cmdline:
+        mode = cmdline[cmdline.index("--worker") + 1]
+        return {"in-process": "trainer", "composed": "composed (3 nodes)", "multi-process": "launcher"}[mode]
+    if "sb3_dqn.py" in text:
+        return "sb3"
+    return Path(cmdline[0]).name if cmdline else "?"
+
+
+# ----------------------------------------------------------------------------------------- latency
+
+
+class LatencyProbe:
+    """An rclpy node in its own thread, pairing ``danger`` n with ``observation`` n by sequence number."""
+
+    def __init__(self, observation_type: type) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from std_msgs.msg import Float32
+
+        from fear_ros.nodes import topics
+
+        self.rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, args=["fear_ros_bench_probe"])
+        self.node = rclpy.create_node("fear_ros_bench_probe", context=self.context)
+        # Reliable + volatile + deep: matches the pipeline's publishers and never drops a sample.
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10_000, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+        self.observations: dict[int, int] = {}
+        self.dangers: dict[int, tuple[int, int]] = {}
+        self.node.create_subscription(observation_type, topics.OBSERVATION, self._on_observation, qos, raw=True)
+        self.node.create_subscription(Float32, topics.DANGER, self._on_danger, qos, raw=True)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _on_observation(self, msg: bytes, info: dict) -> None:
+        self.observations[info["publication_sequence_number"]] = info["source_timestamp"]
+
+    def _on_danger(self, msg: bytes, info: dict) -> None:
+        self.dangers[info["publication_sequence_number"]] = (info["source_timestamp"], info["received_timestamp"])
+
+    def _spin(self) -> None:
+        while not self._stop.is_set() and self.context.ok():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def reset(self) -> None:
+        """Forget what was seen (between runs)."""
+        self.observations.clear()
+        self.dangers.clear()
+
+    def result(self) -> dict[str, Any]:
+        """Latency percentiles in ms over the paired records (all, and the second half = steady state)."""
+        pairs = sorted(n for n in self.dangers if n in self.observations)
+        out: dict[str, Any] = {"observations": len(self.observations), "dangers": len(self.dangers),
+                               "paired": len(pairs)}
+        if not pairs:
+            return out
+        pipeline = np.array([self.dangers[n][0] - self.observations[n] for n in pairs]) / 1e6
+        probe = np.array([self.dangers[n][1] - self.observations[n] for n in pairs]) / 1e6
+        half = len(pairs) // 2
+        for name, values in (("pipeline", pipeline), ("probe", probe)):
+            for part, chunk in (("all", values), ("second_half", values[half:])):
+                out[f"{name}_{part}"] = {"p50_ms": float(np.percentile(chunk, 50)),
+                                         "p99_ms": float(np.percentile(chunk, 99)),
+                                         "max_ms": float(chunk.max()), "n": int(chunk.size)}
+        return out
+
+    def close(self) -> None:
+        self._stop.set()
+        self.thread.join(timeout=5)
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self.rclpy.try_shutdown(context=self.context)
+
+
+# ------------------------------------------------------------------------------------------ running
+
+
+def sb3_interpreter(requested: str | None) -> tuple[str | None, str]:
+    """The Python that can run SB3, and how it was chosen (or why none can)."""
+    candidates = [requested] if requested else [sys.executable, DEFAULT_SB3_PYTHON]
+    for python in candidates:
+        if not python or not Path(python).exists():
+            continue
+        check = subprocess.run([python, "-c", "import stable_baselines3"], capture_output=True, timeout=120,
+                               check=False)
+        if check.returncode == 0:
+            return python, "this interpreter" if python == sys.executable else python
+    return None, f"stable_baselines3 not importable in {candidates}; see bench/requirements.txt"
+
+
+def run_mode(mode: str, args: Args, config_path: Path, config: Any, run_dir: Path, sb3_python: str | None,
+             probe: LatencyProbe | None) -> dict[str, Any]:
+    """Run one mode in a child process while sampling it; returns its row of the results."""
+    shutil.rmtree(run_dir, ignore_errors=True)
+    run_dir.mkdir(parents=True)
+    agent = config.agent
+    if mode == "sb3":
+        command = [sb3_python, str(SB3_SCRIPT), "--steps", str(agent.total_steps), "--seed", str(config.common.seed),
+                   "--env-id", config.env.env_id, "--hidden", str(config.common.hidden_sizes[0]),
+                   "--batch-size", str(agent.batch_size), "--learning-rate", str(agent.learning_rate),
+                   "--gamma", str(agent.gamma), "--replay-capacity", str(agent.replay_capacity),
+                   "--learning-starts", str(agent.learning_starts),
+                   "--target-update-interval", str(agent.target_update_interval),
+                   "--epsilon-end", str(agent.epsilon_end), "--epsilon-decay-steps", str(agent.epsilon_decay_steps),
+                   "--max-grad-norm", str(agent.max_grad_norm), "--torch-threads", str(config.common.torch_threads),
+                   "--out", str(run_dir / "summary.json")]
+    else:
+        command = [sys.executable, str(Path(__file__).resolve()), "--worker", mode, "--config", str(config_path),
+                   "--run-dir", str(run_dir)]
+    if probe is not None:
+        probe.reset()
+    log = (run_dir / "log.txt").open("w")
+    start = time.perf_counter()
+    process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy())
+    sampler = ProcessSampler(process.pid, args.sample_interval_s)
+    sampler.start()
+    try:
+        code = process.wait(timeout=args.timeout_s)
+    except subprocess.TimeoutExpired:
+        process.terminate()
+        code = process.wait(timeout=30)
+    wall = time.perf_counter() - start
+    processes = sampler.stop()
+    log.close()
+    row: dict[str, Any] = {"mode": mode, "exit_code": code, "wall_s": wall, "processes": processes}
+    summary_path = run_dir / "summary.json"
+    if code != 0 or not summary_path.exists():
+        row["error"] = f"exit code {code}; see {run_dir / 'log.txt'}"
+        return row
+    summary = json.loads(summary_path.read_text())
+    row.update({k: summary.get(k) for k in ("steps", "episodes", "catastrophes", "steps_per_second",
+                                            "steps_per_second_after_learning_starts", "source")})
+    if probe is not None:
+        time.sleep(0.2)  # let the last samples in flight arrive
+        row["latency"] = probe.result()
+    return row
+
+
+def median_row(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The repeat with the median steps/s after learning starts (its own latency and memory kept)."""
+    good = [r for r in rows if r.get("steps_per_second_after_learning_starts")]
+    if not good:
+        return rows[-1]
+    good.sort(key=lambda r: r["steps_per_second_after_learning_starts"])
+    chosen = dict(good[(len(good) - 1) // 2])
+    chosen["steps_per_second_after_learning_starts_all"] = [r["steps_per_second_after_learning_starts"]
+                                                            for r in rows]
+    return chosen
+
+
+def evaluate_targets(rows: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """Issue 6's throughput and latency targets (ratios from this one run), each with value and verdict."""
+
+    def rate(mode: str) -> float | None:
+        return rows.get(mode, {}).get("steps_per_second_after_learning_starts")
+
+    def ratio(a: str, b: str) -> float | None:
+        return rate(a) / rate(b) if rate(a) and rate(b) else None
+
+    def p99(mode: str, kind: str) -> float | None:
+        return rows.get(mode, {}).get("latency", {}).get(f"{kind}_all", {}).get("p99_ms")
+
+    checks = {
+        "in_process_over_sb3": (ratio("in-process", "sb3"), ">= 1.5", lambda v: v >= 1.5),
+        "multi_process_over_in_process": (ratio("multi-process", "in-process"), ">= 0.8", lambda v: v >= 0.8),
+        "multi_process_over_in_process_stretch": (ratio("multi-process", "in-process"), ">= 1.0",
+                                                  lambda v: v >= 1.0),
+        "composed_over_in_process": (ratio("composed", "in-process"), ">= 0.9", lambda v: v >= 0.9),
+        "multi_process_danger_p99_ms_probe": (p99("multi-process", "probe"), "<= 2", lambda v: v <= 2.0),
+        "composed_danger_p99_ms_pipeline": (p99("composed", "pipeline"), "<= 0.5", lambda v: v <= 0.5),
+    }
+    return {name: {"target": target, "value": value, "met": None if value is None else bool(test(value))}
+            for name, (value, target, test) in checks.items()}
+
+
+def _fmt(value: float | None, digits: int = 0) -> str:
+    return "n/a" if value is None else f"{value:,.{digits}f}"
+
+
+def tables(rows: dict[str, dict[str, Any]], sb3_note: str) -> str:
+    """The markdown: one row per mode, then one row per process."""
+    base = rows.get("in-process", {}).get("steps_per_second_after_learning_starts")
+    sb3 = rows.get("sb3", {}).get("steps_per_second_after_learning_starts")
+    main_rows, process_rows = [], []
+    for mode, row in rows.items():
+        rate = row.get("steps_per_second_after_learning_starts")
+        latency = row.get("latency", {})
+
+        def lat(kind: str, latency: dict[str, Any] = latency) -> str:
+            stats = latency.get(f"{kind}_all")
+            return "–" if not stats else f"{stats['p50_ms']:.2f} / {stats['p99_ms']:.2f}"
+
+        if "error" in row:
+            rate_text = f"failed: {row['error']}"
+        else:
+            rate_text = _fmt(rate)
+        main_rows.append([mode, rate_text, _fmt(rate / base if rate and base else None, 2),
+                          _fmt(rate / sb3 if rate and sb3 else None, 2), row.get("catastrophes", "n/a"),
+                          lat("pipeline"), lat("probe"), _fmt(row.get("wall_s"), 1)])
+        for proc in row.get("processes", []):
+            process_rows.append([mode, proc["process"], _fmt(proc["peak_rss_mib"], 0), _fmt(proc["cpu_s"], 1),
+                                 _fmt(proc["cpu_percent"], 0)])
+    if "sb3" not in rows:
+        main_rows.append(["sb3", f"not run: {sb3_note}", "n/a", "n/a", "n/a", "–", "–", "n/a"])
+    header = ["mode", "env steps/s after learning starts", "× in-process", "× SB3", "catastrophes",
+              "danger latency p50 / p99 ms (pipeline)", "danger latency p50 / p99 ms (probe)", "wall s"]
+    proc_header = ["mode", "process", "peak RSS MiB", "CPU s", "CPU % of one core"]
+    return _common.markdown_table(header, main_rows) + "\n\n" + _common.markdown_table(proc_header, process_rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    if isinstance(args, argparse.Namespace):
+        return worker_main(args.worker, args.config, args.run_dir)
+    import yaml
+
+    from fear_ros.config import experiment_to_dict, load_experiment, validate
+    from fear_ros.envs.factory import describe_env, make_env
+    from msg_adapters.observation import observation_message_type
+
+    start = time.perf_counter()
+    args.out.mkdir(parents=True, exist_ok=True)
+    config = load_experiment(args.config)
+    agent_changes: dict[str, Any] = {"total_steps": args.steps, "checkpoint_interval": 0}
+    if args.learning_starts is not None:
+        agent_changes["learning_starts"] = args.learning_starts
+    config = dataclasses.replace(config, agent=dataclasses.replace(config.agent, **agent_changes))
+    validate(config)
+    if config.agent.fear_factor == 0:
+        raise SystemExit("the throughput benchmark measures IF-DQN: the config's fear_factor must be > 0")
+    config_path = args.out / "config.yaml"
+    config_path.write_text(yaml.safe_dump(experiment_to_dict(config), sort_keys=False))
+    env = make_env(config.env, seed=0)
+    spec = describe_env(env)
+    env.close()
+    observation_type = observation_message_type(tuple(spec["observation_shape"]), spec["observation_dtype"])
+
+    sb3_python, sb3_note = (None, "not requested")
+    modes = list(args.modes)
+    if "sb3" in modes:
+        sb3_python, sb3_note = sb3_interpreter(args.sb3_python)
+        if sb3_python is None:
+            modes.remove("sb3")
+            print(f"SB3 skipped: {sb3_note}", flush=True)
+    probe = LatencyProbe(observation_type) if any(m in PROBED_MODES for m in modes) else None
+    load_before = os.getloadavg()
+    all_rows: dict[str, list[dict[str, Any]]] = {m: [] for m in modes}
+    try:
+        for repeat in range(args.repeats):
+            for mode in modes:
+                run_dir = args.out / (mode if args.repeats == 1 else f"{mode}-r{repeat}")
+                row = run_mode(mode, args, config_path, config, run_dir, sb3_python,
+                               probe if mode in PROBED_MODES else None)
+                all_rows[mode].append(row)
+                print(f"{mode} (round {repeat + 1}): {_fmt(row.get('steps_per_second_after_learning_starts'))} "
+                      f"steps/s after learning starts, {row['wall_s']:.1f} s" + (f", {row['error']}" if "error" in row
+                                                                                 else ""), flush=True)
+    finally:
+        if probe is not None:
+            probe.close()
+    rows = {mode: median_row(r) for mode, r in all_rows.items()}
+    markdown = tables(rows, sb3_note)
+    results = {
+        "benchmark": "throughput", "machine": _common.machine_info(),
+        "command": "python bench/throughput.py " + shlex.join(sys.argv[1:] if argv is None else argv),
+        "config": str(args.config), "env_id": config.env.env_id, "steps": args.steps,
+        "learning_starts": config.agent.learning_starts, "fear_factor": config.agent.fear_factor,
+        "hidden_sizes": config.common.hidden_sizes, "batch_size": config.agent.batch_size,
+        "repeats": args.repeats, "sb3": {"python": sb3_python, "note": sb3_note},
+        "load_average_before": load_before, "load_average_after": os.getloadavg(),
+        "modes": rows, "rounds": all_rows, "targets": evaluate_targets(rows), "table": markdown,
+        "wall_s": time.perf_counter() - start,
+    }
+    (args.out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    (args.out / "throughput.md").write_text(markdown + "\n")
+    if args.figures is not None:
+        args.figures.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(args.out / "results.json", args.figures / "throughput_results.json")
+        shutil.copy2(args.out / "throughput.md", args.figures / "throughput.md")
+    print(markdown)
+    for name, target in results["targets"].items():
+        print(f"target {name}: {target['target']}, value {target['value']}, met: {target['met']}")
+    print(f"results: {args.out / 'results.json'} ({results['wall_s']:.0f} s; median of {args.repeats} round(s))")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
