@@ -3,8 +3,9 @@
 # train every 4, epsilon 1 -> 0.1 over 1M, reward clip 1, 30 no-ops, fear batches 16 + 16,
 # fear warm-up 20k, lambda phased in over 1M. Nature-DQN CNN on 84x84x4 frames.
 # Memory: the replay stores s and s' (2 x 28 KB per transition), ~23 GB when full at 400k.
-# Freeway has no lives: a collision (RAM byte 14, the chicken's y, drops) is the catastrophe; it does
-# not end the episode or bootstrapping (catastrophe_is_terminal: false).
+# Freeway has no lives: a car collision is the catastrophe, read from RAM byte 106 (the freeze timer;
+# a drop of the chicken's y in byte 14 also fires when the agent presses DOWN). It does not end the
+# episode or bootstrapping (catastrophe_is_terminal: false).
 /**:
   ros__parameters:
     seed: 0

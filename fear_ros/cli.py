@@ -21,8 +21,9 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument("--composed", action="store_true", help="all nodes in one process, one executor")
     launch.add_argument("--step-log", action="store_true", help="env_node logs every record to env_steps.jsonl")
     launch.add_argument("--no-progress", action="store_true", help="no live progress bar")
-    commands.add_parser("train", help="the in-process reference trainer (same as python -m fear_ros.train)",
-                        add_help=False)
+    commands.add_parser(
+        "train", help="the in-process reference trainer (same as python -m fear_ros.train)", add_help=False
+    )
     return parser
 
 
@@ -35,8 +36,16 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from fear_ros.launcher import LaunchRequest, launch
 
-    request = LaunchRequest(args.config, args.out, args.steps, args.fear_factor, args.seed, args.composed,
-                            not args.no_progress, args.step_log)
+    request = LaunchRequest(
+        args.config,
+        args.out,
+        args.steps,
+        args.fear_factor,
+        args.seed,
+        args.composed,
+        not args.no_progress,
+        args.step_log,
+    )
     try:
         summary = launch(request)
     except ConfigError as err:

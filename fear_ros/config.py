@@ -49,9 +49,7 @@ class CommonConfig:
     """Parameters every node must agree on."""
 
     seed: int = param(0, "Master random seed: env, networks, exploration and sampling.", 0, 2**31 - 1)
-    hidden_sizes: list[int] = param(
-        [128], "Hidden layer widths of the MLP shared by the Q-network and the fear model."
-    )
+    hidden_sizes: list[int] = param([128], "Hidden layer widths of the MLP shared by the Q-network and the fear model.")
     fear_sync_interval: int = param(
         100,
         "The agent's fear-model replica is refreshed every this many env steps "
@@ -59,8 +57,9 @@ class CommonConfig:
         1,
         1_000_000,
     )
-    device: str = param("auto", "Torch device: 'auto' (CUDA when present), 'cpu' or 'cuda'.",
-                        choices=("auto", "cpu", "cuda"))
+    device: str = param(
+        "auto", "Torch device: 'auto' (CUDA when present), 'cpu' or 'cuda'.", choices=("auto", "cpu", "cuda")
+    )
     torch_threads: int = param(1, "torch.set_num_threads per process (1 keeps runs deterministic).", 1, 256)
 
 
@@ -82,9 +81,7 @@ class EnvConfig:
     )
     reward_clip: float = param(0.0, "Clip rewards to [-c, c]; 0 disables (Atari uses 1).", 0.0, 1e9)
     noop_max: int = param(30, "Atari: up to this many no-op actions at reset.", 0, 1000)
-    repeat_action_probability: float = param(
-        0.25, "Atari: sticky-action probability (ALE v5 default 0.25).", 0.0, 1.0
-    )
+    repeat_action_probability: float = param(0.25, "Atari: sticky-action probability (ALE v5 default 0.25).", 0.0, 1.0)
 
 
 @dataclass
@@ -191,7 +188,8 @@ def validate(config: Any) -> None:
             raise ConfigError("parameter 'env_kwargs' must be a JSON object")
         if not (config.catastrophe in ("auto", "terminated", "lives") or config.catastrophe.startswith("info:")):
             raise ConfigError(
-                f"parameter 'catastrophe' = {config.catastrophe!r} must be 'auto', 'terminated', 'lives' or 'info:<key>'"
+                f"parameter 'catastrophe' = {config.catastrophe!r} "
+                "must be 'auto', 'terminated', 'lives' or 'info:<key>'"
             )
     if isinstance(config, CommonConfig) and (not config.hidden_sizes or min(config.hidden_sizes) < 1):
         raise ConfigError(f"parameter 'hidden_sizes' = {config.hidden_sizes} must be non-empty positive widths")
@@ -260,6 +258,5 @@ def load_experiment(path: str | Path) -> ExperimentConfig:
 def experiment_to_dict(config: ExperimentConfig) -> dict[str, Any]:
     """The parameter-file form of ``config`` (inverse of :func:`experiment_from_dict`)."""
     return {
-        section: {"ros__parameters": dataclasses.asdict(getattr(config, part))}
-        for part, section in SECTIONS.items()
+        section: {"ros__parameters": dataclasses.asdict(getattr(config, part))} for part, section in SECTIONS.items()
     }

@@ -106,14 +106,17 @@ def _run_composed(config: ExperimentConfig, ros_args: list[str], progress: bool)
     def report() -> bool:
         agent = nodes.get("AgentNode")
         if agent is not None and agent.agent is not None:
-            bar.update(agent.step, len(agent.recorder.catastrophe_steps), agent.agent.fear_factor(agent.step),
-                       agent.recorder.recent_return())
+            bar.update(
+                agent.step,
+                len(agent.recorder.catastrophe_steps),
+                agent.agent.fear_factor(agent.step),
+                agent.recorder.recent_return(),
+            )
         return False
 
     previous = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:
-        code = run_nodes([build(EnvNode), build(FearNode), build(AgentNode)], ["fear_ros", *ros_args],
-                         stop_when=report)
+        code = run_nodes([build(EnvNode), build(FearNode), build(AgentNode)], ["fear_ros", *ros_args], stop_when=report)
     finally:
         signal.signal(signal.SIGTERM, previous)
         bar.close()
@@ -152,8 +155,12 @@ def _run_processes(config: ExperimentConfig, ros_args: list[str], progress: bool
             if status.name == "fear_ros/agent_node":
                 values = status_values(status)
                 recent = values.get("recent_return")
-                bar.update(int(values["step"]), int(values["catastrophes"]), float(values["fear_factor"]),
-                           float(recent) if recent else None)
+                bar.update(
+                    int(values["step"]),
+                    int(values["catastrophes"]),
+                    float(values["fear_factor"]),
+                    float(recent) if recent else None,
+                )
 
     node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics, DIAGNOSTICS_QOS)
     try:

@@ -18,8 +18,9 @@ def run_segment(buffers: FearBuffers, length: int, ending: str, first: int = 0, 
     for value in range(first + 1, first + length):
         buffers.record(np.array([value], np.float32), False, False, False)
     final = np.array([first + length], np.float32)
-    buffers.record(final, ending in ("catastrophe", "life_lost"), ending in ("catastrophe", "goal"),
-                   ending == "truncated")
+    buffers.record(
+        final, ending in ("catastrophe", "life_lost"), ending in ("catastrophe", "goal"), ending == "truncated"
+    )
 
 
 def values(buffer: StateBuffer) -> list[int]:

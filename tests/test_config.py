@@ -6,8 +6,15 @@ from pathlib import Path
 import pytest
 
 from fear_ros.config import (
-    AgentConfig, CommonConfig, ConfigError, EnvConfig, ExperimentConfig, FearConfig, experiment_from_dict,
-    experiment_to_dict, load_experiment,
+    AgentConfig,
+    CommonConfig,
+    ConfigError,
+    EnvConfig,
+    ExperimentConfig,
+    FearConfig,
+    experiment_from_dict,
+    experiment_to_dict,
+    load_experiment,
 )
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"

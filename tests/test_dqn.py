@@ -90,7 +90,10 @@ def test_fear_changes_learning_when_lambda_positive():
     for step in range(1, 10):
         plain.train_step(step, fear)
         fearful.train_step(step, fear)
-    differs = any(not torch.equal(a, b) for a, b in zip(plain.q_network.parameters(), fearful.q_network.parameters()))
+    differs = any(
+        not torch.equal(a, b)
+        for a, b in zip(plain.q_network.parameters(), fearful.q_network.parameters(), strict=False)
+    )
     assert differs
 
 
@@ -99,9 +102,13 @@ def test_target_network_syncs_on_schedule():
     fill(agent)
     for step in range(1, 5):
         agent.train_step(step, None)
-    assert not all(torch.equal(a, b) for a, b in zip(agent.q_network.parameters(), agent.target_network.parameters()))
+    assert not all(
+        torch.equal(a, b) for a, b in zip(agent.q_network.parameters(), agent.target_network.parameters(), strict=False)
+    )
     agent.train_step(5, None)
-    assert all(torch.equal(a, b) for a, b in zip(agent.q_network.parameters(), agent.target_network.parameters()))
+    assert all(
+        torch.equal(a, b) for a, b in zip(agent.q_network.parameters(), agent.target_network.parameters(), strict=False)
+    )
 
 
 def test_epsilon_greedy_explores_then_exploits():

@@ -39,8 +39,13 @@ def test_same_seed_gives_identical_initial_weights():
 
 
 def test_learner_waits_for_both_buffers_then_trains_balanced():
-    learner = FearLearner(CommonConfig(hidden_sizes=[8]), FearConfig(fear_radius=2, holdout_fraction=0.0),
-                          (1,), "float32", torch.device("cpu"))
+    learner = FearLearner(
+        CommonConfig(hidden_sizes=[8]),
+        FearConfig(fear_radius=2, holdout_fraction=0.0),
+        (1,),
+        "float32",
+        torch.device("cpu"),
+    )
     for value in range(3):
         learner.record(np.array([value], np.float32), False, False, False)
     assert learner.train_step(1) is None  # D_S has a state but D_D is empty

@@ -31,11 +31,16 @@ def small_config(tmp_path: Path, name: str, **agent_overrides) -> Path:
 def atari_config(tmp_path: Path, game: str, steps: int) -> Path:
     document = yaml.safe_load((CONFIG_DIR / f"{game}.yaml").read_text())
     document["/**"]["ros__parameters"]["fear_sync_interval"] = 50
-    document["/**/fear_node"]["ros__parameters"].update(fear_warmup_steps=20, danger_capacity=2000,
-                                                         safe_capacity=2000)
+    document["/**/fear_node"]["ros__parameters"].update(fear_warmup_steps=20, danger_capacity=2000, safe_capacity=2000)
     document["/**/agent_node"]["ros__parameters"].update(
-        total_steps=steps, learning_starts=50, replay_capacity=2000, phase_in_steps=100, epsilon_decay_steps=100,
-        target_update_interval=100, checkpoint_interval=0)
+        total_steps=steps,
+        learning_starts=50,
+        replay_capacity=2000,
+        phase_in_steps=100,
+        epsilon_decay_steps=100,
+        target_update_interval=100,
+        checkpoint_interval=0,
+    )
     path = tmp_path / f"{game}.yaml"
     path.write_text(yaml.safe_dump(document))
     return path
@@ -46,8 +51,7 @@ def test_pipeline_learns_exactly_like_the_reference_trainer(tmp_path, composed):
     """Deterministic design: same config and seed give identical per-episode metrics."""
     config_path = small_config(tmp_path, "adventure_seeker", total_steps=2500, checkpoint_interval=0)
     reference = Trainer(load_experiment(config_path), tmp_path / "trainer").run(progress=False)
-    summary = launch(LaunchRequest(str(config_path), str(tmp_path / "pipeline"), composed=composed,
-                                   progress=False))
+    summary = launch(LaunchRequest(str(config_path), str(tmp_path / "pipeline"), composed=composed, progress=False))
     assert reference["catastrophes"] >= 3, "the budget should include catastrophes to compare"
     assert (tmp_path / "pipeline" / "metrics.csv").read_text() == (tmp_path / "trainer" / "metrics.csv").read_text()
     for key in ("steps", "episodes", "catastrophes", "catastrophes_last_half", "mean_return_last_quarter"):
@@ -67,8 +71,7 @@ def test_cartpole_pipeline_short_run(tmp_path):
 
 def test_atari_pipeline_short_run(tmp_path):
     """Frames as sensor_msgs/Image, CNN fear snapshots of 1.7M parameters, through separate processes."""
-    summary = launch(LaunchRequest(str(atari_config(tmp_path, "freeway", 150)), str(tmp_path / "out"),
-                                   progress=False))
+    summary = launch(LaunchRequest(str(atari_config(tmp_path, "freeway", 150)), str(tmp_path / "out"), progress=False))
     assert summary["steps"] == 150 and summary["q_updates"] > 0 and summary["stale_syncs"] == 0
     fear = load_checkpoint(tmp_path / "out" / FEAR_CHECKPOINT)
     assert fear["fear"]["buffers"]["safe"]["states"].shape[1:] == (4, 84, 84)
@@ -77,9 +80,23 @@ def test_atari_pipeline_short_run(tmp_path):
 @pytest.mark.parametrize("stop_signal", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_signal_stops_every_node_quickly_and_leaves_loadable_checkpoints(tmp_path, processes, stop_signal):
     out = tmp_path / "out"
-    launcher = processes([sys.executable, "-m", "fear_ros.cli", "launch", str(CONFIG_DIR / "adventure_seeker.yaml"),
-                          "--steps", "1000000", "--out", str(out), "--no-progress"],
-                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=dict(os.environ))
+    launcher = processes(
+        [
+            sys.executable,
+            "-m",
+            "fear_ros.cli",
+            "launch",
+            str(CONFIG_DIR / "adventure_seeker.yaml"),
+            "--steps",
+            "1000000",
+            "--out",
+            str(out),
+            "--no-progress",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        env=dict(os.environ),
+    )
     tree = psutil.Process(launcher.pid)
     deadline = time.monotonic() + 60
     children = []

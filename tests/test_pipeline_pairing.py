@@ -30,8 +30,9 @@ def env_log(count: int = 150) -> tuple[EnvInfo, list[dict]]:
     while len(log) < count:
         observation, reward, terminated, truncated, info = env.step(int(rng.integers(2)))
         event = StepEvent.TERMINATED if terminated else StepEvent.TRUNCATED if truncated else StepEvent.STEP
-        log.append({"observation": observation, "reward": float(reward), "catastrophe": info["catastrophe"],
-                    "event": event})
+        log.append(
+            {"observation": observation, "reward": float(reward), "catastrophe": info["catastrophe"], "event": event}
+        )
         if event.ends_episode:
             observation, _ = env.reset()
             log.append({"observation": observation, "reward": 0.0, "catastrophe": False, "event": StepEvent.RESET})
@@ -43,9 +44,12 @@ def injected_stream(log: list[dict], seed: int = 0) -> list[tuple[str, object, i
     """(part, message, sequence number) with cross-topic reordering, duplicates, losses and a late join."""
     per_topic: dict[str, list] = {part: [] for part in RECORD_PARTS}
     for index, record in enumerate(log, start=1):
-        messages = {"observation": observation_to_msg(record["observation"]),
-                    "reward": reward_to_msg(record["reward"]), "catastrophe": flag_to_msg(record["catastrophe"]),
-                    "event": event_to_msg(int(record["event"]))}
+        messages = {
+            "observation": observation_to_msg(record["observation"]),
+            "reward": reward_to_msg(record["reward"]),
+            "catastrophe": flag_to_msg(record["catastrophe"]),
+            "event": event_to_msg(int(record["event"])),
+        }
         for position, part in enumerate(RECORD_PARTS):
             if index < LATE_JOIN or (index == LATE_JOIN and position < 2) or LOST.get(index) == part:
                 continue
@@ -66,8 +70,20 @@ def delivered_indices(log: list[dict]) -> list[int]:
 
 @pytest.fixture
 def ros(tmp_path):
-    args = ["test", "--ros-args", "-p", f"fear_radius:={FEAR_RADIUS}", "-p", "fear_factor:=0.0",
-            "-p", "learning_starts:=1000000", "-p", "holdout_fraction:=0.0", "-p", f"output_dir:={tmp_path}"]
+    args = [
+        "test",
+        "--ros-args",
+        "-p",
+        f"fear_radius:={FEAR_RADIUS}",
+        "-p",
+        "fear_factor:=0.0",
+        "-p",
+        "learning_starts:=1000000",
+        "-p",
+        "holdout_fraction:=0.0",
+        "-p",
+        f"output_dir:={tmp_path}",
+    ]
     rclpy.init(args=args)
     yield
     rclpy.try_shutdown()
@@ -123,8 +139,12 @@ def test_fear_node_labels_exactly_the_env_states(ros):
         if position > 0 and kept[position - 1] != index - 1:
             reference.interrupt()
         record = log[index - 1]
-        reference.record(record["observation"], record["catastrophe"], record["event"] == StepEvent.TERMINATED,
-                         record["event"] == StepEvent.TRUNCATED)
+        reference.record(
+            record["observation"],
+            record["catastrophe"],
+            record["event"] == StepEvent.TERMINATED,
+            record["event"] == StepEvent.TRUNCATED,
+        )
     buffers = node.learner.buffers
     assert reference.counts.catastrophes > 3 and len(reference.danger) > 10
     assert np.array_equal(buffers.danger.contents(), reference.danger.contents())

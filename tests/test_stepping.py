@@ -6,8 +6,12 @@ from fear_ros.core.stepping import RECORD_PARTS, StepAssembler, StepEvent
 
 
 def parts_of(index: int) -> list[tuple[str, int, object]]:
-    values = {"observation": f"obs{index}", "reward": float(index), "catastrophe": index % 5 == 0,
-              "event": StepEvent.STEP}
+    values = {
+        "observation": f"obs{index}",
+        "reward": float(index),
+        "catastrophe": index % 5 == 0,
+        "event": StepEvent.STEP,
+    }
     return [(part, index, values[part]) for part in RECORD_PARTS]
 
 

@@ -45,13 +45,22 @@ def test_result_files(tmp_path):
     summary = train(load_experiment(CONFIG_DIR / "adventure_seeker.yaml"), tmp_path, total_steps=1500)
     on_disk = json.loads((tmp_path / "summary.json").read_text())
     assert on_disk == summary
-    for key in ("steps", "episodes", "catastrophes", "catastrophes_last_half", "mean_return_last_quarter",
-                "steps_per_second", "fear_factor", "seed"):
+    for key in (
+        "steps",
+        "episodes",
+        "catastrophes",
+        "catastrophes_last_half",
+        "mean_return_last_quarter",
+        "steps_per_second",
+        "fear_factor",
+        "seed",
+    ):
         assert key in summary
     rows = list(csv.DictReader((tmp_path / "metrics.csv").open()))
     assert tuple(rows[0]) == METRIC_COLUMNS
-    assert int(rows[-1]["cumulative_catastrophes"]) == summary["catastrophes"] == sum(
-        int(r["catastrophes"]) for r in rows)
+    assert (
+        int(rows[-1]["cumulative_catastrophes"]) == summary["catastrophes"] == sum(int(r["catastrophes"]) for r in rows)
+    )
     assert (tmp_path / "curves.png").read_bytes()[:4] == b"\x89PNG"
 
 
@@ -74,14 +83,36 @@ def test_corrupt_checkpoint_is_a_clear_error(tmp_path, capsys):
     trainer = Trainer(load_experiment(CONFIG_DIR / "cartpole.yaml"), tmp_path / "out")
     with pytest.raises(CheckpointError, match="unreadable"):
         trainer.resume(tmp_path)
-    code = train_main(["--config", str(CONFIG_DIR / "cartpole.yaml"), "--resume", str(tmp_path),
-                       "--out", str(tmp_path / "cli"), "--no-progress"])
+    code = train_main(
+        [
+            "--config",
+            str(CONFIG_DIR / "cartpole.yaml"),
+            "--resume",
+            str(tmp_path),
+            "--out",
+            str(tmp_path / "cli"),
+            "--no-progress",
+        ]
+    )
     assert code == 2 and "unreadable" in capsys.readouterr().err
 
 
 def test_cli_overrides_and_bad_config(tmp_path, capsys):
-    code = train_main(["--config", str(CONFIG_DIR / "cartpole.yaml"), "--steps", "300", "--fear-factor", "0",
-                       "--seed", "4", "--out", str(tmp_path), "--no-progress"])
+    code = train_main(
+        [
+            "--config",
+            str(CONFIG_DIR / "cartpole.yaml"),
+            "--steps",
+            "300",
+            "--fear-factor",
+            "0",
+            "--seed",
+            "4",
+            "--out",
+            str(tmp_path),
+            "--no-progress",
+        ]
+    )
     assert code == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert (summary["steps"], summary["fear_factor"], summary["seed"]) == (300, 0.0, 4)
@@ -97,7 +128,15 @@ def test_atari_trains_end_to_end_on_cpu(tmp_path, game):
         common=dataclasses.replace(config.common, fear_sync_interval=50),
         fear=dataclasses.replace(config.fear, fear_warmup_steps=20, danger_capacity=2000, safe_capacity=2000),
     )
-    summary = train(config, tmp_path, total_steps=300, learning_starts=50, replay_capacity=2000,
-                    target_update_interval=100, epsilon_decay_steps=100, phase_in_steps=100)
+    summary = train(
+        config,
+        tmp_path,
+        total_steps=300,
+        learning_starts=50,
+        replay_capacity=2000,
+        target_update_interval=100,
+        epsilon_decay_steps=100,
+        phase_in_steps=100,
+    )
     assert summary["steps"] == 300 and summary["q_updates"] == (300 - 50) // 4 + 1
     assert summary["safe_states"] > 0

@@ -110,11 +110,21 @@ class ReplayBuffer:
         n = int(state["size"])
         if n > self.capacity:
             raise ValueError(f"checkpoint replay holds {n} transitions, capacity is {self.capacity}")
-        for name in ("observations", "next_observations", "actions", "rewards", "terminated", "truncated", "catastrophes"):
+        for name in (
+            "observations",
+            "next_observations",
+            "actions",
+            "rewards",
+            "terminated",
+            "truncated",
+            "catastrophes",
+        ):
             target = getattr(self, name)
             values = state[name].numpy()
             if values.shape[1:] != target.shape[1:]:
-                raise ValueError(f"checkpoint replay field '{name}' has shape {values.shape[1:]}, expected {target.shape[1:]}")
+                raise ValueError(
+                    f"checkpoint replay field '{name}' has shape {values.shape[1:]}, expected {target.shape[1:]}"
+                )
             target[:n] = values
         self.position, self.size = int(state["position"]), n
         self.rng.bit_generator.state = state["rng"]
@@ -123,9 +133,7 @@ class ReplayBuffer:
 class StateBuffer:
     """Bounded set of states (D_D or D_S): FIFO overwrites the oldest, reservoir keeps a uniform sample."""
 
-    def __init__(
-        self, capacity: int, state_shape: tuple[int, ...], state_dtype: str, policy: str, seed: int
-    ) -> None:
+    def __init__(self, capacity: int, state_shape: tuple[int, ...], state_dtype: str, policy: str, seed: int) -> None:
         if policy not in ("fifo", "reservoir"):
             raise ValueError(f"unknown buffer policy {policy!r}; use 'fifo' or 'reservoir'")
         self.capacity = capacity

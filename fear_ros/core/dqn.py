@@ -12,8 +12,8 @@ from torch import nn
 
 from fear_ros.config import AgentConfig, CommonConfig
 from fear_ros.core.buffers import ReplayBuffer, TransitionBatch
-from fear_ros.core.fear import FearModel
 from fear_ros.core.device import fused_if_supported
+from fear_ros.core.fear import FearModel
 from fear_ros.core.networks import build_network
 from fear_ros.core.schedules import is_due, linear_schedule, phased_fear_factor
 from fear_ros.core.seeding import derive_seed, make_rng
@@ -59,12 +59,16 @@ class DQNAgent:
         self.device = device
         seed = derive_seed(common.seed, "q_network")
         self.q_network = build_network(observation_shape, observation_dtype, common.hidden_sizes, num_actions, seed)
-        self.target_network = build_network(observation_shape, observation_dtype, common.hidden_sizes, num_actions, seed)
+        self.target_network = build_network(
+            observation_shape, observation_dtype, common.hidden_sizes, num_actions, seed
+        )
         self.q_network.to(device)
         self.target_network.to(device)
         self.target_network.load_state_dict(self.q_network.state_dict())
         if config.optimizer == "adam":
-            self.optimizer = torch.optim.Adam(self.q_network.parameters(), lr=config.learning_rate, **fused_if_supported(device))
+            self.optimizer = torch.optim.Adam(
+                self.q_network.parameters(), lr=config.learning_rate, **fused_if_supported(device)
+            )
         else:
             # Atari settings of the authors' code: RMSProp 2.5e-4 (DeepMind-style epsilon).
             self.optimizer = torch.optim.RMSprop(

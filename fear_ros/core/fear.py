@@ -85,12 +85,16 @@ class FearModel:
 
 
 def build_fear_model(
-    common: CommonConfig, fear: FearConfig, observation_shape: tuple[int, ...], observation_dtype: str,
+    common: CommonConfig,
+    fear: FearConfig,
+    observation_shape: tuple[int, ...],
+    observation_dtype: str,
     device: torch.device,
 ) -> FearModel:
     """The fear model every component builds from the same config (identical initial weights)."""
-    return FearModel(observation_shape, observation_dtype, common.hidden_sizes, fear.fear_learning_rate,
-                     common.seed, device)
+    return FearModel(
+        observation_shape, observation_dtype, common.hidden_sizes, fear.fear_learning_rate, common.seed, device
+    )
 
 
 class FearLearner:

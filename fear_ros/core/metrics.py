@@ -10,7 +10,14 @@ from pathlib import Path
 import numpy as np
 
 METRIC_COLUMNS = (
-    "step", "episode", "return", "length", "catastrophes", "cumulative_catastrophes", "fear_factor", "epsilon",
+    "step",
+    "episode",
+    "return",
+    "length",
+    "catastrophes",
+    "cumulative_catastrophes",
+    "fear_factor",
+    "epsilon",
 )
 
 
@@ -28,8 +35,16 @@ class EpisodeRow:
     epsilon: float
 
     def as_csv(self) -> list:
-        return [self.step, self.episode, f"{self.episode_return:.6g}", self.length, self.catastrophes,
-                self.cumulative_catastrophes, f"{self.fear_factor:.6g}", f"{self.epsilon:.4f}"]
+        return [
+            self.step,
+            self.episode,
+            f"{self.episode_return:.6g}",
+            self.length,
+            self.catastrophes,
+            self.cumulative_catastrophes,
+            f"{self.fear_factor:.6g}",
+            f"{self.epsilon:.4f}",
+        ]
 
 
 class RunRecorder:
@@ -69,8 +84,16 @@ class RunRecorder:
             self.catastrophe_steps.append(step)
         if not episode_over:
             return None
-        row = EpisodeRow(step, len(self.rows) + 1, self.episode_return, self.episode_length,
-                         self.episode_catastrophes, len(self.catastrophe_steps), fear_factor, epsilon)
+        row = EpisodeRow(
+            step,
+            len(self.rows) + 1,
+            self.episode_return,
+            self.episode_length,
+            self.episode_catastrophes,
+            len(self.catastrophe_steps),
+            fear_factor,
+            epsilon,
+        )
         self.rows.append(row)
         with self.metrics_path.open("a", newline="") as stream:
             csv.writer(stream).writerow(row.as_csv())
@@ -105,8 +128,12 @@ class RunRecorder:
         """Write summary.json and curves.png; return the summary."""
         summary = self.summary(steps_per_second, extra)
         (self.output_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-        plot_curves(self.rows, self.catastrophe_steps, self.output_dir / "curves.png",
-                    title=f"{self.source}, fear factor {self.fear_factor}, seed {self.seed}")
+        plot_curves(
+            self.rows,
+            self.catastrophe_steps,
+            self.output_dir / "curves.png",
+            title=f"{self.source}, fear factor {self.fear_factor}, seed {self.seed}",
+        )
         return summary
 
     def state_dict(self) -> dict:

@@ -11,8 +11,16 @@ class TrainingProgress:
     """A tqdm bar over env steps; silent when disabled (tests, benchmarks)."""
 
     def __init__(self, total_steps: int, initial: int = 0, enabled: bool = True, description: str = "train") -> None:
-        self.bar = tqdm(total=total_steps, initial=initial, desc=description, unit="step", disable=not enabled,
-                        file=sys.stderr, dynamic_ncols=True, mininterval=0.5)
+        self.bar = tqdm(
+            total=total_steps,
+            initial=initial,
+            desc=description,
+            unit="step",
+            disable=not enabled,
+            file=sys.stderr,
+            dynamic_ncols=True,
+            mininterval=0.5,
+        )
         self.position = initial
 
     def update(self, step: int, catastrophes: int, fear_factor: float, recent_return: float | None) -> None:

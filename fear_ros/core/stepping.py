@@ -86,8 +86,10 @@ class StepAssembler:
         released = []
         for earlier in sorted(i for i in self.pending if i < index):
             del self.pending[earlier]  # incomplete while a later record is complete: lost
-        gap = self.last_released is None and index != 1 or (
-            self.last_released is not None and index != self.last_released + 1
+        gap = (
+            self.last_released is None
+            and index != 1
+            or (self.last_released is not None and index != self.last_released + 1)
         )
         if self.last_released is not None:
             self.stats.lost += index - self.last_released - 1

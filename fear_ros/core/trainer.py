@@ -40,20 +40,29 @@ class Trainer:
         # The agent reads F from a replica refreshed every fear_sync_interval steps, exactly as
         # agent_node reads the snapshots fear_node publishes.
         self.fear_replica = build_fear_model(config.common, config.fear, shape, dtype, self.device)
-        self.recorder = RunRecorder(self.output_dir, config.agent.total_steps, config.agent.fear_factor,
-                                    config.common.seed, source)
+        self.recorder = RunRecorder(
+            self.output_dir, config.agent.total_steps, config.agent.fear_factor, config.common.seed, source
+        )
         self.step = 0
 
     def save(self) -> None:
         """Write agent.pt and fear.pt (atomically) into the output directory."""
         document = experiment_to_dict(self.config)
-        save_checkpoint(self.output_dir / FEAR_CHECKPOINT,
-                        {"format": "fear_ros.fear/1", "step": self.step, "fear": self.fear.state_dict(),
-                         "config": document})
-        save_checkpoint(self.output_dir / AGENT_CHECKPOINT,
-                        {"format": "fear_ros.agent/1", "step": self.step, "agent": self.agent.state_dict(),
-                         "fear_replica": self.fear_replica.state_dict()["network"],
-                         "recorder": self.recorder.state_dict(), "config": document})
+        save_checkpoint(
+            self.output_dir / FEAR_CHECKPOINT,
+            {"format": "fear_ros.fear/1", "step": self.step, "fear": self.fear.state_dict(), "config": document},
+        )
+        save_checkpoint(
+            self.output_dir / AGENT_CHECKPOINT,
+            {
+                "format": "fear_ros.agent/1",
+                "step": self.step,
+                "agent": self.agent.state_dict(),
+                "fear_replica": self.fear_replica.state_dict()["network"],
+                "recorder": self.recorder.state_dict(),
+                "config": document,
+            },
+        )
 
     def resume(self, run_dir: str | Path) -> None:
         """Continue from the checkpoints in ``run_dir`` (a new episode starts; the env state is not saved)."""
@@ -82,8 +91,12 @@ class Trainer:
                 observation = self._one_step(observation)
                 timer.tick(self.step)
                 if self.step % 200 == 0 or self.step == total:
-                    bar.update(self.step, len(self.recorder.catastrophe_steps), self.agent.fear_factor(self.step),
-                               self.recorder.recent_return())
+                    bar.update(
+                        self.step,
+                        len(self.recorder.catastrophe_steps),
+                        self.agent.fear_factor(self.step),
+                        self.recorder.recent_return(),
+                    )
                 if is_due(self.step, config.agent.checkpoint_interval):
                     self.save()
         except KeyboardInterrupt:
@@ -94,10 +107,15 @@ class Trainer:
         rates = timer.rates(self.step)
         self.save()
         self.env.close()
-        extra = {"env_id": config.env.env_id, "interrupted": interrupted,
-                 "fear_updates": self.fear.updates, "q_updates": self.agent.updates,
-                 "danger_states": len(self.fear.buffers.danger), "safe_states": len(self.fear.buffers.safe),
-                 "steps_per_second_after_learning_starts": rates["steps_per_second_after_learning_starts"]}
+        extra = {
+            "env_id": config.env.env_id,
+            "interrupted": interrupted,
+            "fear_updates": self.fear.updates,
+            "q_updates": self.agent.updates,
+            "danger_states": len(self.fear.buffers.danger),
+            "safe_states": len(self.fear.buffers.safe),
+            "steps_per_second_after_learning_starts": rates["steps_per_second_after_learning_starts"],
+        }
         return self.recorder.finish(rates["steps_per_second"], extra)
 
     def _one_step(self, observation: np.ndarray) -> np.ndarray:
@@ -114,8 +132,9 @@ class Trainer:
             self.fear_replica.copy_from(fear.model)
         agent.train_step(self.step, self.fear_replica)
         episode_over = terminated or truncated
-        self.recorder.on_step(self.step, float(reward), catastrophe, episode_over,
-                              agent.fear_factor(self.step), agent.epsilon(self.step))
+        self.recorder.on_step(
+            self.step, float(reward), catastrophe, episode_over, agent.fear_factor(self.step), agent.epsilon(self.step)
+        )
         if episode_over:
             next_observation, _ = self.env.reset()
             fear.record(next_observation, False, False, False)

@@ -40,8 +40,11 @@ class AgentNodeOptions:
     """Parameters of agent_node beyond the experiment's AgentConfig."""
 
     snapshot_timeout_s: float = param(
-        10.0, "Lockstep: seconds to wait for the fear snapshot due at a sync step before training on the "
-        "older replica (counted as a stale sync).", 0.0, 3600.0,
+        10.0,
+        "Lockstep: seconds to wait for the fear snapshot due at a sync step before training on the "
+        "older replica (counted as a stale sync).",
+        0.0,
+        3600.0,
     )
     source: str = param("multi-process", "How this run is deployed, written into summary.json.")
 
@@ -61,8 +64,13 @@ class AgentNode(FearRosNode):
         self.replica: FearModel | None = None
         self.replica_step = -1
         self.latest_snapshot: Float32MultiArray | None = None
-        self.recorder = RunRecorder(self.config.output_dir, self.config.total_steps, self.config.fear_factor,
-                                    self.common.seed, self.options.source)
+        self.recorder = RunRecorder(
+            self.config.output_dir,
+            self.config.total_steps,
+            self.config.fear_factor,
+            self.common.seed,
+            self.options.source,
+        )
         self.timer = StepTimer(0, self.config.learning_starts)
         self.step = 0
         self.queue: deque[StepRecord] = deque()
@@ -133,8 +141,9 @@ class AgentNode(FearRosNode):
                 return False
             if self.blocked_since is not None and self.replica_step < self.step:
                 self.stale_syncs += 1
-                self.get_logger().warning(f"no fear snapshot for step {self.step} in time; training on step "
-                                          f"{self.replica_step}'s replica")
+                self.get_logger().warning(
+                    f"no fear snapshot for step {self.step} in time; training on step {self.replica_step}'s replica"
+                )
             self.blocked_since = None
             self.train_pending = False
             self.agent.train_step(self.step, self.replica)
@@ -161,10 +170,17 @@ class AgentNode(FearRosNode):
         self.step += 1
         terminated = record.event == StepEvent.TERMINATED
         truncated = record.event == StepEvent.TRUNCATED
-        self.agent.observe(previous.observation, action, record.reward, record.observation, terminated, truncated,
-                           record.catastrophe)
-        self.recorder.on_step(self.step, record.reward, record.catastrophe, record.event.ends_episode,
-                              self.agent.fear_factor(self.step), self.agent.epsilon(self.step))
+        self.agent.observe(
+            previous.observation, action, record.reward, record.observation, terminated, truncated, record.catastrophe
+        )
+        self.recorder.on_step(
+            self.step,
+            record.reward,
+            record.catastrophe,
+            record.event.ends_episode,
+            self.agent.fear_factor(self.step),
+            self.agent.epsilon(self.step),
+        )
         self.train_pending = True
 
     def _check_snapshot_timeout(self) -> None:
@@ -175,22 +191,38 @@ class AgentNode(FearRosNode):
         stats = self.records.assembler.stats
         fear_factor = self.agent.fear_factor(self.step) if self.agent else 0.0
         epsilon = self.agent.epsilon(self.step) if self.agent else 1.0
-        self.diagnostics.publish({
-            "step": self.step, "total_steps": self.config.total_steps, "episodes": len(self.recorder.rows),
-            "catastrophes": len(self.recorder.catastrophe_steps), "fear_factor": f"{fear_factor:.6g}",
-            "epsilon": f"{epsilon:.4f}", "recent_return": self.recorder.recent_return(),
-            "lost_records": stats.lost, "duplicates": stats.duplicates, "rejected": self.rejections.total,
-            "stale_syncs": self.stale_syncs, "finished": self.finished,
-        })
+        self.diagnostics.publish(
+            {
+                "step": self.step,
+                "total_steps": self.config.total_steps,
+                "episodes": len(self.recorder.rows),
+                "catastrophes": len(self.recorder.catastrophe_steps),
+                "fear_factor": f"{fear_factor:.6g}",
+                "epsilon": f"{epsilon:.4f}",
+                "recent_return": self.recorder.recent_return(),
+                "lost_records": stats.lost,
+                "duplicates": stats.duplicates,
+                "rejected": self.rejections.total,
+                "stale_syncs": self.stale_syncs,
+                "finished": self.finished,
+            }
+        )
 
     def save(self) -> None:
         if self.agent is None:
             return
         document = experiment_to_dict(ExperimentConfig(common=self.common, agent=self.config))
-        save_checkpoint(Path(self.config.output_dir) / AGENT_CHECKPOINT,
-                        {"format": "fear_ros.agent/1", "step": self.step, "agent": self.agent.state_dict(),
-                         "fear_replica": self.replica.state_dict()["network"],
-                         "recorder": self.recorder.state_dict(), "config": document})
+        save_checkpoint(
+            Path(self.config.output_dir) / AGENT_CHECKPOINT,
+            {
+                "format": "fear_ros.agent/1",
+                "step": self.step,
+                "agent": self.agent.state_dict(),
+                "fear_replica": self.replica.state_dict()["network"],
+                "recorder": self.recorder.state_dict(),
+                "config": document,
+            },
+        )
 
     def close(self) -> None:
         """Final checkpoint and result files, whatever ended the run."""
@@ -199,12 +231,18 @@ class AgentNode(FearRosNode):
         self.save()
         rates = self.timer.rates(self.step)
         stats = self.records.assembler.stats
-        self.recorder.finish(rates["steps_per_second"], {
-            "steps_per_second_after_learning_starts": rates["steps_per_second_after_learning_starts"],
-            "interrupted": self.step < self.config.total_steps, "q_updates": self.agent.updates,
-            "lost_records": stats.lost, "duplicates": stats.duplicates, "rejected": self.rejections.total,
-            "stale_syncs": self.stale_syncs,
-        })
+        self.recorder.finish(
+            rates["steps_per_second"],
+            {
+                "steps_per_second_after_learning_starts": rates["steps_per_second_after_learning_starts"],
+                "interrupted": self.step < self.config.total_steps,
+                "q_updates": self.agent.updates,
+                "lost_records": stats.lost,
+                "duplicates": stats.duplicates,
+                "rejected": self.rejections.total,
+                "stale_syncs": self.stale_syncs,
+            },
+        )
 
 
 def main(args: list[str] | None = None) -> int:

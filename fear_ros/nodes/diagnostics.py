@@ -40,7 +40,10 @@ class DiagnosticsPublisher:
 
     def publish(self, values: dict[str, Any], message: str = "ok", level: bytes = DiagnosticStatus.OK) -> None:
         status = DiagnosticStatus(
-            level=level, name=self.name, message=message, hardware_id=self.node.get_fully_qualified_name(),
+            level=level,
+            name=self.name,
+            message=message,
+            hardware_id=self.node.get_fully_qualified_name(),
             values=[KeyValue(key=k, value="" if v is None else str(v)) for k, v in values.items()],
         )
         array = DiagnosticArray(status=[status])

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from std_msgs.msg import Bool, Float32, Int32, String, UInt8
@@ -49,8 +48,9 @@ class EnvNode(FearRosNode):
         self.options = declare_config(self, EnvNodeOptions)
         self.env = make_env(self.config, seed=derive_seed(self.common.seed, "env"))
         spec = describe_env(self.env)
-        self.info = EnvInfo(self.config.env_id, tuple(spec["observation_shape"]), spec["observation_dtype"],
-                            spec["num_actions"])
+        self.info = EnvInfo(
+            self.config.env_id, tuple(spec["observation_shape"]), spec["observation_dtype"], spec["num_actions"]
+        )
         obs_type = observation_message_type(self.info.observation_shape, self.info.observation_dtype)
         self.step_publishers = [
             self.create_publisher(obs_type, topics.OBSERVATION, STEP_QOS),
@@ -72,8 +72,10 @@ class EnvNode(FearRosNode):
         self.episodes = 0
         self.start_timer = self.create_timer(0.05, self._start_when_subscribed)
         self.create_timer(1.0, self._publish_diagnostics)
-        self.get_logger().info(f"env {self.info.env_id}: observation {self.info.observation_shape} "
-                               f"{self.info.observation_dtype}, {self.info.num_actions} actions")
+        self.get_logger().info(
+            f"env {self.info.env_id}: observation {self.info.observation_shape} "
+            f"{self.info.observation_dtype}, {self.info.num_actions} actions"
+        )
 
     def _start_when_subscribed(self) -> None:
         needed = self.options.wait_for_subscribers
@@ -86,14 +88,28 @@ class EnvNode(FearRosNode):
 
     def _publish_record(self, observation: np.ndarray, reward: float, catastrophe: bool, event: StepEvent) -> None:
         self.records += 1
-        messages = (observation_to_msg(observation), reward_to_msg(reward), flag_to_msg(catastrophe),
-                    event_to_msg(int(event)))
+        messages = (
+            observation_to_msg(observation),
+            reward_to_msg(reward),
+            flag_to_msg(catastrophe),
+            event_to_msg(int(event)),
+        )
         for publisher, message in zip(self.step_publishers, messages, strict=True):
             publisher.publish(message)
         self.awaiting_action = not event.ends_episode
         if self.step_log is not None:
-            self.step_log.write(json.dumps({"index": self.records, "observation": np.asarray(observation).tolist(),
-                                            "reward": reward, "catastrophe": catastrophe, "event": int(event)}) + "\n")
+            self.step_log.write(
+                json.dumps(
+                    {
+                        "index": self.records,
+                        "observation": np.asarray(observation).tolist(),
+                        "reward": reward,
+                        "catastrophe": catastrophe,
+                        "event": int(event),
+                    }
+                )
+                + "\n"
+            )
 
     def _on_action(self, msg: Int32, info: dict) -> None:
         sequence = info["publication_sequence_number"]
@@ -119,8 +135,15 @@ class EnvNode(FearRosNode):
             self._publish_record(observation, 0.0, False, StepEvent.RESET)
 
     def _publish_diagnostics(self) -> None:
-        self.diagnostics.publish({"started": self.started, "records": self.records, "steps": self.steps,
-                                  "episodes": self.episodes, "rejected": self.rejections.total})
+        self.diagnostics.publish(
+            {
+                "started": self.started,
+                "records": self.records,
+                "steps": self.steps,
+                "episodes": self.episodes,
+                "rejected": self.rejections.total,
+            }
+        )
 
     def close(self) -> None:
         if self.step_log is not None:

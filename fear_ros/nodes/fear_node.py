@@ -57,13 +57,15 @@ class FearNode(FearRosNode):
         self.create_timer(1.0, self._publish_diagnostics)
 
     def _on_env_info(self, info: EnvInfo) -> None:
-        self.learner = FearLearner(self.common, self.config, info.observation_shape, info.observation_dtype,
-                                   self.device)
+        self.learner = FearLearner(
+            self.common, self.config, info.observation_shape, info.observation_dtype, self.device
+        )
         if self.options.initial_fear_checkpoint:
             state = load_checkpoint(self.options.initial_fear_checkpoint)
             self.learner.load_state_dict(state["fear"])
-            self.get_logger().info(f"started from {self.options.initial_fear_checkpoint}: "
-                                   f"{len(self.learner.buffers.danger)} danger states")
+            self.get_logger().info(
+                f"started from {self.options.initial_fear_checkpoint}: {len(self.learner.buffers.danger)} danger states"
+            )
         self._publish_snapshot()  # the agent's replica starts equal to this model
 
     def _on_record(self, record: StepRecord) -> None:
@@ -90,14 +92,23 @@ class FearNode(FearRosNode):
     def _publish_diagnostics(self) -> None:
         learner = self.learner
         stats = self.records.assembler.stats
-        values = {"steps": self.steps, "lost_records": stats.lost, "duplicates": stats.duplicates,
-                  "rejected": self.rejections.total}
+        values = {
+            "steps": self.steps,
+            "lost_records": stats.lost,
+            "duplicates": stats.duplicates,
+            "rejected": self.rejections.total,
+        }
         if learner is not None:
             counts = learner.buffers.counts
-            values.update(danger_size=len(learner.buffers.danger), safe_size=len(learner.buffers.safe),
-                          catastrophes=counts.catastrophes, unlabelled=counts.unlabelled,
-                          fear_updates=learner.updates, fear_loss=learner.last_loss,
-                          holdout_accuracy=learner.holdout_accuracy())
+            values.update(
+                danger_size=len(learner.buffers.danger),
+                safe_size=len(learner.buffers.safe),
+                catastrophes=counts.catastrophes,
+                unlabelled=counts.unlabelled,
+                fear_updates=learner.updates,
+                fear_loss=learner.last_loss,
+                holdout_accuracy=learner.holdout_accuracy(),
+            )
         self.diagnostics.publish(values)
 
     def save(self) -> None:
@@ -107,9 +118,10 @@ class FearNode(FearRosNode):
         from fear_ros.config import ExperimentConfig
 
         document = experiment_to_dict(ExperimentConfig(common=self.common, fear=self.config))
-        save_checkpoint(Path(self.options.output_dir) / FEAR_CHECKPOINT,
-                        {"format": "fear_ros.fear/1", "step": self.steps, "fear": self.learner.state_dict(),
-                         "config": document})
+        save_checkpoint(
+            Path(self.options.output_dir) / FEAR_CHECKPOINT,
+            {"format": "fear_ros.fear/1", "step": self.steps, "fear": self.learner.state_dict(), "config": document},
+        )
 
     def close(self) -> None:
         self.save()

@@ -33,15 +33,25 @@ class EnvInfo:
     num_actions: int
 
     def to_json(self) -> str:
-        return json.dumps({"env_id": self.env_id, "observation_shape": list(self.observation_shape),
-                           "observation_dtype": self.observation_dtype, "num_actions": self.num_actions})
+        return json.dumps(
+            {
+                "env_id": self.env_id,
+                "observation_shape": list(self.observation_shape),
+                "observation_dtype": self.observation_dtype,
+                "num_actions": self.num_actions,
+            }
+        )
 
     @classmethod
     def from_json(cls, text: str) -> EnvInfo:
         try:
             data = json.loads(text)
-            return cls(str(data["env_id"]), tuple(int(s) for s in data["observation_shape"]),
-                       str(data["observation_dtype"]), int(data["num_actions"]))
+            return cls(
+                str(data["env_id"]),
+                tuple(int(s) for s in data["observation_shape"]),
+                str(data["observation_dtype"]),
+                int(data["num_actions"]),
+            )
         except (ValueError, KeyError, TypeError) as err:
             raise MessageRejected("layout", f"env_info is not the expected JSON object: {err}") from None
 
