@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 1
     print(json.dumps(summary, indent=2))
-    out = summary.get("output_dir", request.output_dir)
+    out = summary["output_dir"]
     print(f"results: {out}/summary.json, {out}/metrics.csv; plot: {out}/curves.png")
     return 0
 

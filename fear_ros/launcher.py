@@ -7,6 +7,7 @@ For machines without ``ros2 launch``; users with a full ROS 2 install can use
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import signal
 import subprocess
@@ -80,9 +81,9 @@ def launch(request: LaunchRequest) -> dict[str, Any]:
     summary_path = output_dir / "summary.json"
     if not summary_path.exists():
         raise RuntimeError(f"the agent wrote no {summary_path}; see the node logs above")
-    import json
-
-    return json.loads(summary_path.read_text())
+    summary = json.loads(summary_path.read_text())
+    summary["output_dir"] = str(output_dir)
+    return summary
 
 
 def _run_composed(config: ExperimentConfig, ros_args: list[str], progress: bool) -> None:

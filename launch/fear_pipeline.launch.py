@@ -5,8 +5,10 @@
     ros2 launch fear_ros fear_pipeline.launch.py fear_factor:=0 seed:=3 output_dir:=runs/dqn_seed3
 
 Machines without ``ros2 launch`` use ``fear-ros launch config/<exp>.yaml`` (fear_ros/launcher.py),
-which reads the same file. The run ends when agent_node exits after ``total_steps``: the launch
-then shuts down, SIGINT reaches fear_node, and it writes its final fear.pt on the way out.
+which reads the same file. Like it, this writes the run's complete parameter file (the config with
+the overrides) to ``<output_dir>/params.yaml`` and starts all three nodes on it. The run ends when
+agent_node exits after ``total_steps``: the launch then shuts down, SIGINT reaches fear_node, and
+it writes its final fear.pt on the way out.
 """
 
 # ruff would sort `launch` as first-party (this folder is called launch/); it is ROS 2's launch package.
@@ -27,46 +29,70 @@ NODE_EXECUTABLES = ("env_node", "fear_node", "agent_node")
 DEFAULT_CONFIG = "adventure_seeker.yaml"
 #: AgentConfig.output_dir's default, used when the parameter file names none.
 FALLBACK_OUTPUT_DIR = "runs/latest"
+#: Parameter-file section of every node, and of one node in any namespace (as fear_ros/config.py writes them).
+COMMON_SECTION = "/**"
 
-#: Optional overrides (empty = keep the parameter file's value): launch argument -> (nodes, type).
+#: Optional overrides (empty = keep the parameter file's value): launch argument -> (section, type).
 OVERRIDES = {
-    "seed": (NODE_EXECUTABLES, int),
-    "fear_factor": (("agent_node",), float),
-    "total_steps": (("agent_node",), int),
+    "seed": (COMMON_SECTION, int),
+    "fear_factor": ("/**/agent_node", float),
+    "total_steps": ("/**/agent_node", int),
 }
 
 
-def config_output_dir(config_path: str) -> str:
-    """The agent's ``output_dir`` in a parameter file (fear_node has none there, so it gets this one)."""
-    with open(config_path) as stream:
-        document = yaml.safe_load(stream) or {}
-    for section in ("/**/agent_node", "agent_node"):
-        parameters = (document.get(section) or {}).get("ros__parameters") or {}
-        if parameters.get("output_dir"):
-            return str(parameters["output_dir"])
-    return FALLBACK_OUTPUT_DIR
+def node_section(name: str) -> str:
+    return f"/**/{name}"
+
+
+def normalized_sections(document: dict) -> dict:
+    """The parameter file with plain node sections (``agent_node``) written ``/**/agent_node``.
+
+    A plain name only matches the node in the root namespace; ``/**/`` matches it in any namespace.
+    """
+    sections = {}
+    for key, body in document.items():
+        key = node_section(key) if key in NODE_EXECUTABLES else key
+        if key in sections:
+            raise RuntimeError(f"the parameter file has both '{key}' and its plain form; keep one")
+        sections[key] = {"ros__parameters": dict((body or {}).get("ros__parameters") or {})}
+    for key in (COMMON_SECTION, *map(node_section, NODE_EXECUTABLES)):
+        sections.setdefault(key, {"ros__parameters": {}})
+    return sections
 
 
 def launch_nodes(context, *args, **kwargs):
-    """The three nodes and the shutdown rule, once the launch arguments are known."""
+    """Write the run's parameter file (config + overrides), then start the nodes on it."""
     config = os.path.abspath(LaunchConfiguration("config").perform(context))
     if not os.path.isfile(config):
         raise RuntimeError(f"config:={config} is not a file")
-    output_dir = LaunchConfiguration("output_dir").perform(context) or config_output_dir(config)
-    # Later parameter entries win over the file: results of fear_node and agent_node go to one folder.
-    extra = {name: {} for name in NODE_EXECUTABLES}
-    extra["fear_node"]["output_dir"] = extra["agent_node"]["output_dir"] = os.path.abspath(output_dir)
-    extra["agent_node"]["source"] = "ros2 launch"
-    for argument, (targets, cast) in OVERRIDES.items():
+    with open(config) as stream:
+        document = yaml.safe_load(stream) or {}
+    if not isinstance(document, dict):
+        raise RuntimeError(f"config:={config} is not a ROS 2 parameter file (a mapping of node sections)")
+    sections = normalized_sections(document)
+
+    # Overrides go into the node sections themselves: rcl applies a node's own section after the
+    # global ones, so a `/**` override (or a `-p`) would lose to a value the config sets for that node.
+    def section(name: str) -> dict:
+        return sections[name]["ros__parameters"]
+
+    for argument, (name, cast) in OVERRIDES.items():
         text = LaunchConfiguration(argument).perform(context)
-        if not text:
-            continue
-        try:
-            value = cast(text)
-        except ValueError:
-            raise RuntimeError(f"{argument}:={text} is not a {cast.__name__}") from None
-        for name in targets:
-            extra[name][argument] = value
+        if text:
+            try:
+                section(name)[argument] = cast(text)
+            except ValueError:
+                raise RuntimeError(f"{argument}:={text} is not a {cast.__name__}") from None
+    agent = section(node_section("agent_node"))
+    output_dir = LaunchConfiguration("output_dir").perform(context) or agent.get("output_dir") or FALLBACK_OUTPUT_DIR
+    output_dir = os.path.abspath(output_dir)
+    # fear_node's output_dir is not an experiment parameter: give it the agent's, so results share one folder.
+    agent["output_dir"] = section(node_section("fear_node"))["output_dir"] = output_dir
+    agent["source"] = "ros2 launch"
+    os.makedirs(output_dir, exist_ok=True)
+    params_path = os.path.join(output_dir, "params.yaml")
+    with open(params_path, "w") as stream:
+        yaml.safe_dump(sections, stream, sort_keys=False)
 
     nodes = {
         name: Node(
@@ -74,7 +100,7 @@ def launch_nodes(context, *args, **kwargs):
             executable=name,
             name=name,
             namespace=LaunchConfiguration("namespace"),
-            parameters=[config, extra[name]] if extra[name] else [config],
+            parameters=[params_path],
             output="screen",
         )
         for name in NODE_EXECUTABLES

@@ -165,13 +165,23 @@ def nodes_by_executable(actions) -> dict[str, Node]:
     return by_name
 
 
-def overrides(node: Node) -> dict:
-    """The parameter dict that follows the parameter file (empty when there is none)."""
-    parameters = node.kwargs["parameters"]
-    return parameters[1] if len(parameters) > 1 else {}
+def params_of(node: Node) -> dict:
+    """The one parameter file a node is started with, parsed."""
+    (path,) = node.kwargs["parameters"]
+    return yaml.safe_load(Path(path).read_text())
+
+
+def section(document: dict, name: str) -> dict:
+    return document[name]["ros__parameters"]
 
 
 # --- the description it builds -----------------------------------------------------------------------
+
+
+@pytest.fixture(autouse=True)
+def in_tmp_path(tmp_path, monkeypatch):
+    """Relative output folders (the configs' runs/<exp>) land in a temporary directory."""
+    monkeypatch.chdir(tmp_path)
 
 
 def test_default_config_is_the_installed_adventure_seeker_file(launch_file):
@@ -183,21 +193,27 @@ def test_default_config_is_the_installed_adventure_seeker_file(launch_file):
     assert declared["namespace"] == ""
 
 
-def test_three_nodes_of_fear_ros_with_the_parameter_file_and_one_output_dir(launch_file):
-    declared, actions = run_launch(launch_file)
+def test_three_nodes_of_fear_ros_on_the_run_parameter_file(launch_file, tmp_path):
+    _, actions = run_launch(launch_file)
     nodes = nodes_by_executable(actions)
     assert set(nodes) == NODE_EXECUTABLES == set(node_console_scripts())
-    expected_dir = str((Path.cwd() / "runs" / "adventure_seeker").resolve())
+    run_dir = tmp_path / "runs" / "adventure_seeker"  # the config's output_dir, relative to the cwd
     for name, node in nodes.items():
         kwargs = node.kwargs
         assert kwargs["package"] == "fear_ros"
         assert kwargs["name"] == name  # the parameter file's sections are /**/<name>
         assert isinstance(kwargs["namespace"], LaunchConfiguration) and kwargs["namespace"].args == ("namespace",)
         assert kwargs["output"] == "screen"
-        assert kwargs["parameters"][0] == declared["config"]
-    assert overrides(nodes["fear_node"])["output_dir"] == expected_dir
-    assert overrides(nodes["agent_node"])["output_dir"] == expected_dir
-    assert "output_dir" not in overrides(nodes["env_node"])  # env_node declares no such parameter
+        assert kwargs["parameters"] == [str(run_dir / "params.yaml")]
+    document = params_of(nodes["agent_node"])
+    config = yaml.safe_load((REPO / "config" / "adventure_seeker.yaml").read_text())
+    for key, body in config.items():  # everything else the config sets is passed on unchanged
+        for name, value in body["ros__parameters"].items():
+            if name != "output_dir":
+                assert section(document, key)[name] == value, (key, name)
+    assert section(document, "/**/agent_node")["output_dir"] == str(run_dir)
+    assert section(document, "/**/fear_node")["output_dir"] == str(run_dir)  # results share one folder
+    assert "output_dir" not in section(document, "/**/env_node")  # env_node declares no such parameter
 
 
 def test_any_node_exit_shuts_the_launch_down_agent_included(launch_file):
@@ -211,24 +227,28 @@ def test_any_node_exit_shuts_the_launch_down_agent_included(launch_file):
         assert any(isinstance(action, Shutdown) for action in handler.kwargs["on_exit"])
 
 
-def test_overrides_reach_the_nodes_typed(launch_file, tmp_path):
-    _, actions = run_launch(launch_file, output_dir=str(tmp_path), seed="3", fear_factor="0", total_steps="500")
-    nodes = nodes_by_executable(actions)
-    agent = overrides(nodes["agent_node"])
-    assert agent["output_dir"] == overrides(nodes["fear_node"])["output_dir"] == str(tmp_path)
+def test_overrides_are_written_typed_into_the_node_sections(launch_file, tmp_path):
+    out = tmp_path / "dqn"
+    _, actions = run_launch(launch_file, output_dir=str(out), seed="3", fear_factor="0", total_steps="500")
+    document = params_of(nodes_by_executable(actions)["agent_node"])
+    agent = section(document, "/**/agent_node")
+    assert agent["output_dir"] == section(document, "/**/fear_node")["output_dir"] == str(out)
     assert agent["fear_factor"] == 0.0 and isinstance(agent["fear_factor"], float)  # a float parameter
     assert agent["total_steps"] == 500 and isinstance(agent["total_steps"], int)
-    assert {overrides(n)["seed"] for n in nodes.values()} == {3}
-    assert "fear_factor" not in overrides(nodes["fear_node"])
+    assert section(document, "/**")["seed"] == 3
+    assert (out / "params.yaml").is_file()
 
 
-def test_output_dir_follows_the_chosen_config(launch_file, tmp_path):
+def test_plain_node_sections_are_made_namespace_proof(launch_file, tmp_path):
     config = tmp_path / "mine.yaml"
-    config.write_text(yaml.safe_dump({"/**/agent_node": {"ros__parameters": {"output_dir": str(tmp_path / "out")}}}))
+    config.write_text(
+        yaml.safe_dump({"agent_node": {"ros__parameters": {"output_dir": str(tmp_path / "out"), "gamma": 0.9}}})
+    )
     _, actions = run_launch(launch_file, config=str(config))
-    nodes = nodes_by_executable(actions)
-    assert overrides(nodes["fear_node"])["output_dir"] == str(tmp_path / "out")
-    assert all(n.kwargs["parameters"][0] == str(config) for n in nodes.values())
+    document = params_of(nodes_by_executable(actions)["fear_node"])
+    assert "agent_node" not in document
+    assert section(document, "/**/agent_node")["gamma"] == 0.9
+    assert section(document, "/**/fear_node")["output_dir"] == str(tmp_path / "out")
 
 
 def test_bad_arguments_stop_the_launch_with_a_message(launch_file, tmp_path):
@@ -236,3 +256,26 @@ def test_bad_arguments_stop_the_launch_with_a_message(launch_file, tmp_path):
         run_launch(launch_file, config=str(tmp_path / "missing.yaml"))
     with pytest.raises(RuntimeError, match="fear_factor:=lots is not a float"):
         run_launch(launch_file, fear_factor="lots")
+
+
+def test_rclpy_reads_the_overrides_in_a_namespace(launch_file, tmp_path):
+    """The written file is what a node really gets: overrides beat the config's node sections, in any namespace."""
+    rclpy = pytest.importorskip("rclpy")
+    from fear_ros.config import AgentConfig
+    from fear_ros.nodes.parameters import declare_config
+
+    _, actions = run_launch(launch_file, fear_factor="0", total_steps="123", output_dir=str(tmp_path / "o"))
+    (path,) = nodes_by_executable(actions)["agent_node"].kwargs["parameters"]
+    context = rclpy.Context()
+    rclpy.init(args=["agent_node", "--ros-args", "--params-file", path, "-r", "__ns:=/robot1"], context=context)
+    try:
+        node = rclpy.create_node("agent_node", context=context)
+        try:
+            assert node.get_fully_qualified_name() == "/robot1/agent_node"
+            config = declare_config(node, AgentConfig)
+        finally:
+            node.destroy_node()
+    finally:
+        context.try_shutdown()
+    assert (config.fear_factor, config.total_steps, config.output_dir) == (0.0, 123, str(tmp_path / "o"))
+    assert config.phase_in_steps == 1000  # from config/adventure_seeker.yaml
