@@ -98,6 +98,11 @@ class ReplayBuffer:
             catastrophes=tensor(self.catastrophes),
         )
 
+    def filled_bytes(self) -> int:
+        """Bytes the stored transitions occupy (what a checkpoint of this buffer would write)."""
+        per_item = self.observations[0].nbytes * 2 + 11
+        return per_item * self.size
+
     def state_dict(self) -> dict:
         """The filled part as tensors (loadable with ``torch.load(weights_only=True)``)."""
         n = self.size

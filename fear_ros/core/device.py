@@ -10,7 +10,9 @@ def select_device(preference: str = "auto") -> torch.device:
     if preference == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if preference == "cuda" and not torch.cuda.is_available():
-        raise RuntimeError("device 'cuda' requested but torch.cuda.is_available() is False")
+        from fear_ros.config import ConfigError
+
+        raise ConfigError("parameter 'device' = 'cuda' but torch.cuda.is_available() is False")
     return torch.device(preference)
 
 

@@ -97,7 +97,7 @@ class DQNAgent:
         if explore:
             return random_action
         with torch.no_grad():
-            q_values = self.q_network(torch.from_numpy(np.asarray(observation)[None]).to(self.device))
+            q_values = self.q_network(torch.from_numpy(np.array(observation)[None]).to(self.device))
         return int(q_values.argmax(dim=1).item())
 
     def observe(
@@ -156,7 +156,14 @@ class DQNAgent:
             self.target_network.load_state_dict(self.q_network.state_dict())
         return loss_value
 
-    def state_dict(self, include_replay: bool = True) -> dict:
+    def state_dict(self, include_replay: bool | None = None) -> dict:
+        """Everything needed to continue training; the replay only when it is small enough to save quickly.
+
+        ``include_replay=None`` saves it up to 1 GiB (Adventure Seeker, CartPole); a full Atari replay
+        (~23 GB) is left out, so a resumed Atari run refills it.
+        """
+        if include_replay is None:
+            include_replay = self.replay.filled_bytes() <= 2**30
         state = {
             "q_network": self.q_network.state_dict(),
             "target_network": self.target_network.state_dict(),

@@ -42,7 +42,8 @@ class FearModel:
 
     def _as_tensor(self, states: np.ndarray | torch.Tensor) -> torch.Tensor:
         if isinstance(states, np.ndarray):
-            states = torch.from_numpy(states)
+            # Observations decoded from messages are read-only views; torch wants writable memory.
+            states = torch.from_numpy(states if states.flags.writeable else states.copy())
         return states.to(self.device)
 
     @torch.no_grad()
