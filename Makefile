@@ -11,7 +11,7 @@ PYTHON ?= python3
 CONFIG ?= config/adventure_seeker.yaml
 BIN    := $(VENV)/bin
 # Folders that may not exist yet in a fresh clone (git keeps no empty folders).
-SOURCES := $(wildcard fear_ros msg_adapters tests bench setup.py)
+SOURCES := $(wildcard fear_ros msg_adapters tests bench launch setup.py)
 
 .PHONY: help venv run train test lint format bench clean distclean
 

@@ -1,7 +1,7 @@
 """Topic names (relative, so a namespace per robot works; remap any of them with ``-r name:=other``)."""
 
 OBSERVATION = "observation"  #: std_msgs/Float32MultiArray or sensor_msgs/Image, env -> fear, agent
-REWARD = "reward"  #: std_msgs/Float32, env -> agent
+REWARD = "reward"  #: std_msgs/Float32, env -> fear, agent
 CATASTROPHE = "catastrophe"  #: std_msgs/Bool, env -> fear, agent
 EPISODE_EVENT = "episode_event"  #: std_msgs/UInt8 (StepEvent), env -> fear, agent
 ENV_INFO = "env_info"  #: std_msgs/String (JSON), latched, env -> fear, agent
