@@ -1,0 +1,151 @@
+"""Real-time stepping for robot stacks: the pure logic of one control tick.
+
+A robot does not step in lockstep. The agent ticks at a control rate, takes the latest state if it
+is fresh enough, latches any catastrophe seen since the previous tick, and turns consecutive ticks
+into transitions. Everything here is ROS-free; ``fear_ros.nodes.realtime_driver`` feeds it from
+topics and executes what it decides.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+from fear_ros.core.stepping import StepEvent
+
+
+class TickAction(Enum):
+    """What the node must do after a tick."""
+
+    ACT = "act"  #: compute an action from the fresh state and send it
+    SAFE_STALE = "safe_stale"  #: the state is missing or too old: send the safe command
+    SAFE_RESETTING = "safe_resetting"  #: an episode ended; wait for the reset, send the safe command
+    RESET = "reset"  #: an episode just ended (catastrophe or time limit): safe command, request a reset
+
+
+@dataclass
+class Transition:
+    """A transition between two consecutive fresh ticks."""
+
+    observation: np.ndarray
+    action: int
+    reward: float
+    next_observation: np.ndarray
+    terminated: bool
+    truncated: bool
+    catastrophe: bool
+
+
+@dataclass
+class TickRecord:
+    """What the fear node should label for this tick (the same record the env node would publish)."""
+
+    observation: np.ndarray
+    reward: float
+    catastrophe: bool
+    event: StepEvent
+
+
+@dataclass
+class TickOutcome:
+    action: TickAction
+    transition: Transition | None = None
+    record: TickRecord | None = None
+
+
+@dataclass
+class TickCounters:
+    ticks: int = 0
+    stale_ticks: int = 0
+    catastrophes: int = 0
+    episodes: int = 0
+    broken_chains: int = 0
+
+
+class RealtimeStepper:
+    """Turns ticks into transitions and fear records; segments are counted in ticks.
+
+    Rules: a catastrophe seen at any time between two ticks is latched and ends the episode at the
+    next tick (never missed, even if that tick's state is stale); no action is ever computed from a
+    stale state; a stale tick breaks the chain of transitions (no transition spans it) and closes the
+    fear segment as unlabelled, because the tick count across the gap is unknown.
+    """
+
+    def __init__(self, max_episode_ticks: int) -> None:
+        self.max_episode_ticks = max_episode_ticks
+        self.counters = TickCounters()
+        self.catastrophe_latched = False
+        self.resetting = False
+        self.previous: tuple[np.ndarray, int] | None = None
+        self.last_fresh_state: np.ndarray | None = None
+        self.episode_ticks = 0
+        self.segment_open = False
+
+    def latch_catastrophe(self) -> None:
+        """A catastrophe was observed (bumper, predicate); remembered until the next tick handles it."""
+        if not self.resetting:
+            self.catastrophe_latched = True
+
+    def reset_done(self) -> None:
+        """The robot was reset; the next fresh tick starts a new episode."""
+        self.resetting = False
+        self.catastrophe_latched = False
+        self.previous = None
+        self.segment_open = False
+
+    def tick(self, state: np.ndarray | None, reward: float) -> TickOutcome:
+        """Advance one control tick with the latest fresh ``state`` (None if stale or missing)."""
+        self.counters.ticks += 1
+        if self.resetting:
+            return TickOutcome(TickAction.SAFE_RESETTING)
+        if self.catastrophe_latched:
+            return self._end_episode(state, reward, catastrophe=True)
+        if state is None:
+            return self._stale()
+        if self.episode_ticks >= self.max_episode_ticks > 0:
+            return self._end_episode(state, reward, catastrophe=False)
+        transition = None
+        event = StepEvent.STEP if self.segment_open else StepEvent.RESET
+        if self.previous is not None:
+            observation, action = self.previous
+            transition = Transition(observation, action, reward, state, False, False, False)
+        self.segment_open = True
+        self.episode_ticks += 1
+        self.last_fresh_state = state
+        return TickOutcome(TickAction.ACT, transition, TickRecord(state, reward if transition else 0.0, False, event))
+
+    def acted(self, state: np.ndarray, action: int) -> None:
+        """The node sent ``action`` for ``state``; the next fresh tick completes the transition."""
+        self.previous = (state, action)
+
+    def _stale(self) -> TickOutcome:
+        self.counters.stale_ticks += 1
+        record = None
+        if self.segment_open:
+            # The gap's length in ticks is unknown: close the fear segment as unlabelled.
+            self.counters.broken_chains += 1
+            record = TickRecord(self.last_fresh_state, 0.0, False, StepEvent.TRUNCATED)
+            self.segment_open = False
+        self.previous = None
+        return TickOutcome(TickAction.SAFE_STALE, None, record)
+
+    def _end_episode(self, state: np.ndarray | None, reward: float, catastrophe: bool) -> TickOutcome:
+        transition = record = None
+        final_state = state if state is not None else self.last_fresh_state
+        if self.previous is not None and state is not None:
+            observation, action = self.previous
+            transition = Transition(observation, action, reward, state, catastrophe, not catastrophe, catastrophe)
+        if self.segment_open and final_state is not None:
+            event = StepEvent.TERMINATED if catastrophe else StepEvent.TRUNCATED
+            record = TickRecord(final_state, reward, catastrophe, event)
+        self.counters.catastrophes += int(catastrophe)
+        self.counters.episodes += 1
+        self.catastrophe_latched = False
+        self.previous = None
+        self.segment_open = False
+        self.episode_ticks = 0
+        # Both a catastrophe and the time limit reset the robot before the next episode.
+        self.resetting = True
+        return TickOutcome(TickAction.RESET, transition, record)
