@@ -149,7 +149,7 @@ class RunRecorder:
         self.steps = int(state["steps"])
 
 
-def plot_curves(rows: list[EpisodeRow], catastrophe_steps: list[int], path: Path, title: str) -> None:
+def plot_curves(rows: list[EpisodeRow], catastrophe_steps: list[int], total_steps: int, path: Path, title: str) -> None:
     """Cumulative catastrophes and episode return against env steps (the paper's Fig. 3 layout)."""
     import matplotlib
 
@@ -157,15 +157,19 @@ def plot_curves(rows: list[EpisodeRow], catastrophe_steps: list[int], path: Path
     import matplotlib.pyplot as plt
 
     fig, (ax_cat, ax_ret) = plt.subplots(1, 2, figsize=(10, 3.6))
-    ax_cat.step([0, *catastrophe_steps], range(len(catastrophe_steps) + 1), where="post")
+    count = len(catastrophe_steps)
+    ax_cat.step(
+        [0, *catastrophe_steps, max(total_steps, *catastrophe_steps, 1)], [*range(count + 1), count], where="post"
+    )
     ax_cat.set(xlabel="env steps", ylabel="cumulative catastrophes")
     if rows:
         steps = np.array([r.step for r in rows])
         returns = np.array([r.episode_return for r in rows])
         ax_ret.plot(steps, returns, ".", alpha=0.3, label="episode")
         window = max(1, len(rows) // 20)
-        smooth = np.convolve(returns, np.ones(window) / window, mode="valid")
-        ax_ret.plot(steps[window - 1 :], smooth, label=f"mean of {window}")
+        if window > 1:
+            smooth = np.convolve(returns, np.ones(window) / window, mode="valid")
+            ax_ret.plot(steps[window - 1 :], smooth, label=f"mean of {window} episodes")
         ax_ret.legend(loc="best")
     ax_ret.set(xlabel="env steps", ylabel="episode return")
     fig.suptitle(title)
