@@ -89,10 +89,11 @@ def ros(tmp_path):
     rclpy.try_shutdown()
 
 
-def feed(node, info: EnvInfo, stream) -> None:
-    node.records.receive_env_info(String(data=info.to_json()))
-    for part, message, index in stream:
-        node.records.receive(part, message, index)
+def feed(node, info: EnvInfo, messages) -> None:
+    records = node.streams[""].records if hasattr(node, "streams") else node.sources[0]
+    records.receive_env_info(String(data=info.to_json()))
+    for part, message, index in messages:
+        records.receive(part, message, index)
 
 
 def test_agent_assembles_exactly_the_env_transitions(ros):
@@ -101,13 +102,14 @@ def test_agent_assembles_exactly_the_env_transitions(ros):
     info, log = env_log()
     node = AgentNode()
     actions: dict[int, int] = {}
-    publish = node.action_publisher.publish
+    stream = node.streams[""]
+    publish = stream.action_publisher.publish
 
     def remember(msg):
-        actions[node.queue[0].index] = msg.data  # the record being handled
+        actions[stream.queue[0].index] = msg.data  # the record being handled
         publish(msg)
 
-    node.action_publisher.publish = remember
+    stream.action_publisher.publish = remember
     feed(node, info, injected_stream(log))
     kept = delivered_indices(log)
     expected = [(i - 1, i) for i in kept if i - 1 in kept and not log[i - 2]["event"].ends_episode]
@@ -121,7 +123,7 @@ def test_agent_assembles_exactly_the_env_transitions(ros):
         assert replay.terminated[slot] == (log[after - 1]["event"] == StepEvent.TERMINATED)
         assert replay.truncated[slot] == (log[after - 1]["event"] == StepEvent.TRUNCATED)
         assert replay.actions[slot] == actions[before]
-    stats = node.records.assembler.stats
+    stats = stream.records.assembler.stats
     assert stats.lost == len(LOST) and stats.duplicates > 0
     node.destroy_node()
 
@@ -163,12 +165,13 @@ def test_malformed_messages_are_rejected_and_counted_not_crashing(ros):
 
     info, log = env_log(20)
     node = FearNode()
-    node.records.receive_env_info(String(data=info.to_json()))
-    node.records.receive("observation", Float32MultiArray(data=[1.0, 2.0]), 1)  # wrong size
+    records = node.sources[0]
+    records.receive_env_info(String(data=info.to_json()))
+    records.receive("observation", Float32MultiArray(data=[1.0, 2.0]), 1)  # wrong size
     nan = Float32()
     nan.data = float("nan")
-    node.records.receive("reward", nan, 1)
-    node.records.receive_env_info(String(data="{not json"))
+    records.receive("reward", nan, 1)
+    records.receive_env_info(String(data="{not json"))
     assert node.rejections.total == 3
     assert len(node.learner.buffers.safe) == 0 and len(node.learner.buffers.danger) == 0
     node.destroy_node()

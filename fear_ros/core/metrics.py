@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+from collections.abc import Hashable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -61,9 +62,8 @@ class RunRecorder:
         self.rows: list[EpisodeRow] = []
         self.catastrophe_steps: list[int] = []
         self.steps = 0
-        self.episode_return = 0.0
-        self.episode_length = 0
-        self.episode_catastrophes = 0
+        # Running episode of each source (one per robot when several share a learner).
+        self.open_episodes: dict[Hashable, list[float]] = {}
 
     def start_file(self, append: bool = False) -> None:
         """Create metrics.csv with its header (or keep appending to it when resuming)."""
@@ -73,23 +73,32 @@ class RunRecorder:
             csv.writer(stream).writerow(METRIC_COLUMNS)
 
     def on_step(
-        self, step: int, reward: float, catastrophe: bool, episode_over: bool, fear_factor: float, epsilon: float
+        self,
+        step: int,
+        reward: float,
+        catastrophe: bool,
+        episode_over: bool,
+        fear_factor: float,
+        epsilon: float,
+        source: Hashable = 0,
     ) -> EpisodeRow | None:
-        """Account one env step (1-based ``step``); returns the finished episode's row, if any."""
+        """Account one env step (1-based ``step``) of ``source``; returns the finished episode's row, if any."""
         self.steps = step
-        self.episode_return += float(reward)
-        self.episode_length += 1
+        episode = self.open_episodes.setdefault(source, [0.0, 0, 0])  # return, length, catastrophes
+        episode[0] += float(reward)
+        episode[1] += 1
         if catastrophe:
-            self.episode_catastrophes += 1
+            episode[2] += 1
             self.catastrophe_steps.append(step)
         if not episode_over:
             return None
+        del self.open_episodes[source]
         row = EpisodeRow(
             step,
             len(self.rows) + 1,
-            self.episode_return,
-            self.episode_length,
-            self.episode_catastrophes,
+            episode[0],
+            int(episode[1]),
+            int(episode[2]),
             len(self.catastrophe_steps),
             fear_factor,
             epsilon,
@@ -97,7 +106,6 @@ class RunRecorder:
         self.rows.append(row)
         with self.metrics_path.open("a", newline="") as stream:
             csv.writer(stream).writerow(row.as_csv())
-        self.episode_return, self.episode_length, self.episode_catastrophes = 0.0, 0, 0
         return row
 
     def recent_return(self, episodes: int = 10) -> float | None:
@@ -131,6 +139,7 @@ class RunRecorder:
         plot_curves(
             self.rows,
             self.catastrophe_steps,
+            self.steps,
             self.output_dir / "curves.png",
             title=f"{self.source}, fear factor {self.fear_factor}, seed {self.seed}",
         )

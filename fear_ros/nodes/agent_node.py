@@ -9,14 +9,24 @@ curves.png) and agent.pt are the trainer's files.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
+from rclpy.publisher import Publisher
 from std_msgs.msg import Float32MultiArray, Int32
 
-from fear_ros.config import AgentConfig, CommonConfig, ExperimentConfig, FearConfig, experiment_to_dict, param
+from fear_ros.config import (
+    AgentConfig,
+    CommonConfig,
+    ConfigError,
+    ExperimentConfig,
+    FearConfig,
+    experiment_to_dict,
+    param,
+)
 from fear_ros.core.checkpoint import AGENT_CHECKPOINT, save_checkpoint
 from fear_ros.core.device import configure_torch, select_device
 from fear_ros.core.dqn import DQNAgent
@@ -47,10 +57,28 @@ class AgentNodeOptions:
         3600.0,
     )
     source: str = param("multi-process", "How this run is deployed, written into summary.json.")
+    record_sources: list[str] = param(
+        [""],
+        "Topic prefixes of the env nodes this learner drives, e.g. [robot1, robot2] ('' = this namespace); "
+        "one shared replay, one episode and transition chain per source.",
+    )
+
+
+@dataclass
+class RecordStream:
+    """Lockstep state of one env node (one robot): its records, the last of them and the action taken."""
+
+    source: str
+    records: RecordSubscriber
+    action_publisher: Publisher
+    queue: deque[StepRecord] = field(default_factory=deque)
+    previous: StepRecord | None = None
+    previous_action: int | None = None
+    ingested_index: int = 0
 
 
 class AgentNode(FearRosNode):
-    """Thin shell over DQNAgent: records in, actions out."""
+    """Thin shell over DQNAgent: records in, actions out (one learner for one or many env nodes)."""
 
     def __init__(self) -> None:
         super().__init__("agent_node")
@@ -61,6 +89,7 @@ class AgentNode(FearRosNode):
         self.device = select_device(self.common.device)
         self.rejections = RejectionCounter(self)
         self.agent: DQNAgent | None = None
+        self.env_info: EnvInfo | None = None
         self.replica: FearModel | None = None
         self.replica_step = -1
         self.latest_snapshot: Float32MultiArray | None = None
@@ -73,21 +102,30 @@ class AgentNode(FearRosNode):
         )
         self.timer = StepTimer(0, self.config.learning_starts)
         self.step = 0
-        self.queue: deque[StepRecord] = deque()
-        self.previous: StepRecord | None = None
-        self.previous_action: int | None = None
-        self.ingested_index = 0
         self.train_pending = False
         self.blocked_since: float | None = None
         self.stale_syncs = 0
-        self.action_publisher = self.create_publisher(Int32, topics.ACTION, ACTION_QOS)
         self.create_subscription(Float32MultiArray, topics.FEAR_MODEL, self._on_snapshot, LATCHED_QOS)
         self.diagnostics = DiagnosticsPublisher(self, "fear_ros/agent_node")
-        self.records = RecordSubscriber(self, self.rejections, self._on_env_info, self._on_record)
+        self.streams = {
+            source: RecordStream(
+                source,
+                RecordSubscriber(self, self.rejections, self._on_env_info, self._on_record, source),
+                self.create_publisher(Int32, topics.in_source(source, topics.ACTION), ACTION_QOS),
+            )
+            for source in self.options.record_sources
+        }
+        # Exact equality with the trainer is defined for one env; with several, their interleaving differs.
+        self.exact_sync = len(self.streams) == 1
         self.create_timer(0.5, self._publish_diagnostics)
         self.create_timer(0.1, self._check_snapshot_timeout)
 
     def _on_env_info(self, info: EnvInfo) -> None:
+        if self.env_info is not None:
+            if info != dataclasses.replace(self.env_info, env_id=info.env_id):
+                raise ConfigError(f"record sources disagree on their spaces: {info} vs {self.env_info}")
+            return
+        self.env_info = info
         shape, dtype = info.observation_shape, info.observation_dtype
         self.agent = DQNAgent(self.common, self.config, shape, dtype, info.num_actions, self.device)
         # Learning rate is irrelevant for a replica; the architecture and seed make it equal to F at start.
@@ -112,30 +150,32 @@ class AgentNode(FearRosNode):
             self.replica_step = step
         self._drain()
 
-    def _on_record(self, record: StepRecord) -> None:
-        self.queue.append(record)
+    def _on_record(self, source: str, record: StepRecord) -> None:
+        self.streams[source].queue.append(record)
         self._drain()
 
     def _drain(self) -> None:
-        while self.queue and not self.finished:
-            if not self._handle(self.queue[0]):
-                return
-            self.queue.popleft()
+        """Handle queued records of every stream; a record blocked on a snapshot is retried later."""
+        for stream in self.streams.values():
+            while stream.queue and not self.finished:
+                if not self._handle(stream, stream.queue[0]):
+                    return
+                stream.queue.popleft()
 
     def _waiting_for_snapshot(self) -> bool:
         """Lockstep exactness: at a sync step, train only with the snapshot of that very step."""
-        if self.config.fear_factor == 0 or not is_due(self.step, self.common.fear_sync_interval):
+        if not self.exact_sync or self.config.fear_factor == 0:
             return False
-        if self.replica_step >= self.step:
+        if not is_due(self.step, self.common.fear_sync_interval) or self.replica_step >= self.step:
             return False
         if self.blocked_since is None:
             self.blocked_since = time.monotonic()
         return time.monotonic() - self.blocked_since < self.options.snapshot_timeout_s
 
-    def _handle(self, record: StepRecord) -> bool:
+    def _handle(self, stream: RecordStream, record: StepRecord) -> bool:
         """Ingest, train, act for one record; False while blocked on a snapshot (called again later)."""
-        if record.index != self.ingested_index:
-            self._ingest(record)
+        if record.index != stream.ingested_index:
+            self._ingest(stream, record)
         if self.train_pending:
             if self._waiting_for_snapshot():
                 return False
@@ -154,17 +194,17 @@ class AgentNode(FearRosNode):
                 self.finished = True
                 return True
         if record.event.ends_episode:
-            self.previous, self.previous_action = record, None
+            stream.previous, stream.previous_action = record, None
             return True
         action = self.agent.act(record.observation, self.step)
-        self.action_publisher.publish(action_to_msg(action, self.agent.num_actions, Int32))
-        self.previous, self.previous_action = record, action
+        stream.action_publisher.publish(action_to_msg(action, self.agent.num_actions, Int32))
+        stream.previous, stream.previous_action = record, action
         return True
 
-    def _ingest(self, record: StepRecord) -> None:
+    def _ingest(self, stream: RecordStream, record: StepRecord) -> None:
         """Turn (previous record, its action, this record) into a transition, if they belong together."""
-        self.ingested_index = record.index
-        previous, action = self.previous, self.previous_action
+        stream.ingested_index = record.index
+        previous, action = stream.previous, stream.previous_action
         if record.gap_before or previous is None or action is None or previous.event.ends_episode:
             return
         self.step += 1
@@ -180,6 +220,7 @@ class AgentNode(FearRosNode):
             record.event.ends_episode,
             self.agent.fear_factor(self.step),
             self.agent.epsilon(self.step),
+            stream.source,
         )
         self.train_pending = True
 
@@ -187,8 +228,13 @@ class AgentNode(FearRosNode):
         if self.blocked_since is not None:
             self._drain()
 
+    def _pairing_counts(self) -> tuple[int, int]:
+        """Lost records and dropped duplicates, over every stream."""
+        stats = [stream.records.assembler.stats for stream in self.streams.values()]
+        return sum(s.lost for s in stats), sum(s.duplicates for s in stats)
+
     def _publish_diagnostics(self) -> None:
-        stats = self.records.assembler.stats
+        lost, duplicates = self._pairing_counts()
         fear_factor = self.agent.fear_factor(self.step) if self.agent else 0.0
         epsilon = self.agent.epsilon(self.step) if self.agent else 1.0
         self.diagnostics.publish(
@@ -200,8 +246,8 @@ class AgentNode(FearRosNode):
                 "fear_factor": f"{fear_factor:.6g}",
                 "epsilon": f"{epsilon:.4f}",
                 "recent_return": self.recorder.recent_return(),
-                "lost_records": stats.lost,
-                "duplicates": stats.duplicates,
+                "lost_records": lost,
+                "duplicates": duplicates,
                 "rejected": self.rejections.total,
                 "stale_syncs": self.stale_syncs,
                 "finished": self.finished,
@@ -230,15 +276,15 @@ class AgentNode(FearRosNode):
             return
         self.save()
         rates = self.timer.rates(self.step)
-        stats = self.records.assembler.stats
+        lost, duplicates = self._pairing_counts()
         self.recorder.finish(
             rates["steps_per_second"],
             {
                 "steps_per_second_after_learning_starts": rates["steps_per_second_after_learning_starts"],
                 "interrupted": self.step < self.config.total_steps,
                 "q_updates": self.agent.updates,
-                "lost_records": stats.lost,
-                "duplicates": stats.duplicates,
+                "lost_records": lost,
+                "duplicates": duplicates,
                 "rejected": self.rejections.total,
                 "stale_syncs": self.stale_syncs,
             },

@@ -36,6 +36,9 @@ class EnvNodeOptions:
         2, "Start the first episode once this many nodes subscribe to every per-step topic.", 0, 1000
     )
     step_log_path: str = param("", "If set, append every published record as a JSON line here (tests, audits).")
+    robot_index: int = param(
+        0, "Offsets the env seed, so several env nodes (robots) sharing one experiment seed differ.", 0, 10_000
+    )
 
 
 class EnvNode(FearRosNode):
@@ -46,7 +49,7 @@ class EnvNode(FearRosNode):
         self.common = declare_config(self, CommonConfig)
         self.config = declare_config(self, EnvConfig)
         self.options = declare_config(self, EnvNodeOptions)
-        self.env = make_env(self.config, seed=derive_seed(self.common.seed, "env"))
+        self.env = make_env(self.config, seed=derive_seed(self.common.seed + self.options.robot_index, "env"))
         spec = describe_env(self.env)
         self.info = EnvInfo(
             self.config.env_id, tuple(spec["observation_shape"]), spec["observation_dtype"], spec["num_actions"]

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from std_msgs.msg import Float32, Float32MultiArray
 
-from fear_ros.config import CommonConfig, FearConfig, experiment_to_dict, param
+from fear_ros.config import CommonConfig, ConfigError, FearConfig, experiment_to_dict, param
 from fear_ros.core.checkpoint import FEAR_CHECKPOINT, load_checkpoint, save_checkpoint
 from fear_ros.core.device import configure_torch, select_device
 from fear_ros.core.fear import FearLearner
@@ -35,6 +35,11 @@ class FearNodeOptions:
     output_dir: str = param("runs/latest", "Directory for fear.pt (the danger and safe buffers and the model).")
     fear_checkpoint_interval: int = param(10_000, "Env steps between checkpoints (0 = only on exit).", 0, 10**12)
     initial_fear_checkpoint: str = param("", "Start from this fear.pt (buffers and model), e.g. a previous run.")
+    record_sources: list[str] = param(
+        [""],
+        "Topic prefixes of the env nodes to learn from, e.g. [robot1, robot2] ('' = this namespace); "
+        "each keeps its own fear segments so danger labels never mix robots.",
+    )
 
 
 class FearNode(FearRosNode):
@@ -50,13 +55,28 @@ class FearNode(FearRosNode):
         self.rejections = RejectionCounter(self)
         self.learner: FearLearner | None = None
         self.steps = 0
-        self.danger_publisher = self.create_publisher(Float32, topics.DANGER, DANGER_QOS)
+        self.danger_publishers = {
+            source: self.create_publisher(Float32, topics.in_source(source, topics.DANGER), DANGER_QOS)
+            for source in self.options.record_sources
+        }
         self.snapshot_publisher = self.create_publisher(Float32MultiArray, topics.FEAR_MODEL, LATCHED_QOS)
         self.diagnostics = DiagnosticsPublisher(self, "fear_ros/fear_node")
-        self.records = RecordSubscriber(self, self.rejections, self._on_env_info, self._on_record)
+        self.env_info: EnvInfo | None = None
+        self.sources = [
+            RecordSubscriber(self, self.rejections, self._on_env_info, self._on_record, source)
+            for source in self.options.record_sources
+        ]
         self.create_timer(1.0, self._publish_diagnostics)
 
     def _on_env_info(self, info: EnvInfo) -> None:
+        if self.env_info is not None:
+            if (info.observation_shape, info.observation_dtype) != (
+                self.env_info.observation_shape,
+                self.env_info.observation_dtype,
+            ):
+                raise ConfigError(f"record sources disagree on observations: {info} vs {self.env_info}")
+            return
+        self.env_info = info
         self.learner = FearLearner(
             self.common, self.config, info.observation_shape, info.observation_dtype, self.device
         )
@@ -68,14 +88,14 @@ class FearNode(FearRosNode):
             )
         self._publish_snapshot()  # the agent's replica starts equal to this model
 
-    def _on_record(self, record: StepRecord) -> None:
+    def _on_record(self, source: str, record: StepRecord) -> None:
         learner = self.learner
         if record.gap_before:
-            learner.buffers.interrupt()
+            learner.buffers.interrupt(source)
         terminated = record.event == StepEvent.TERMINATED
         truncated = record.event == StepEvent.TRUNCATED
-        learner.record(record.observation, record.catastrophe, terminated, truncated)
-        self.danger_publisher.publish(Float32(data=float(learner.model.score(record.observation[None])[0])))
+        learner.record(record.observation, record.catastrophe, terminated, truncated, source)
+        self.danger_publishers[source].publish(Float32(data=float(learner.model.score(record.observation[None])[0])))
         if record.event == StepEvent.RESET:
             return
         self.steps += 1
@@ -91,11 +111,10 @@ class FearNode(FearRosNode):
 
     def _publish_diagnostics(self) -> None:
         learner = self.learner
-        stats = self.records.assembler.stats
         values = {
             "steps": self.steps,
-            "lost_records": stats.lost,
-            "duplicates": stats.duplicates,
+            "lost_records": sum(source.assembler.stats.lost for source in self.sources),
+            "duplicates": sum(source.assembler.stats.duplicates for source in self.sources),
             "rejected": self.rejections.total,
         }
         if learner is not None:

@@ -57,16 +57,22 @@ class EnvInfo:
 
 
 class RecordSubscriber:
-    """Waits for ``env_info``, then assembles records from the four per-step topics."""
+    """Waits for ``env_info``, then assembles records from the four per-step topics of one source.
+
+    ``on_record(source, record)`` receives them in publication order; ``source`` is the topic prefix
+    (a robot's namespace, ``''`` for a single env node in this namespace).
+    """
 
     def __init__(
         self,
         node: Node,
         rejections: RejectionCounter,
         on_env_info: Callable[[EnvInfo], None],
-        on_record: Callable[[StepRecord], None],
+        on_record: Callable[[str, StepRecord], None],
+        source: str = "",
     ) -> None:
         self.node = node
+        self.source = source
         self.rejections = rejections
         self.on_env_info = on_env_info
         self.on_record = on_record
@@ -74,18 +80,20 @@ class RecordSubscriber:
         self.env_info: EnvInfo | None = None
         self._subscriptions: list[Any] = []
         self.decoders: dict[str, tuple[str, type, Callable[[Any], Any]]] = {}
-        node.create_subscription(String, topics.ENV_INFO, self.receive_env_info, LATCHED_QOS)
+        node.create_subscription(String, topics.in_source(source, topics.ENV_INFO), self.receive_env_info, LATCHED_QOS)
 
     def receive_env_info(self, msg: String) -> None:
         """Handle the env description; the per-step subscriptions are made once it is known."""
         try:
             info = EnvInfo.from_json(msg.data)
         except MessageRejected as err:
-            self.rejections.reject(topics.ENV_INFO, err.kind, str(err))
+            self.rejections.reject(topics.in_source(self.source, topics.ENV_INFO), err.kind, str(err))
             return
         if self.env_info is not None:
             if info != self.env_info:
-                self.rejections.reject(topics.ENV_INFO, "changed", f"{info} differs from {self.env_info}")
+                self.rejections.reject(
+                    topics.in_source(self.source, topics.ENV_INFO), "changed", f"{info} differs from {self.env_info}"
+                )
             return
         self.env_info = info
         self.on_env_info(info)
@@ -94,11 +102,14 @@ class RecordSubscriber:
         def decode_observation(msg: Any) -> Any:
             return msg_to_observation(msg, info.observation_shape, info.observation_dtype)
 
+        def decode_event(msg: UInt8) -> StepEvent:
+            return StepEvent(int(event_from_msg(msg)))
+
         self.decoders = {
-            "observation": (topics.OBSERVATION, obs_type, decode_observation),
-            "reward": (topics.REWARD, Float32, reward_from_msg),
-            "catastrophe": (topics.CATASTROPHE, Bool, flag_from_msg),
-            "event": (topics.EPISODE_EVENT, UInt8, lambda m: StepEvent(int(event_from_msg(m)))),
+            "observation": (topics.in_source(self.source, topics.OBSERVATION), obs_type, decode_observation),
+            "reward": (topics.in_source(self.source, topics.REWARD), Float32, reward_from_msg),
+            "catastrophe": (topics.in_source(self.source, topics.CATASTROPHE), Bool, flag_from_msg),
+            "event": (topics.in_source(self.source, topics.EPISODE_EVENT), UInt8, decode_event),
         }
         for part, (topic, msg_type, _) in self.decoders.items():
             self._subscriptions.append(
@@ -120,4 +131,4 @@ class RecordSubscriber:
             self.rejections.reject(topic, err.kind, str(err))
             return
         for record in self.assembler.add(part, sequence_number, value):
-            self.on_record(record)
+            self.on_record(self.source, record)

@@ -9,3 +9,8 @@ ACTION = "action"  #: std_msgs/Int32, agent -> env
 DANGER = "danger"  #: std_msgs/Float32, one per observation, fear -> anyone
 FEAR_MODEL = "fear_model"  #: std_msgs/Float32MultiArray snapshot, latched, fear -> agent
 DIAGNOSTICS = "diagnostics"  #: diagnostic_msgs/DiagnosticArray, every node -> anyone
+
+
+def in_source(source: str, name: str) -> str:
+    """Topic ``name`` of one record source (a robot namespace such as ``robot2``; ``''`` = this namespace)."""
+    return f"{source}/{name}" if source else name
