@@ -62,6 +62,23 @@ class AgentNodeOptions:
         "Topic prefixes of the env nodes this learner drives, e.g. [robot1, robot2] ('' = this namespace); "
         "one shared replay, one episode and transition chain per source.",
     )
+    stepping: str = param(
+        "lockstep",
+        "'lockstep': one env step per action (env_node); 'realtime': tick a robot stack at control_rate_hz.",
+        choices=("lockstep", "realtime"),
+    )
+    control_rate_hz: float = param(10.0, "Real-time: agent ticks per second of ROS time.", 0.01, 10_000.0)
+    max_state_age_s: float = param(
+        0.5, "Real-time: a state part older than this is stale; the safe command is sent instead.", 0.0, 3600.0
+    )
+    state_topics: str = param("[]", "Real-time: JSON list of state parts (see msg_adapters.composite).")
+    catastrophe_rule: str = param('{"kind": "bool_topic", "topic": "bumper"}', "Real-time: JSON catastrophe rule.")
+    reward_rule: str = param('{"kind": "float_topic", "topic": "reward"}', "Real-time: JSON reward rule.")
+    twist_table: str = param("[[0.0, 0.0]]", "Real-time: JSON list of [linear_x, angular_z] per action index.")
+    command_topic: str = param("cmd_vel", "Real-time: where geometry_msgs/Twist commands go.")
+    reset_service: str = param("reset", "Real-time: std_srvs/Empty service called after an episode ends ('' = none).")
+    reset_signal_topic: str = param("", "Real-time: without a service, wait for a std_msgs/Empty here ('' = none).")
+    max_episode_ticks: int = param(0, "Real-time: time limit of an episode in ticks (0 = none).", 0, 10**9)
 
 
 @dataclass
@@ -107,6 +124,20 @@ class AgentNode(FearRosNode):
         self.stale_syncs = 0
         self.create_subscription(Float32MultiArray, topics.FEAR_MODEL, self._on_snapshot, LATCHED_QOS)
         self.diagnostics = DiagnosticsPublisher(self, "fear_ros/agent_node")
+        self.streams: dict[str, RecordStream] = {}
+        self.realtime = None
+        if self.options.stepping == "realtime":
+            from fear_ros.nodes.realtime_driver import RealtimeDriver
+
+            self.realtime = RealtimeDriver(self)
+        else:
+            self._create_streams()
+        # Exact equality with the trainer is defined for one env; with several, their interleaving differs.
+        self.exact_sync = len(self.streams) == 1
+        self.create_timer(0.5, self._publish_diagnostics)
+        self.create_timer(0.1, self._check_snapshot_timeout)
+
+    def _create_streams(self) -> None:
         self.streams = {
             source: RecordStream(
                 source,
@@ -115,16 +146,16 @@ class AgentNode(FearRosNode):
             )
             for source in self.options.record_sources
         }
-        # Exact equality with the trainer is defined for one env; with several, their interleaving differs.
-        self.exact_sync = len(self.streams) == 1
-        self.create_timer(0.5, self._publish_diagnostics)
-        self.create_timer(0.1, self._check_snapshot_timeout)
 
     def _on_env_info(self, info: EnvInfo) -> None:
         if self.env_info is not None:
             if info != dataclasses.replace(self.env_info, env_id=info.env_id):
                 raise ConfigError(f"record sources disagree on their spaces: {info} vs {self.env_info}")
             return
+        self.build_learner(info)
+
+    def build_learner(self, info: EnvInfo) -> None:
+        """Create the DQN agent and the fear replica once the observation and action spaces are known."""
         self.env_info = info
         shape, dtype = info.observation_shape, info.observation_dtype
         self.agent = DQNAgent(self.common, self.config, shape, dtype, info.num_actions, self.device)
@@ -186,12 +217,8 @@ class AgentNode(FearRosNode):
                 )
             self.blocked_since = None
             self.train_pending = False
-            self.agent.train_step(self.step, self.replica)
-            self.timer.tick(self.step)
-            if is_due(self.step, self.config.checkpoint_interval):
-                self.save()
-            if self.step >= self.config.total_steps:
-                self.finished = True
+            self.train()
+            if self.finished:
                 return True
         if record.event.ends_episode:
             stream.previous, stream.previous_action = record, None
@@ -207,22 +234,52 @@ class AgentNode(FearRosNode):
         previous, action = stream.previous, stream.previous_action
         if record.gap_before or previous is None or action is None or previous.event.ends_episode:
             return
-        self.step += 1
         terminated = record.event == StepEvent.TERMINATED
         truncated = record.event == StepEvent.TRUNCATED
-        self.agent.observe(
-            previous.observation, action, record.reward, record.observation, terminated, truncated, record.catastrophe
-        )
-        self.recorder.on_step(
-            self.step,
+        self.record_transition(
+            previous.observation,
+            action,
             record.reward,
+            record.observation,
+            terminated,
+            truncated,
             record.catastrophe,
-            record.event.ends_episode,
-            self.agent.fear_factor(self.step),
-            self.agent.epsilon(self.step),
             stream.source,
         )
         self.train_pending = True
+
+    def record_transition(
+        self,
+        observation,
+        action: int,
+        reward: float,
+        next_observation,
+        terminated: bool,
+        truncated: bool,
+        catastrophe: bool,
+        source: str,
+    ) -> None:
+        """Count one env step (or tick): replay and metrics."""
+        self.step += 1
+        self.agent.observe(observation, action, reward, next_observation, terminated, truncated, catastrophe)
+        self.recorder.on_step(
+            self.step,
+            reward,
+            catastrophe,
+            terminated or truncated,
+            self.agent.fear_factor(self.step),
+            self.agent.epsilon(self.step),
+            source,
+        )
+
+    def train(self) -> None:
+        """The Q update of the current step, then periodic checkpoints and the end of the run."""
+        self.agent.train_step(self.step, self.replica)
+        self.timer.tick(self.step)
+        if is_due(self.step, self.config.checkpoint_interval):
+            self.save()
+        if self.step >= self.config.total_steps:
+            self.finished = True
 
     def _check_snapshot_timeout(self) -> None:
         if self.blocked_since is not None:

@@ -11,7 +11,7 @@ import json
 from dataclasses import dataclass
 
 import numpy as np
-from std_msgs.msg import Bool, Float32, Int32, String, UInt8
+from std_msgs.msg import Int32
 
 from fear_ros.config import CommonConfig, EnvConfig, param
 from fear_ros.core.seeding import derive_seed
@@ -21,11 +21,11 @@ from fear_ros.nodes import topics
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
 from fear_ros.nodes.parameters import declare_config
-from fear_ros.nodes.qos import ACTION_QOS, LATCHED_QOS, STEP_QOS
+from fear_ros.nodes.qos import ACTION_QOS
+from fear_ros.nodes.record_publisher import RecordPublisher
 from fear_ros.nodes.record_subscriber import EnvInfo
 from msg_adapters import MessageRejected
-from msg_adapters.observation import observation_message_type, observation_to_msg
-from msg_adapters.scalars import action_from_msg, event_to_msg, flag_to_msg, reward_to_msg
+from msg_adapters.scalars import action_from_msg
 
 
 @dataclass
@@ -54,15 +54,7 @@ class EnvNode(FearRosNode):
         self.info = EnvInfo(
             self.config.env_id, tuple(spec["observation_shape"]), spec["observation_dtype"], spec["num_actions"]
         )
-        obs_type = observation_message_type(self.info.observation_shape, self.info.observation_dtype)
-        self.step_publishers = [
-            self.create_publisher(obs_type, topics.OBSERVATION, STEP_QOS),
-            self.create_publisher(Float32, topics.REWARD, STEP_QOS),
-            self.create_publisher(Bool, topics.CATASTROPHE, STEP_QOS),
-            self.create_publisher(UInt8, topics.EPISODE_EVENT, STEP_QOS),
-        ]
-        self.info_publisher = self.create_publisher(String, topics.ENV_INFO, LATCHED_QOS)
-        self.info_publisher.publish(String(data=self.info.to_json()))
+        self.record_publisher = RecordPublisher(self, self.info)
         self.create_subscription(Int32, topics.ACTION, self._on_action, ACTION_QOS)
         self.rejections = RejectionCounter(self)
         self.diagnostics = DiagnosticsPublisher(self, "fear_ros/env_node")
@@ -82,7 +74,7 @@ class EnvNode(FearRosNode):
 
     def _start_when_subscribed(self) -> None:
         needed = self.options.wait_for_subscribers
-        if any(p.get_subscription_count() < needed for p in self.step_publishers):
+        if self.record_publisher.min_subscribers() < needed:
             return
         self.start_timer.cancel()
         self.started = True
@@ -90,15 +82,7 @@ class EnvNode(FearRosNode):
         self._publish_record(observation, 0.0, False, StepEvent.RESET)
 
     def _publish_record(self, observation: np.ndarray, reward: float, catastrophe: bool, event: StepEvent) -> None:
-        self.records += 1
-        messages = (
-            observation_to_msg(observation),
-            reward_to_msg(reward),
-            flag_to_msg(catastrophe),
-            event_to_msg(int(event)),
-        )
-        for publisher, message in zip(self.step_publishers, messages, strict=True):
-            publisher.publish(message)
+        self.records = self.record_publisher.publish(observation, reward, catastrophe, event)
         self.awaiting_action = not event.ends_episode
         if self.step_log is not None:
             self.step_log.write(

@@ -1,0 +1,124 @@
+"""agent_node's real-time mode: drive a robot stack at a control rate instead of stepping an env node.
+
+The robot publishes whatever it publishes (LaserScan, Odometry, a bumper Bool, ...) and listens on
+``cmd_vel``; the configured :class:`msg_adapters.composite.RobotInterface` turns that into a state
+vector, a catastrophe signal, a reward and a discrete action table. Each tick on ROS time
+(``use_sim_time`` honoured) runs :class:`fear_ros.core.realtime.RealtimeStepper`; its records are
+published on the pipeline's record topics, so fear_node labels robot data with no change at all
+(segments counted in agent ticks).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+from geometry_msgs.msg import Twist
+from rclpy.qos import qos_profile_sensor_data
+from std_msgs.msg import Empty
+from std_srvs.srv import Empty as EmptyService
+
+from fear_ros.config import ConfigError
+from fear_ros.core.realtime import RealtimeStepper, TickAction, TickOutcome
+from fear_ros.nodes.qos import ACTION_QOS
+from fear_ros.nodes.record_publisher import RecordPublisher
+from fear_ros.nodes.record_subscriber import EnvInfo
+from msg_adapters import MessageRejected
+from msg_adapters.composite import RobotInterface
+from msg_adapters.twist import safe_command
+
+if TYPE_CHECKING:
+    from fear_ros.nodes.agent_node import AgentNode
+
+
+class RealtimeDriver:
+    """Subscribes to the robot, ticks the agent, publishes commands and fear records."""
+
+    def __init__(self, node: AgentNode) -> None:
+        options = node.options
+        self.node = node
+        try:
+            self.robot = RobotInterface.from_json(
+                options.state_topics, options.catastrophe_rule, options.reward_rule, options.twist_table
+            )
+        except ValueError as err:
+            raise ConfigError(f"real-time robot interface: {err}") from None
+        self.max_age_ns = int(options.max_state_age_s * 1e9)
+        self.stepper = RealtimeStepper(options.max_episode_ticks)
+        for topic, msg_type in self.robot.topics.items():
+            node.create_subscription(msg_type, topic, self._sensor_callback(topic), qos_profile_sensor_data)
+        self.command_publisher = node.create_publisher(Twist, options.command_topic, ACTION_QOS)
+        info = EnvInfo("robot", (self.robot.state.size,), "float32", self.robot.actions.num_actions)
+        self.records = RecordPublisher(node, info)
+        self.reset_client = node.create_client(EmptyService, options.reset_service) if options.reset_service else None
+        if options.reset_signal_topic:
+            node.create_subscription(Empty, options.reset_signal_topic, lambda _: self._reset_done(), 10)
+        node.build_learner(info)
+        self.warned_stale = False
+        self.retry_timer = None
+        node.create_timer(1.0 / options.control_rate_hz, self.tick)
+
+    def _sensor_callback(self, topic: str):
+        def callback(msg: Any) -> None:
+            try:
+                self.robot.update(topic, msg, self.node.get_clock().now().nanoseconds)
+            except MessageRejected as err:
+                self.node.rejections.reject(topic, err.kind, str(err))
+
+        return callback
+
+    def tick(self) -> None:
+        """One control tick: never an action on stale data, never a missed catastrophe."""
+        node = self.node
+        if node.finished:
+            return
+        if self.robot.catastrophe.take():
+            self.stepper.latch_catastrophe()
+        state = self.robot.state.latest(node.get_clock().now().nanoseconds, self.max_age_ns)
+        outcome = self.stepper.tick(state, self.robot.reward.take())
+        self._publish_record(outcome)
+        if outcome.transition is not None:
+            t = outcome.transition
+            node.record_transition(
+                t.observation, t.action, t.reward, t.next_observation, t.terminated, t.truncated, t.catastrophe, ""
+            )
+            node.train()
+        if outcome.action is TickAction.ACT and not node.finished:
+            action = node.agent.act(state, node.step)
+            self.command_publisher.publish(self.robot.actions.to_msg(action))
+            self.stepper.acted(state, action)
+            self.warned_stale = False
+            return
+        self.command_publisher.publish(safe_command())
+        if outcome.action is TickAction.SAFE_STALE and not self.warned_stale:
+            stale = self.robot.state.stale_topics(node.get_clock().now().nanoseconds, self.max_age_ns)
+            node.get_logger().warning(f"stale or missing sensor data on {stale}: sending the safe command")
+            self.warned_stale = True
+        if outcome.action is TickAction.RESET:
+            self._request_reset()
+
+    def _publish_record(self, outcome: TickOutcome) -> None:
+        record = outcome.record
+        if record is not None:
+            self.records.publish(record.observation, record.reward, record.catastrophe, record.event)
+
+    def _request_reset(self) -> None:
+        if self.reset_client is None:
+            if not self.node.options.reset_signal_topic:
+                self._reset_done()  # the robot resets itself (or nothing to reset)
+            return
+        if not self.reset_client.service_is_ready():
+            self.node.get_logger().warning(f"reset service '{self.node.options.reset_service}' not available yet")
+            if self.retry_timer is None:
+                self.retry_timer = self.node.create_timer(0.5, self._retry_reset)
+            return
+        future = self.reset_client.call_async(EmptyService.Request())
+        future.add_done_callback(lambda _: self._reset_done())
+
+    def _retry_reset(self) -> None:
+        self.node.destroy_timer(self.retry_timer)
+        self.retry_timer = None
+        self._request_reset()
+
+    def _reset_done(self) -> None:
+        self.robot.clear()
+        self.stepper.reset_done()
