@@ -77,8 +77,12 @@ def test_fear_segments_are_counted_in_ticks():
         outcome = stepper.tick(state(value), 0.0)
         stepper.acted(state(value), 0)
         record = outcome.record
-        buffers.record(record.observation, record.catastrophe, record.event == StepEvent.TERMINATED,
-                       record.event == StepEvent.TRUNCATED)
+        buffers.record(
+            record.observation,
+            record.catastrophe,
+            record.event == StepEvent.TERMINATED,
+            record.event == StepEvent.TRUNCATED,
+        )
     stepper.latch_catastrophe()
     record = stepper.tick(state(8), 0.0).record
     buffers.record(record.observation, record.catastrophe, True, False)

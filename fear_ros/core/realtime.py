@@ -137,7 +137,8 @@ class RealtimeStepper:
         if self.previous is not None and state is not None:
             observation, action = self.previous
             transition = Transition(observation, action, reward, state, catastrophe, not catastrophe, catastrophe)
-        if self.segment_open and final_state is not None:
+        if final_state is not None and (self.segment_open or catastrophe):
+            # A catastrophe is always reported (the fear node counts it even when no window is open).
             event = StepEvent.TERMINATED if catastrophe else StepEvent.TRUNCATED
             record = TickRecord(final_state, reward, catastrophe, event)
         self.counters.catastrophes += int(catastrophe)

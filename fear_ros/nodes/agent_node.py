@@ -79,6 +79,12 @@ class AgentNodeOptions:
     reset_service: str = param("reset", "Real-time: std_srvs/Empty service called after an episode ends ('' = none).")
     reset_signal_topic: str = param("", "Real-time: without a service, wait for a std_msgs/Empty here ('' = none).")
     max_episode_ticks: int = param(0, "Real-time: time limit of an episode in ticks (0 = none).", 0, 10**9)
+    stamp_source: str = param(
+        "header",
+        "Real-time: a reading's age counts from its header stamp ('header', headerless types use "
+        "receive time) or from when it arrived ('receive').",
+        choices=("header", "receive"),
+    )
 
 
 @dataclass
@@ -308,6 +314,7 @@ class AgentNode(FearRosNode):
                 "rejected": self.rejections.total,
                 "stale_syncs": self.stale_syncs,
                 "finished": self.finished,
+                **self._realtime_counts(),
             }
         )
 
@@ -344,8 +351,21 @@ class AgentNode(FearRosNode):
                 "duplicates": duplicates,
                 "rejected": self.rejections.total,
                 "stale_syncs": self.stale_syncs,
+                **self._realtime_counts(),
             },
         )
+
+    def _realtime_counts(self) -> dict[str, int]:
+        """Tick counters of real-time mode (catastrophes counted even when no transition could be formed)."""
+        if self.realtime is None:
+            return {}
+        counters = self.realtime.stepper.counters
+        return {
+            "ticks": counters.ticks,
+            "stale_ticks": counters.stale_ticks,
+            "tick_catastrophes": counters.catastrophes,
+            "broken_chains": counters.broken_chains,
+        }
 
 
 def main(args: list[str] | None = None) -> int:
