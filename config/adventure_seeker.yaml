@@ -15,6 +15,7 @@
     catastrophe: auto
 /**/fear_node:
   ros__parameters:
+    output_dir: runs/adventure_seeker  # fear.pt (danger and safe buffers) beside the agent's results
     fear_radius: 5
     danger_capacity: 100000
     safe_capacity: 100000

@@ -21,6 +21,7 @@
     repeat_action_probability: 0.25
 /**/fear_node:
   ros__parameters:
+    output_dir: runs/asteroids  # fear.pt (danger and safe buffers) beside the agent's results
     fear_radius: 5
     danger_capacity: 100000
     safe_capacity: 100000

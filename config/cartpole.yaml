@@ -16,6 +16,7 @@
     catastrophe: auto
 /**/fear_node:
   ros__parameters:
+    output_dir: runs/cartpole  # fear.pt (danger and safe buffers) beside the agent's results
     fear_radius: 20
     danger_capacity: 100000
     safe_capacity: 100000

@@ -131,6 +131,75 @@ class AgentConfig:
 
 
 @dataclass
+class EnvNodeOptions:
+    """Parameters of env_node beyond the experiment's EnvConfig."""
+
+    wait_for_subscribers: int = param(
+        2, "Start the first episode once this many nodes subscribe to every per-step topic.", 0, 1000
+    )
+    step_log_path: str = param("", "If set, append every published record as a JSON line here (tests, audits).")
+    robot_index: int = param(
+        0, "Offsets the env seed, so several env nodes (robots) sharing one experiment seed differ.", 0, 10_000
+    )
+
+
+@dataclass
+class FearNodeOptions:
+    """Parameters of fear_node beyond the experiment's FearConfig."""
+
+    output_dir: str = param("runs/latest", "Directory for fear.pt (the danger and safe buffers and the model).")
+    fear_checkpoint_interval: int = param(10_000, "Env steps between checkpoints (0 = only on exit).", 0, 10**12)
+    initial_fear_checkpoint: str = param("", "Start from this fear.pt (buffers and model), e.g. a previous run.")
+    record_sources: list[str] = param(
+        [""],
+        "Topic prefixes of the env nodes to learn from, e.g. [robot1, robot2] ('' = this namespace); "
+        "each keeps its own fear segments so danger labels never mix robots.",
+    )
+
+
+@dataclass
+class AgentNodeOptions:
+    """Parameters of agent_node beyond the experiment's AgentConfig."""
+
+    snapshot_timeout_s: float = param(
+        10.0,
+        "Lockstep: seconds to wait for the fear snapshot due at a sync step before training on the "
+        "older replica (counted as a stale sync).",
+        0.0,
+        3600.0,
+    )
+    source: str = param("multi-process", "How this run is deployed, written into summary.json.")
+    record_sources: list[str] = param(
+        [""],
+        "Topic prefixes of the env nodes this learner drives, e.g. [robot1, robot2] ('' = this namespace); "
+        "one shared replay, one episode and transition chain per source.",
+    )
+    stepping: str = param(
+        "lockstep",
+        "'lockstep': one env step per action (env_node); 'realtime': tick a robot stack at control_rate_hz.",
+        choices=("lockstep", "realtime"),
+    )
+    control_rate_hz: float = param(10.0, "Real-time: agent ticks per second of ROS time.", 0.01, 10_000.0)
+    max_state_age_s: float = param(
+        0.5, "Real-time: a state part older than this is stale; the safe command is sent instead.", 0.0, 3600.0
+    )
+    state_topics: str = param("[]", "Real-time: JSON list of state parts (see msg_adapters.composite).")
+    catastrophe_rule: str = param('{"kind": "bool_topic", "topic": "bumper"}', "Real-time: JSON catastrophe rule.")
+    reward_rule: str = param('{"kind": "float_topic", "topic": "reward"}', "Real-time: JSON reward rule.")
+    twist_table: str = param("[[0.0, 0.0]]", "Real-time: JSON list of [linear_x, angular_z] per action index.")
+    command_topic: str = param("cmd_vel", "Real-time: where geometry_msgs/Twist commands go.")
+    reset_service: str = param("reset", "Real-time: std_srvs/Empty service called after an episode ends ('' = none).")
+    reset_signal_topic: str = param("", "Real-time: without a service, wait for a std_msgs/Empty here ('' = none).")
+    max_episode_ticks: int = param(0, "Real-time: time limit of an episode in ticks (0 = none).", 0, 10**9)
+    stamp_source: str = param(
+        "header",
+        "Real-time: a reading's age counts from its header stamp ('header', headerless types use "
+        "receive time) or from when it arrived ('receive').",
+        choices=("header", "receive"),
+    )
+
+
+@dataclass
 class ExperimentConfig:
     """Everything one experiment needs, as read from a parameter file."""
 
@@ -138,16 +207,30 @@ class ExperimentConfig:
     env: EnvConfig = field(default_factory=EnvConfig)
     fear: FearConfig = field(default_factory=FearConfig)
     agent: AgentConfig = field(default_factory=AgentConfig)
+    env_node: EnvNodeOptions = field(default_factory=EnvNodeOptions)
+    fear_node: FearNodeOptions = field(default_factory=FearNodeOptions)
+    agent_node: AgentNodeOptions = field(default_factory=AgentNodeOptions)
 
 
 #: Parameter-file section of each part of the experiment. ``/**/env_node`` (not ``env_node``)
 #: so the section still applies when a node runs in a namespace (``-r __ns:=/robot1``).
+#: A node's section holds its experiment part and its node options (two dataclasses, one section).
 SECTIONS: dict[str, str] = {
     "common": COMMON_SECTION,
     "env": "/**/env_node",
     "fear": "/**/fear_node",
     "agent": "/**/agent_node",
+    "env_node": "/**/env_node",
+    "fear_node": "/**/fear_node",
+    "agent_node": "/**/agent_node",
 }
+
+#: Parameters every rclpy node has; allowed in any section, not part of the dataclasses.
+ROS_NODE_PARAMETERS = frozenset({"use_sim_time"})
+
+#: Sections of other nodes an experiment file may carry (stand-in env nodes, tools); each such node
+#: validates its own section when it starts.
+OTHER_NODE_SECTIONS = ("robot_sim_node", "recorder_node", "bag_env_node")
 
 
 def _section(document: dict[str, Any], section: str) -> dict[str, Any]:
@@ -196,14 +279,13 @@ def validate(config: Any) -> None:
 
 
 def _coerce(cls: type, values: dict[str, Any], section: str) -> Any:
-    """Build ``cls`` from a parameter dict, rejecting unknown names and wrong types."""
-    known = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(values) - set(known))
-    if unknown:
-        raise ConfigError(f"unknown parameter(s) {unknown} in section '{section}'; known: {sorted(known)}")
+    """Build ``cls`` from the entries of ``values`` it owns, rejecting wrong types."""
     kwargs = {}
-    for name, value in values.items():
-        default = getattr(cls(), name)
+    defaults = cls()
+    for f in dataclasses.fields(cls):
+        if f.name not in values:
+            continue
+        value, default = values[f.name], getattr(defaults, f.name)
         if isinstance(default, bool):
             ok = isinstance(value, bool)
         elif isinstance(default, int):
@@ -217,24 +299,35 @@ def _coerce(cls: type, values: dict[str, Any], section: str) -> Any:
             ok = isinstance(value, str)
         if not ok:
             raise ConfigError(
-                f"parameter '{name}' in section '{section}' has type {type(value).__name__}, "
+                f"parameter '{f.name}' in section '{section}' has type {type(value).__name__}, "
                 f"expected {type(default).__name__}"
             )
-        kwargs[name] = value
+        kwargs[f.name] = value
     return cls(**kwargs)
+
+
+def _part_class(part: str) -> type:
+    annotation = {f.name: f.type for f in dataclasses.fields(ExperimentConfig)}[part]
+    return globals()[annotation] if isinstance(annotation, str) else annotation
 
 
 def experiment_from_dict(document: dict[str, Any]) -> ExperimentConfig:
     """Build and validate an :class:`ExperimentConfig` from a parsed ROS parameter file."""
     parts = {}
-    for part, section in SECTIONS.items():
-        cls = {f.name: f.type for f in dataclasses.fields(ExperimentConfig)}[part]
-        cls = globals()[cls] if isinstance(cls, str) else cls
-        parts[part] = _coerce(cls, _section(document, section), section)
-    allowed = set(SECTIONS.values()) | {s.removeprefix("/**/") for s in SECTIONS.values()}
+    for section in dict.fromkeys(SECTIONS.values()):
+        values = _section(document, section)
+        owners = [part for part, name in SECTIONS.items() if name == section]
+        known = {f.name for part in owners for f in dataclasses.fields(_part_class(part))}
+        unknown = sorted(set(values) - known - ROS_NODE_PARAMETERS)
+        if unknown:
+            raise ConfigError(f"unknown parameter(s) {unknown} in section '{section}'; known: {sorted(known)}")
+        for part in owners:
+            parts[part] = _coerce(_part_class(part), values, section)
+    allowed = {*SECTIONS.values(), *OTHER_NODE_SECTIONS, *(f"/**/{name}" for name in OTHER_NODE_SECTIONS)}
+    allowed |= {name.removeprefix("/**/") for name in SECTIONS.values()}
     unknown = sorted(set(document) - allowed)
     if unknown:
-        raise ConfigError(f"unknown section(s) {unknown}; expected {sorted(SECTIONS.values())}")
+        raise ConfigError(f"unknown section(s) {unknown}; expected {sorted(set(SECTIONS.values()))}")
     config = ExperimentConfig(**parts)
     validate(config)
     return config
@@ -257,6 +350,9 @@ def load_experiment(path: str | Path) -> ExperimentConfig:
 
 def experiment_to_dict(config: ExperimentConfig) -> dict[str, Any]:
     """The parameter-file form of ``config`` (inverse of :func:`experiment_from_dict`)."""
-    return {
-        section: {"ros__parameters": dataclasses.asdict(getattr(config, part))} for part, section in SECTIONS.items()
-    }
+    document: dict[str, Any] = {}
+    for part, section in SECTIONS.items():
+        document.setdefault(section, {"ros__parameters": {}})["ros__parameters"].update(
+            dataclasses.asdict(getattr(config, part))
+        )
+    return document

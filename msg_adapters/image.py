@@ -187,3 +187,61 @@ def _default_encoding(dtype: np.dtype, channels: int) -> str:
         if element_dtype == native:
             return f"{element}C{channels}"
     raise MessageRejected("dtype", f"no image encoding for dtype {dtype}")
+
+
+# Colour conversions to grey by encoding: only encodings that name their channel order qualify
+# (an "8UC3" image may be BGR or anything else, so it is refused rather than guessed).
+_TO_GRAY_CODES = {
+    "rgb": "COLOR_RGB2GRAY",
+    "bgr": "COLOR_BGR2GRAY",
+    "rgba": "COLOR_RGBA2GRAY",
+    "bgra": "COLOR_BGRA2GRAY",
+}
+
+
+def resize(
+    msg: Image,
+    size: Sequence[int],
+    *,
+    grayscale: bool = False,
+    channels_first: bool = True,
+) -> np.ndarray:
+    """The image of ``msg`` resized to ``size = (height, width)``, optionally converted to grey first.
+
+    Area interpolation when shrinking (it averages, so thin features are not aliased away), bilinear
+    when enlarging; the element dtype is kept (int8/int32 images are resized in float64 and
+    rounded). ``grayscale`` uses the ITU-R BT.601 weights of OpenCV and needs an encoding that names
+    its channel order (``rgb8``, ``bgra16``, …; one-channel images pass unchanged). The result is an
+    owned array, (H, W) for one channel, else (C, H, W) or, without ``channels_first``, (H, W, C).
+
+    Rejects unsupported encodings and grey conversion of an unnamed channel order (``"encoding"``),
+    a ``size`` that is not two positive integers and an empty image (``"size"``), plus everything
+    :func:`to_array` rejects.
+    """
+    # cv2 is imported here, not at the top: it costs about 0.25 s, and most users of this module
+    # (every node through msg_adapters.observation) never resize.
+    import cv2
+
+    if len(size) != 2 or not all(isinstance(s, (int, np.integer)) and not isinstance(s, bool) and s > 0 for s in size):
+        raise MessageRejected("size", f"size must be two positive integers (height, width), got {size!r}")
+    height, width = int(size[0]), int(size[1])
+    values = to_array(msg, channels_first=False)
+    if values.size == 0:
+        raise MessageRejected("size", f"cannot resize an empty {msg.height}x{msg.width} image")
+    if grayscale and values.ndim == 3:
+        order = msg.encoding.rstrip("0123456789")
+        if order not in _TO_GRAY_CODES:
+            raise MessageRejected("encoding", f"grey conversion needs a named channel order, not {msg.encoding!r}")
+        values = cv2.cvtColor(np.ascontiguousarray(values), getattr(cv2, _TO_GRAY_CODES[order]))
+    dtype = values.dtype
+    source = values if dtype in (np.uint8, np.uint16, np.int16, np.float32, np.float64) else values.astype(np.float64)
+    shrinking = height * width <= values.shape[0] * values.shape[1]
+    interpolation = cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR
+    resized = cv2.resize(np.ascontiguousarray(source), (width, height), interpolation=interpolation)
+    if resized.dtype != dtype:
+        resized = np.rint(resized).astype(dtype)
+    if resized.ndim == 3 and resized.shape[2] == 1:
+        resized = resized[:, :, 0]
+    if resized.ndim == 3 and channels_first:
+        resized = np.ascontiguousarray(resized.transpose(2, 0, 1))
+    return resized

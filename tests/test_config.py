@@ -7,11 +7,14 @@ import pytest
 
 from fear_ros.config import (
     AgentConfig,
+    AgentNodeOptions,
     CommonConfig,
     ConfigError,
     EnvConfig,
+    EnvNodeOptions,
     ExperimentConfig,
     FearConfig,
+    FearNodeOptions,
     experiment_from_dict,
     experiment_to_dict,
     load_experiment,
@@ -20,7 +23,7 @@ from fear_ros.config import (
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
 
 
-@pytest.mark.parametrize("name", ["adventure_seeker", "cartpole", "seaquest", "asteroids", "freeway"])
+@pytest.mark.parametrize("name", ["adventure_seeker", "cartpole", "seaquest", "asteroids", "freeway", "robot_sim"])
 def test_shipped_configs_load(name):
     config = load_experiment(CONFIG_DIR / f"{name}.yaml")
     assert config.agent.total_steps > 0
@@ -42,9 +45,21 @@ def test_round_trip():
     assert experiment_from_dict(experiment_to_dict(config)) == config
 
 
-def test_parameter_names_are_unique_across_nodes():
-    names = [f.name for cls in (CommonConfig, EnvConfig, FearConfig, AgentConfig) for f in dataclasses.fields(cls)]
+@pytest.mark.parametrize(
+    "classes",
+    [(EnvConfig, EnvNodeOptions), (FearConfig, FearNodeOptions), (AgentConfig, AgentNodeOptions)],
+    ids=["env_node", "fear_node", "agent_node"],
+)
+def test_parameter_names_are_unique_within_each_node(classes):
+    names = [f.name for cls in (CommonConfig, *classes) for f in dataclasses.fields(cls)]
     assert len(names) == len(set(names))
+
+
+def test_node_options_and_ros_parameters_are_accepted():
+    document = experiment_to_dict(ExperimentConfig())
+    document["/**/fear_node"]["ros__parameters"].update(output_dir="runs/x", use_sim_time=True)
+    document["/**/robot_sim_node"] = {"ros__parameters": {"rate_hz": 10.0}}  # validated by its own node
+    assert experiment_from_dict(document).fear_node.output_dir == "runs/x"
 
 
 @pytest.mark.parametrize(

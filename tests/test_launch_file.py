@@ -19,6 +19,7 @@ import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 LAUNCH_FILE = REPO / "launch" / "fear_pipeline.launch.py"
+#: The pipeline's nodes; setup.py has more node executables (stand-in env nodes, the recorder).
 NODE_EXECUTABLES = {"env_node", "fear_node", "agent_node"}
 
 
@@ -53,7 +54,7 @@ def test_launch_file_names_exactly_the_node_executables_of_setup_py():
         if isinstance(n, ast.Assign) and any(getattr(t, "id", None) == "NODE_EXECUTABLES" for t in n.targets)
     ]
     assert declared, "launch file defines no NODE_EXECUTABLES"
-    assert set(declared[0]) == set(node_console_scripts()) == NODE_EXECUTABLES
+    assert set(declared[0]) == NODE_EXECUTABLES <= set(node_console_scripts())
 
 
 # --- stand-ins for launch / launch_ros / ament_index_python -----------------------------------------
@@ -196,7 +197,7 @@ def test_default_config_is_the_installed_adventure_seeker_file(launch_file):
 def test_three_nodes_of_fear_ros_on_the_run_parameter_file(launch_file, tmp_path):
     _, actions = run_launch(launch_file)
     nodes = nodes_by_executable(actions)
-    assert set(nodes) == NODE_EXECUTABLES == set(node_console_scripts())
+    assert set(nodes) == NODE_EXECUTABLES <= set(node_console_scripts())
     run_dir = tmp_path / "runs" / "adventure_seeker"  # the config's output_dir, relative to the cwd
     for name, node in nodes.items():
         kwargs = node.kwargs

@@ -20,12 +20,12 @@ from std_msgs.msg import Float32MultiArray, Int32
 
 from fear_ros.config import (
     AgentConfig,
+    AgentNodeOptions,
     CommonConfig,
     ConfigError,
     ExperimentConfig,
     FearConfig,
     experiment_to_dict,
-    param,
 )
 from fear_ros.core.checkpoint import AGENT_CHECKPOINT, save_checkpoint
 from fear_ros.core.device import configure_torch, select_device
@@ -43,48 +43,6 @@ from fear_ros.nodes.record_subscriber import EnvInfo, RecordSubscriber
 from msg_adapters import MessageRejected
 from msg_adapters.arrays import msg_to_flat_parameters
 from msg_adapters.scalars import action_to_msg
-
-
-@dataclass
-class AgentNodeOptions:
-    """Parameters of agent_node beyond the experiment's AgentConfig."""
-
-    snapshot_timeout_s: float = param(
-        10.0,
-        "Lockstep: seconds to wait for the fear snapshot due at a sync step before training on the "
-        "older replica (counted as a stale sync).",
-        0.0,
-        3600.0,
-    )
-    source: str = param("multi-process", "How this run is deployed, written into summary.json.")
-    record_sources: list[str] = param(
-        [""],
-        "Topic prefixes of the env nodes this learner drives, e.g. [robot1, robot2] ('' = this namespace); "
-        "one shared replay, one episode and transition chain per source.",
-    )
-    stepping: str = param(
-        "lockstep",
-        "'lockstep': one env step per action (env_node); 'realtime': tick a robot stack at control_rate_hz.",
-        choices=("lockstep", "realtime"),
-    )
-    control_rate_hz: float = param(10.0, "Real-time: agent ticks per second of ROS time.", 0.01, 10_000.0)
-    max_state_age_s: float = param(
-        0.5, "Real-time: a state part older than this is stale; the safe command is sent instead.", 0.0, 3600.0
-    )
-    state_topics: str = param("[]", "Real-time: JSON list of state parts (see msg_adapters.composite).")
-    catastrophe_rule: str = param('{"kind": "bool_topic", "topic": "bumper"}', "Real-time: JSON catastrophe rule.")
-    reward_rule: str = param('{"kind": "float_topic", "topic": "reward"}', "Real-time: JSON reward rule.")
-    twist_table: str = param("[[0.0, 0.0]]", "Real-time: JSON list of [linear_x, angular_z] per action index.")
-    command_topic: str = param("cmd_vel", "Real-time: where geometry_msgs/Twist commands go.")
-    reset_service: str = param("reset", "Real-time: std_srvs/Empty service called after an episode ends ('' = none).")
-    reset_signal_topic: str = param("", "Real-time: without a service, wait for a std_msgs/Empty here ('' = none).")
-    max_episode_ticks: int = param(0, "Real-time: time limit of an episode in ticks (0 = none).", 0, 10**9)
-    stamp_source: str = param(
-        "header",
-        "Real-time: a reading's age counts from its header stamp ('header', headerless types use "
-        "receive time) or from when it arrived ('receive').",
-        choices=("header", "receive"),
-    )
 
 
 @dataclass

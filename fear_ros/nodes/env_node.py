@@ -8,12 +8,11 @@ once, latched. After a terminal step it resets at once and publishes the reset r
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 
 import numpy as np
 from std_msgs.msg import Int32
 
-from fear_ros.config import CommonConfig, EnvConfig, param
+from fear_ros.config import CommonConfig, EnvConfig, EnvNodeOptions
 from fear_ros.core.seeding import derive_seed
 from fear_ros.core.stepping import StepEvent
 from fear_ros.envs.factory import describe_env, make_env
@@ -26,19 +25,6 @@ from fear_ros.nodes.record_publisher import RecordPublisher
 from fear_ros.nodes.record_subscriber import EnvInfo
 from msg_adapters import MessageRejected
 from msg_adapters.scalars import action_from_msg
-
-
-@dataclass
-class EnvNodeOptions:
-    """Parameters of env_node beyond the experiment's EnvConfig."""
-
-    wait_for_subscribers: int = param(
-        2, "Start the first episode once this many nodes subscribe to every per-step topic.", 0, 1000
-    )
-    step_log_path: str = param("", "If set, append every published record as a JSON line here (tests, audits).")
-    robot_index: int = param(
-        0, "Offsets the env seed, so several env nodes (robots) sharing one experiment seed differ.", 0, 10_000
-    )
 
 
 class EnvNode(FearRosNode):

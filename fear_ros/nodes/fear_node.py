@@ -8,12 +8,11 @@ score on ``danger``. On exit (end, Ctrl-C, SIGTERM) the buffers are checkpointed
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 from std_msgs.msg import Float32, Float32MultiArray
 
-from fear_ros.config import CommonConfig, ConfigError, FearConfig, experiment_to_dict, param
+from fear_ros.config import CommonConfig, ConfigError, FearConfig, FearNodeOptions, experiment_to_dict
 from fear_ros.core.checkpoint import FEAR_CHECKPOINT, load_checkpoint, save_checkpoint
 from fear_ros.core.device import configure_torch, select_device
 from fear_ros.core.fear import FearLearner
@@ -26,20 +25,6 @@ from fear_ros.nodes.parameters import declare_config
 from fear_ros.nodes.qos import DANGER_QOS, LATCHED_QOS
 from fear_ros.nodes.record_subscriber import EnvInfo, RecordSubscriber
 from msg_adapters.arrays import flat_parameters_to_msg
-
-
-@dataclass
-class FearNodeOptions:
-    """Parameters of fear_node beyond the experiment's FearConfig."""
-
-    output_dir: str = param("runs/latest", "Directory for fear.pt (the danger and safe buffers and the model).")
-    fear_checkpoint_interval: int = param(10_000, "Env steps between checkpoints (0 = only on exit).", 0, 10**12)
-    initial_fear_checkpoint: str = param("", "Start from this fear.pt (buffers and model), e.g. a previous run.")
-    record_sources: list[str] = param(
-        [""],
-        "Topic prefixes of the env nodes to learn from, e.g. [robot1, robot2] ('' = this namespace); "
-        "each keeps its own fear segments so danger labels never mix robots.",
-    )
 
 
 class FearNode(FearRosNode):

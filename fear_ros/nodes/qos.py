@@ -39,3 +39,13 @@ DANGER_QOS = QoSProfile(
 
 #: Diagnostics follow the ROS convention (default QoS, depth 10).
 DIAGNOSTICS_QOS = QoSProfile(depth=10)
+
+#: What a real-time agent reads from a robot stack. Best effort matches reliable and best-effort
+#: publishers alike (a reliable subscription would not hear a best-effort sensor); the deeper queue
+#: keeps reward and bumper messages from being dropped between executor turns.
+ROBOT_INPUT_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=50,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
+    durability=DurabilityPolicy.VOLATILE,
+)

@@ -13,13 +13,12 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from geometry_msgs.msg import Twist
-from rclpy.qos import qos_profile_sensor_data
 from std_msgs.msg import Empty
 from std_srvs.srv import Empty as EmptyService
 
 from fear_ros.config import ConfigError
 from fear_ros.core.realtime import RealtimeStepper, TickAction, TickOutcome
-from fear_ros.nodes.qos import ACTION_QOS
+from fear_ros.nodes.qos import ACTION_QOS, ROBOT_INPUT_QOS
 from fear_ros.nodes.record_publisher import RecordPublisher
 from fear_ros.nodes.record_subscriber import EnvInfo
 from msg_adapters import MessageRejected
@@ -45,7 +44,7 @@ class RealtimeDriver:
         self.max_age_ns = int(options.max_state_age_s * 1e9)
         self.stepper = RealtimeStepper(options.max_episode_ticks)
         for topic, msg_type in self.robot.topics.items():
-            node.create_subscription(msg_type, topic, self._sensor_callback(topic), qos_profile_sensor_data)
+            node.create_subscription(msg_type, topic, self._sensor_callback(topic), ROBOT_INPUT_QOS)
         self.command_publisher = node.create_publisher(Twist, options.command_topic, ACTION_QOS)
         info = EnvInfo("robot", (self.robot.state.size,), "float32", self.robot.actions.num_actions)
         self.records = RecordPublisher(node, info)
