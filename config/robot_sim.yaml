@@ -43,6 +43,7 @@
 /**/fear_node:
   ros__parameters:
     use_sim_time: true
+    record_sources: [ticks]      # agent_node publishes its control ticks as records under ticks/
     fear_radius: 10              # k_r in agent ticks: 1 s at 10 Hz, about 0.25 m of driving
     danger_capacity: 100000
     safe_capacity: 100000

@@ -191,6 +191,11 @@ class AgentNodeOptions:
     reset_service: str = param("reset", "Real-time: std_srvs/Empty service called after an episode ends ('' = none).")
     reset_signal_topic: str = param("", "Real-time: without a service, wait for a std_msgs/Empty here ('' = none).")
     max_episode_ticks: int = param(0, "Real-time: time limit of an episode in ticks (0 = none).", 0, 10**9)
+    tick_record_source: str = param(
+        "ticks",
+        "Real-time: the agent publishes its ticks as records under this prefix (ticks/observation, ...) "
+        "for fear_node (record_sources: [ticks]); a prefix keeps them apart from the robot's own topics.",
+    )
     stamp_source: str = param(
         "header",
         "Real-time: a reading's age counts from its header stamp ('header', headerless types use "

@@ -47,7 +47,7 @@ class RealtimeDriver:
             node.create_subscription(msg_type, topic, self._sensor_callback(topic), ROBOT_INPUT_QOS)
         self.command_publisher = node.create_publisher(Twist, options.command_topic, ACTION_QOS)
         info = EnvInfo("robot", (self.robot.state.size,), "float32", self.robot.actions.num_actions)
-        self.records = RecordPublisher(node, info)
+        self.records = RecordPublisher(node, info, options.tick_record_source)
         self.reset_client = node.create_client(EmptyService, options.reset_service) if options.reset_service else None
         if options.reset_signal_topic:
             node.create_subscription(Empty, options.reset_signal_topic, lambda _: self._reset_done(), 10)
