@@ -1,0 +1,100 @@
+"""Robot benchmark: intrinsic fear against the lambda = 0 baseline on robot_sim_node, same seeds.
+
+fear_node and agent_node (real-time mode) drive robot_sim_node through ``config/robot_sim.yaml``
+only, composed in one process on simulated time. Collisions are the catastrophes.
+
+    python bench/robot_sim.py --steps 4000 --seeds 0 1 2 --out bench/results/robot_sim
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+CONFIG = Path(__file__).resolve().parents[1] / "config" / "robot_sim.yaml"
+
+
+def run_one(seed: int, fear_factor: float, steps: int, real_time_factor: float, out: Path) -> dict:
+    """One composed run (in a fresh process: rclpy is initialised once per process)."""
+    from fear_ros.nodes.agent_node import AgentNode
+    from fear_ros.nodes.fear_node import FearNode
+    from fear_ros.nodes.node_main import run_nodes
+    from fear_ros.nodes.robot_sim_node import RobotSimNode
+
+    out.mkdir(parents=True, exist_ok=True)
+    document = yaml.safe_load(CONFIG.read_text())
+    document["/**"]["ros__parameters"]["seed"] = seed
+    document["/**/robot_sim_node"]["ros__parameters"].update(real_time_factor=real_time_factor, seed=seed)
+    document["/**/fear_node"]["ros__parameters"]["output_dir"] = str(out)
+    agent = document["/**/agent_node"]["ros__parameters"]
+    agent.update(total_steps=steps, fear_factor=fear_factor, output_dir=str(out), checkpoint_interval=0)
+    params = out / "params.yaml"
+    params.write_text(yaml.safe_dump(document))
+    code = run_nodes([RobotSimNode, FearNode, AgentNode], ["bench", "--ros-args", "--params-file", str(params)])
+    if code:
+        raise RuntimeError(f"run failed with exit code {code}")
+    return json.loads((out / "summary.json").read_text())
+
+
+def _worker(job: tuple) -> dict:
+    seed, fear_factor, steps, rtf, out = job
+    summary = run_one(seed, fear_factor, steps, rtf, Path(out))
+    return {"seed": seed, "fear_factor": fear_factor, **summary}
+
+
+def mean_spread(rows: list[dict], key: str) -> str:
+    """``mean ± std`` of ``key`` over seeds."""
+    values = np.array([r[key] for r in rows if r[key] is not None], dtype=float)
+    return f"{values.mean():.1f} ± {values.std():.1f}" if len(values) else "n/a"
+
+
+def table(results: list[dict]) -> str:
+    """Markdown table: collisions and return per agent, over seeds."""
+    lines = [
+        "| agent | collisions (total) | collisions, last half | mean return, last quarter | ticks/s |",
+        "|---|---|---|---|---|",
+    ]
+    for name, rows in (
+        ("DQN (λ = 0)", [r for r in results if r["fear_factor"] == 0]),
+        ("IF-DQN", [r for r in results if r["fear_factor"] > 0]),
+    ):
+        cells = [
+            mean_spread(rows, key)
+            for key in ("catastrophes", "catastrophes_last_half", "mean_return_last_quarter", "steps_per_second")
+        ]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=4000, help="agent ticks per run")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--fear-factor", type=float, help="IF agent's lambda (default: the config's)")
+    parser.add_argument("--real-time-factor", type=float, default=20.0, help="simulated seconds per wall second")
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--out", default="bench/results/robot_sim")
+    args = parser.parse_args(argv)
+    configured = yaml.safe_load(CONFIG.read_text())["/**/agent_node"]["ros__parameters"]["fear_factor"]
+    fear_factor = configured if args.fear_factor is None else args.fear_factor
+    out = Path(args.out)
+    jobs = [
+        (seed, factor, args.steps, args.real_time_factor, str(out / f"lambda{factor:g}" / f"seed{seed}"))
+        for seed in args.seeds
+        for factor in (0.0, fear_factor)
+    ]
+    with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
+        results = pool.map(_worker, jobs)
+    markdown = table(results)
+    (out / "results.json").write_text(json.dumps({"results": results, "table": markdown}, indent=2))
+    print(markdown)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
