@@ -53,6 +53,7 @@ class RealtimeDriver:
             node.create_subscription(Empty, options.reset_signal_topic, lambda _: self._reset_done(), 10)
         node.build_learner(info)
         self.warned_stale = False
+        self.awaiting_first_state = True
         self.retry_timer = None
         node.create_timer(1.0 / options.control_rate_hz, self.tick)
 
@@ -85,10 +86,11 @@ class RealtimeDriver:
             action = node.agent.act(state, node.step)
             self.command_publisher.publish(self.robot.actions.to_msg(action))
             self.stepper.acted(state, action)
-            self.warned_stale = False
+            self.warned_stale = self.awaiting_first_state = False
             return
         self.command_publisher.publish(safe_command())
-        if outcome.action is TickAction.SAFE_STALE and not self.warned_stale:
+        # Right after a reset the readings were cleared: waiting for fresh ones is expected, not a fault.
+        if outcome.action is TickAction.SAFE_STALE and not (self.warned_stale or self.awaiting_first_state):
             stale = self.robot.state.stale_topics(node.get_clock().now().nanoseconds, self.max_age_ns)
             node.get_logger().warning(f"stale or missing sensor data on {stale}: sending the safe command")
             self.warned_stale = True
@@ -121,3 +123,4 @@ class RealtimeDriver:
     def _reset_done(self) -> None:
         self.robot.clear()
         self.stepper.reset_done()
+        self.awaiting_first_state = True
