@@ -338,6 +338,22 @@ def experiment_from_dict(document: dict[str, Any]) -> ExperimentConfig:
     return config
 
 
+def with_overrides(
+    config: ExperimentConfig,
+    steps: int | None = None,
+    fear_factor: float | None = None,
+    seed: int | None = None,
+    output_dir: str | None = None,
+) -> ExperimentConfig:
+    """``config`` with the command-line overrides every entry point offers (None keeps a value); validated."""
+    agent_changes = {"total_steps": steps, "fear_factor": fear_factor, "output_dir": output_dir}
+    agent = dataclasses.replace(config.agent, **{k: v for k, v in agent_changes.items() if v is not None})
+    common = config.common if seed is None else dataclasses.replace(config.common, seed=seed)
+    config = dataclasses.replace(config, agent=agent, common=common)
+    validate(config)
+    return config
+
+
 def load_experiment(path: str | Path) -> ExperimentConfig:
     """Read an experiment parameter file (``config/<exp>.yaml``)."""
     path = Path(path)

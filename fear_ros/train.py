@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 
-from fear_ros.config import ConfigError, load_experiment, validate
+from fear_ros.config import ConfigError, load_experiment, with_overrides
 from fear_ros.core.checkpoint import CheckpointError
 
 
@@ -28,17 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     from fear_ros.core.trainer import Trainer  # torch import after argument errors are reported
 
     try:
-        config = load_experiment(args.config)
-        agent = config.agent
-        if args.fear_factor is not None:
-            agent = dataclasses.replace(agent, fear_factor=args.fear_factor)
-        if args.steps is not None:
-            agent = dataclasses.replace(agent, total_steps=args.steps)
-        if args.out is not None:
-            agent = dataclasses.replace(agent, output_dir=args.out)
-        common = config.common if args.seed is None else dataclasses.replace(config.common, seed=args.seed)
-        config = dataclasses.replace(config, agent=agent, common=common)
-        validate(config)
+        config = with_overrides(load_experiment(args.config), args.steps, args.fear_factor, args.seed, args.out)
         trainer = Trainer(config, config.agent.output_dir)
         if args.resume:
             trainer.resume(args.resume)
