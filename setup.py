@@ -30,6 +30,8 @@ setup(
             "env_node = fear_ros.nodes.env_node:main",
             "fear_node = fear_ros.nodes.fear_node:main",
             "agent_node = fear_ros.nodes.agent_node:main",
+            "recorder_node = fear_ros.nodes.recorder_node:main",
+            "bag_env_node = fear_ros.nodes.bag_env_node:main",
             "robot_sim_node = fear_ros.nodes.robot_sim_node:main",
             "fear-ros = fear_ros.cli:main",
         ],

@@ -1,10 +1,17 @@
-"""``fear-ros``: the command-line entry point (launch the pipeline, or train in-process)."""
+"""``fear-ros``: the command-line entry point.
+
+``launch`` runs the pipeline (``--record DIR`` bags it), ``train`` the in-process trainer,
+``record`` a standalone recorder, ``replay`` evaluates a fear model on a bag (offline, or through
+bag_env_node and fear_node), ``fear-from-bag`` teaches the fear model from recorded catastrophes.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
 import sys
+from pathlib import Path
+from typing import Any
 
 from fear_ros.config import ConfigError
 
@@ -21,19 +28,62 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument("--composed", action="store_true", help="all nodes in one process, one executor")
     launch.add_argument("--step-log", action="store_true", help="env_node logs every record to env_steps.jsonl")
     launch.add_argument("--no-progress", action="store_true", help="no live progress bar")
+    launch.add_argument("--record", metavar="DIR", help="also run recorder_node, writing the run to the bag DIR")
     commands.add_parser(
         "train", help="the in-process reference trainer (same as python -m fear_ros.train)", add_help=False
     )
+
+    record = commands.add_parser("record", help="record topics to a rosbag2 bag until Ctrl-C or SIGTERM")
+    record.add_argument("bag", help="bag directory to create (must not exist)")
+    record.add_argument("--topics", nargs="+", help="topics to record (default: everything the pipeline publishes)")
+    record.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="storage format")
+    record.add_argument("--split-size", type=float, default=0.0, metavar="MB", help="new storage file every MB")
+    record.add_argument("--split-duration", type=float, default=0.0, metavar="S", help="new storage file every S s")
+
+    replay = commands.add_parser("replay", help="evaluate a fear model on a bag: danger over time, catastrophes marked")
+    replay.add_argument("bag", help="bag directory")
+    replay.add_argument("--fear-checkpoint", help="fear.pt to evaluate (required offline)")
+    replay.add_argument("-o", "--out", default="runs/replay", help="output directory (danger.csv, danger.png)")
+    pacing = replay.add_mutually_exclusive_group()
+    pacing.add_argument("--lockstep", action="store_true", help="replay through bag_env_node and fear_node, paced")
+    pacing.add_argument("--realtime", action="store_true", help="replay through the nodes at the recorded timing")
+    replay.add_argument("--rate", type=float, default=1.0, help="realtime: speed relative to the recording")
+    replay.add_argument("--learn", action="store_true", help="nodes: fear_node keeps training while it replays")
+    replay.add_argument("--config", help="parameter file (fear settings, bag_input) when there is no checkpoint")
+    _add_bag_input_options(replay)
+
+    offline = commands.add_parser("fear-from-bag", help="train the fear model from recorded catastrophes")
+    offline.add_argument("bags", nargs="+", help="bag directories")
+    offline.add_argument("--config", required=True, help="experiment parameter file (fear settings, bag_input)")
+    offline.add_argument("-o", "--out", required=True, help="output directory (fear.pt, report.json, reliability.png)")
+    offline.add_argument("--updates", type=int, default=5000, help="fear-model updates (balanced batches)")
+    offline.add_argument("--holdout", type=float, default=0.2, help="share of whole episodes held out")
+    offline.add_argument("--seed", type=int, help="override the experiment seed (split, network, sampling)")
+    _add_bag_input_options(offline)
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if argv[:1] == ["train"]:
-        from fear_ros.train import main as train_main
+def _add_bag_input_options(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("bag topics (override the config's bag_input section)")
+    group.add_argument("--observation-topic")
+    group.add_argument("--observation-options", help="JSON adapter options, e.g. '{\"num_beams\": 24}'")
+    group.add_argument("--catastrophe-topic")
+    group.add_argument("--episode-topic", help="'' when the bag has none")
+    group.add_argument("--reward-topic")
+    group.add_argument("--pairing", choices=("auto", "sequence", "order", "timestamp"))
+    group.add_argument("--flag-mode", choices=("rising", "every"))
+    group.add_argument("--max-gap", type=float, dest="max_gap_s", help="timestamp pairing: truncate at longer gaps")
 
-        return train_main(argv[1:])
-    args = build_parser().parse_args(argv)
+
+def _bag_input(args: argparse.Namespace) -> Any:
+    from fear_ros.bag.records import load_bag_input
+
+    names = ("observation_topic", "observation_options", "catastrophe_topic", "episode_topic", "reward_topic")
+    overrides = {name: getattr(args, name) for name in (*names, "pairing", "flag_mode", "max_gap_s")}
+    return load_bag_input(args.config, overrides)
+
+
+def _launch(args: argparse.Namespace) -> int:
     from fear_ros.launcher import LaunchRequest, launch
 
     request = LaunchRequest(
@@ -45,19 +95,89 @@ def main(argv: list[str] | None = None) -> int:
         args.composed,
         not args.no_progress,
         args.step_log,
+        args.record,
     )
-    try:
-        summary = launch(request)
-    except ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    except RuntimeError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 1
+    summary = launch(request)
     print(json.dumps(summary, indent=2))
     out = summary["output_dir"]
     print(f"results: {out}/summary.json, {out}/metrics.csv; plot: {out}/curves.png")
+    if args.record:
+        print(f"bag: {summary['bag']}")
     return 0
+
+
+def _record(args: argparse.Namespace) -> int:
+    from fear_ros.nodes.recorder_node import main as recorder_main
+
+    parameters = [f"bag_path:={Path(args.bag).resolve()}", f"storage:={args.storage}"]
+    parameters += [f"split_size_mb:={float(args.split_size)}", f"split_duration_s:={float(args.split_duration)}"]
+    if args.topics:
+        parameters.append(f"topics:=[{','.join(args.topics)}]")
+    ros_args = ["fear_ros_record", "--ros-args"]
+    for parameter in parameters:
+        ros_args += ["-p", parameter]
+    return recorder_main(ros_args)
+
+
+def _fear_from_bag(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from fear_ros.bag.offline import load_config, train_fear_from_bags
+
+    config = load_config(args.config)
+    if args.seed is not None:
+        config = dataclasses.replace(config, common=dataclasses.replace(config.common, seed=args.seed))
+    report = train_fear_from_bags(args.bags, config, args.out, _bag_input(args), args.updates, args.holdout)
+    held = report["held_out"] or {}
+    summary = {key: held.get(key) for key in ("roc_auc", "accuracy", "balanced_accuracy")}
+    summary["expected_calibration_error"] = (held.get("calibration") or {}).get("expected_calibration_error")
+    print(json.dumps({"episodes": report["episodes"], "buffers": report["buffers"], "held_out": summary}, indent=2))
+    print(f"checkpoint: {report['checkpoint']} (fear_node: -p initial_fear_checkpoint:={report['checkpoint']})")
+    print(f"report: {Path(args.out) / 'report.json'}")
+    return 0
+
+
+def _replay(args: argparse.Namespace) -> int:
+    bag_input = _bag_input(args)
+    if not (args.lockstep or args.realtime):
+        from fear_ros.bag.replay import score_bag
+
+        if not args.fear_checkpoint:
+            raise ConfigError("offline replay needs --fear-checkpoint (or use --lockstep/--realtime with fear_node)")
+        result = score_bag(args.bag, args.fear_checkpoint, args.out, bag_input)
+    else:
+        from fear_ros.nodes.bag_env_node import replay_with_fear_node
+
+        result = replay_with_fear_node(
+            args.bag,
+            args.out,
+            bag_input,
+            mode="lockstep" if args.lockstep else "realtime",
+            rate=args.rate,
+            fear_checkpoint=args.fear_checkpoint,
+            config_path=args.config,
+            learn=args.learn,
+        )
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["train"]:
+        from fear_ros.train import main as train_main
+
+        return train_main(argv[1:])
+    args = build_parser().parse_args(argv)
+    handlers = {"launch": _launch, "record": _record, "replay": _replay, "fear-from-bag": _fear_from_bag}
+    try:
+        return handlers[args.command](args)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except (RuntimeError, FileNotFoundError) as err:  # a node failed; BagError, CheckpointError are RuntimeErrors
+        print(f"error: {err}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -1,5 +1,9 @@
 """Start the three nodes — as separate processes (default) or composed in one — and see a run through.
 
+With ``record`` set, recorder_node runs as a fourth process (or fourth composed node) and writes the
+run to a rosbag2 bag; env_node then also waits for the recorder's subscriptions before the first
+episode, and the recorder is stopped last, so the bag holds the whole run.
+
 For machines without ``ros2 launch``; users with a full ROS 2 install can use
 ``launch/fear_pipeline.launch.py`` instead. Both read the same experiment parameter file.
 """
@@ -18,13 +22,16 @@ from typing import Any
 
 import yaml
 
-from fear_ros.config import ExperimentConfig, experiment_to_dict, load_experiment, validate
+from fear_ros.config import ConfigError, ExperimentConfig, experiment_to_dict, load_experiment, validate
 
 NODE_MODULES = {
     "env_node": "fear_ros.nodes.env_node",
     "fear_node": "fear_ros.nodes.fear_node",
     "agent_node": "fear_ros.nodes.agent_node",
 }
+
+#: The recorder, started only for ``--record``.
+RECORDER_MODULE = "fear_ros.nodes.recorder_node"
 
 #: How long nodes get to write their checkpoints after SIGINT before they are killed.
 STOP_GRACE_S = 5.0
@@ -42,6 +49,7 @@ class LaunchRequest:
     composed: bool = False
     progress: bool = True
     step_log: bool = False
+    record: str | None = None
 
 
 def prepare_run(request: LaunchRequest) -> tuple[ExperimentConfig, Path, Path]:
@@ -65,6 +73,13 @@ def prepare_run(request: LaunchRequest) -> tuple[ExperimentConfig, Path, Path]:
     document["/**/agent_node"]["ros__parameters"]["source"] = "composed" if request.composed else "multi-process"
     if request.step_log:
         document["/**/env_node"]["ros__parameters"]["step_log_path"] = str(output_dir / "env_steps.jsonl")
+    if request.record:
+        bag_path = Path(request.record).resolve()
+        if bag_path.exists():
+            raise ConfigError(f"--record: {bag_path} exists already; a bag is never overwritten")
+        document["/**/recorder_node"] = {"ros__parameters": {"bag_path": str(bag_path)}}
+        # The first record waits for the recorder too, so the bag holds the run from its first message.
+        document["/**/env_node"]["ros__parameters"]["wait_for_subscribers"] = 3
     params_path = output_dir / "params.yaml"
     params_path.write_text(yaml.safe_dump(document, sort_keys=False))
     return config, output_dir, params_path
@@ -74,20 +89,23 @@ def launch(request: LaunchRequest) -> dict[str, Any]:
     """Run the pipeline to completion (or Ctrl-C / SIGTERM); return the agent's summary."""
     config, output_dir, params_path = prepare_run(request)
     ros_args = ["--ros-args", "--params-file", str(params_path)]
+    record = bool(request.record)
     if request.composed:
-        _run_composed(config, ros_args, request.progress)
+        _run_composed(config, ros_args, request.progress, record)
     else:
-        _run_processes(config, ros_args, request.progress)
+        _run_processes(config, ros_args, request.progress, record)
     summary_path = output_dir / "summary.json"
     if not summary_path.exists():
         raise RuntimeError(f"the agent wrote no {summary_path}; see the node logs above")
     summary = json.loads(summary_path.read_text())
     summary["output_dir"] = str(output_dir)
+    if record:
+        summary["bag"] = str(Path(request.record).resolve())
     return summary
 
 
-def _run_composed(config: ExperimentConfig, ros_args: list[str], progress: bool) -> None:
-    """All three nodes in this process on one SingleThreadedExecutor."""
+def _run_composed(config: ExperimentConfig, ros_args: list[str], progress: bool, record: bool = False) -> None:
+    """All three nodes (and the recorder) in this process on one SingleThreadedExecutor."""
     from fear_ros.core.progress import TrainingProgress
     from fear_ros.nodes.agent_node import AgentNode
     from fear_ros.nodes.env_node import EnvNode
@@ -117,7 +135,12 @@ def _run_composed(config: ExperimentConfig, ros_args: list[str], progress: bool)
 
     previous = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:
-        code = run_nodes([build(EnvNode), build(FearNode), build(AgentNode)], ["fear_ros", *ros_args], stop_when=report)
+        factories = [build(EnvNode), build(FearNode), build(AgentNode)]
+        if record:
+            from fear_ros.nodes.recorder_node import RecorderNode
+
+            factories.insert(0, build(RecorderNode))  # closed last: run_nodes closes in reverse order
+        code = run_nodes(factories, ["fear_ros", *ros_args], stop_when=report)
     finally:
         signal.signal(signal.SIGTERM, previous)
         bar.close()
@@ -125,7 +148,7 @@ def _run_composed(config: ExperimentConfig, ros_args: list[str], progress: bool)
         raise RuntimeError(f"composed pipeline failed with exit code {code}")
 
 
-def _run_processes(config: ExperimentConfig, ros_args: list[str], progress: bool) -> None:
+def _run_processes(config: ExperimentConfig, ros_args: list[str], progress: bool, record: bool = False) -> None:
     """One process per node; the launcher watches the agent's diagnostics for the progress bar."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -136,9 +159,10 @@ def _run_processes(config: ExperimentConfig, ros_args: list[str], progress: bool
     from fear_ros.nodes.diagnostics import status_values
     from fear_ros.nodes.qos import DIAGNOSTICS_QOS
 
+    modules = {"recorder_node": RECORDER_MODULE, **NODE_MODULES} if record else NODE_MODULES
     processes = {
         name: subprocess.Popen([sys.executable, "-m", module, *ros_args], env=os.environ.copy())
-        for name, module in NODE_MODULES.items()
+        for name, module in modules.items()
     }
     bar = TrainingProgress(config.agent.total_steps, enabled=progress, description="multi-process")
     stop_requested = False
@@ -177,7 +201,10 @@ def _run_processes(config: ExperimentConfig, ros_args: list[str], progress: bool
         rclpy.try_shutdown()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        codes = stop_processes(processes)
+        nodes = {name: process for name, process in processes.items() if name != "recorder_node"}
+        codes = stop_processes(nodes)
+        if record:  # after the others, so it has received everything they published
+            codes.update(stop_processes({"recorder_node": processes["recorder_node"]}))
     failed = {name: code for name, code in codes.items() if code not in (0, -signal.SIGINT, -signal.SIGTERM)}
     if failed:
         raise RuntimeError(f"node(s) exited with errors: {failed}")

@@ -1,0 +1,254 @@
+"""bag_env_node: replays a bag's records on the pipeline topics, standing in for env_node.
+
+The bag is read into records (``fear_ros.bag.records``: exactly paired for fear_ros recordings,
+by timestamps for other stacks), then each record is published as env_node publishes one: one
+message on each of ``observation``, ``reward``, ``catastrophe`` and ``episode_event``, always all
+four, so fear_node and agent_node pair them by publication sequence number as usual. ``env_info``
+is the bag's own (latched), or is derived from the observations when the bag has none.
+
+Pacing (``mode``):
+
+``lockstep``  After the subscribers match (``wait_for_subscribers``), record n+1 is published once
+    the ``danger`` score of record n has arrived (fear_node publishes one per record), so every
+    record is scored, none is dropped from a history, and the replay runs as fast as fear_node.
+``realtime``  Records are published at their recorded times (scaled by ``rate``), whatever the
+    consumers do.
+
+A record lost in the recording (``gap_before``) ends the replayed episode with a TRUNCATED record
+repeating the last observation, and replay resumes at the next reset: consumers label nothing
+across the gap, as they would online. The node finishes when every record is out and (lockstep)
+scored; the danger score of each record is written to ``danger_log_path`` if set.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+from std_msgs.msg import Float32
+
+from fear_ros.bag.plots import write_timeline
+from fear_ros.bag.records import BagInput, BagRecord, BagRecording, read_bag
+from fear_ros.bag.replay import timeline
+from fear_ros.bag.storage import BagError
+from fear_ros.config import ConfigError, ExperimentConfig, experiment_from_dict, experiment_to_dict, param
+from fear_ros.core.checkpoint import load_checkpoint
+from fear_ros.core.stepping import StepEvent
+from fear_ros.nodes import topics
+from fear_ros.nodes.diagnostics import DiagnosticsPublisher
+from fear_ros.nodes.node_main import FearRosNode, run_nodes
+from fear_ros.nodes.parameters import declare_config
+from fear_ros.nodes.qos import DANGER_QOS
+from fear_ros.nodes.record_publisher import RecordPublisher
+from fear_ros.nodes.record_subscriber import EnvInfo
+
+#: Seconds realtime replay waits after the last record for its danger scores.
+REALTIME_GRACE_S = 2.0
+#: fear_warmup_steps that keep fear_node from training during an evaluation replay (its maximum).
+FROZEN_WARMUP_STEPS = 100_000_000
+
+
+@dataclass
+class BagEnvNodeOptions:
+    """Parameters of bag_env_node (the bag's topics are described by BagInput's parameters)."""
+
+    bag_path: str = param("", "Bag directory to replay.")
+    mode: str = param(
+        "lockstep",
+        "'lockstep' (next record once the previous one's danger score arrived) or 'realtime' (recorded timing).",
+        choices=("lockstep", "realtime"),
+    )
+    rate: float = param(1.0, "Realtime: replay speed relative to the recording.", 1e-3, 1e6)
+    wait_for_subscribers: int = param(1, "Start once this many nodes subscribe to every per-step topic.", 0, 1000)
+    danger_log_path: str = param("", "If set, write one CSV row per record with its danger score here.")
+
+
+def replay_schedule(records: list[BagRecord]) -> list[BagRecord]:
+    """The records to publish: a gap ends its episode with a TRUNCATED copy, then replay skips to the next reset."""
+    schedule: list[BagRecord] = []
+    skipping = False
+    for record in records:
+        if record.gap_before and schedule and not schedule[-1].event.ends_episode and not skipping:
+            last = schedule[-1]
+            schedule.append(
+                BagRecord(last.index, last.observation, 0.0, False, StepEvent.TRUNCATED, stamp_ns=last.stamp_ns)
+            )
+            skipping = True
+        if skipping and record.event != StepEvent.RESET:
+            continue
+        skipping = False
+        schedule.append(record)
+    return schedule
+
+
+class BagEnvNode(FearRosNode):
+    """Publishes a bag's records as env_node would publish live ones."""
+
+    def __init__(self) -> None:
+        super().__init__("bag_env_node")
+        self.options = declare_config(self, BagEnvNodeOptions)
+        self.bag_input = declare_config(self, BagInput)
+        if not self.options.bag_path:
+            raise ConfigError("parameter 'bag_path' must name the bag to replay")
+        try:
+            self.recording: BagRecording = read_bag(self.options.bag_path, self.bag_input)
+        except (BagError, FileNotFoundError) as err:
+            raise ConfigError(f"cannot replay {self.options.bag_path}: {err}") from None
+        if not self.recording.records:
+            raise ConfigError(f"bag {self.options.bag_path} holds no records")
+        self.schedule = replay_schedule(self.recording.records)
+        self.info = self.recording.env_info or EnvInfo(
+            f"bag:{self.recording.path.name}", self.recording.observation_shape, self.recording.observation_dtype, 1
+        )
+        self.record_publisher = RecordPublisher(self, self.info)
+        self.danger_subscription = self.create_subscription(Float32, topics.DANGER, self._on_danger, DANGER_QOS)
+        self.diagnostics = DiagnosticsPublisher(self, "fear_ros/bag_env_node")
+        self.published = 0
+        self.dangers: list[float] = []
+        self.started_at: float | None = None
+        self.done_at: float | None = None
+        self.start_timer = self.create_timer(0.05, self._start_when_subscribed)
+        self.realtime_timer = None
+        self.create_timer(1.0, self._publish_diagnostics)
+        self.get_logger().info(
+            f"replaying {len(self.schedule)} records of {self.recording.path} ({self.recording.pairing} pairing, "
+            f"{self.options.mode})"
+        )
+
+    def _start_when_subscribed(self) -> None:
+        needed = self.options.wait_for_subscribers
+        if self.record_publisher.min_subscribers() < needed:
+            return
+        if self.options.mode == "lockstep" and self.danger_subscription.get_publisher_count() < 1:
+            return  # lockstep is paced by danger scores: their publisher must be matched first
+        self.start_timer.cancel()
+        self.started_at = time.monotonic()
+        if self.options.mode == "lockstep":
+            self._publish_next()
+        else:
+            self.realtime_timer = self.create_timer(0.005, self._publish_due)
+
+    def _publish_next(self) -> None:
+        record = self.schedule[self.published]
+        self.record_publisher.publish(record.observation, record.reward, record.catastrophe, record.event)
+        self.published += 1
+        if self.published == len(self.schedule):
+            self.done_at = time.monotonic()
+
+    def _publish_due(self) -> None:
+        first = self.schedule[0].stamp_ns
+        elapsed_ns = (time.monotonic() - self.started_at) * 1e9 * self.options.rate
+        while self.published < len(self.schedule) and self.schedule[self.published].stamp_ns - first <= elapsed_ns:
+            self._publish_next()
+        if self.done_at is not None and (
+            len(self.dangers) >= len(self.schedule) or time.monotonic() - self.done_at > REALTIME_GRACE_S
+        ):
+            self.finished = True
+
+    def _on_danger(self, msg: Float32) -> None:
+        if self.started_at is None or len(self.dangers) >= self.published:
+            return  # a score for nothing this node published
+        self.dangers.append(float(msg.data))
+        if self.options.mode != "lockstep":
+            return
+        if self.published < len(self.schedule):
+            self._publish_next()
+        elif len(self.dangers) == len(self.schedule):
+            self.finished = True
+
+    def _publish_diagnostics(self) -> None:
+        self.diagnostics.publish(
+            {"records": len(self.schedule), "published": self.published, "scored": len(self.dangers)}
+        )
+
+    def close(self) -> None:
+        """Write the danger log (records that got no score are left out)."""
+        if self.options.danger_log_path and self.dangers:
+            scored = self.schedule[: len(self.dangers)]
+            write_timeline(timeline(scored, self.dangers), self.options.danger_log_path)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_nodes([BagEnvNode], args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
+
+
+def replay_with_fear_node(
+    bag: str | Path,
+    output_dir: str | Path,
+    bag_input: BagInput,
+    mode: str = "lockstep",
+    rate: float = 1.0,
+    fear_checkpoint: str | Path | None = None,
+    config_path: str | Path | None = None,
+    learn: bool = False,
+) -> dict[str, Any]:
+    """Replay ``bag`` through bag_env_node and fear_node composed in this process; plot the published danger.
+
+    fear_node starts from ``fear_checkpoint`` (its config's fear settings) and, unless ``learn``,
+    does not train while replaying (its warm-up is set beyond the bag), so the plot shows that
+    model's scores. Without a checkpoint it learns from the replay as it would from a live env.
+    Writes ``params.yaml``, ``danger.csv`` and ``danger.png`` into ``output_dir``.
+    """
+    from fear_ros.bag.offline import load_config
+    from fear_ros.bag.plots import plot_danger
+    from fear_ros.nodes.fear_node import FearNode
+
+    output_dir = Path(output_dir).resolve()
+    output_dir.mkdir(parents=True, exist_ok=True)
+    if fear_checkpoint:
+        config = experiment_from_dict(load_checkpoint(fear_checkpoint)["config"])
+    else:
+        config = load_config(config_path) if config_path else ExperimentConfig()
+    fear = config.fear
+    if fear_checkpoint and not learn:
+        fear = dataclasses.replace(fear, fear_warmup_steps=FROZEN_WARMUP_STEPS)
+    document = experiment_to_dict(dataclasses.replace(config, fear=fear))
+    document["/**/fear_node"]["ros__parameters"].update(
+        output_dir=str(output_dir / "fear_node"),
+        fear_checkpoint_interval=0,
+        initial_fear_checkpoint=str(Path(fear_checkpoint).resolve()) if fear_checkpoint else "",
+    )
+    document["/**/bag_env_node"] = {
+        "ros__parameters": {
+            "bag_path": str(Path(bag).resolve()),
+            "mode": mode,
+            "rate": float(rate),
+            "danger_log_path": str(output_dir / "danger.csv"),
+            **dataclasses.asdict(bag_input),
+        }
+    }
+    params_path = output_dir / "params.yaml"
+    params_path.write_text(yaml.safe_dump(document, sort_keys=False))
+    nodes: dict[str, FearRosNode] = {}
+
+    def build(cls: type[FearRosNode]) -> Callable[[], FearRosNode]:
+        def factory() -> FearRosNode:
+            nodes[cls.__name__] = cls()
+            return nodes[cls.__name__]
+
+        return factory
+
+    code = run_nodes(
+        [build(BagEnvNode), build(FearNode)], ["fear_ros_replay", "--ros-args", "--params-file", str(params_path)]
+    )
+    if code or "BagEnvNode" not in nodes:
+        raise RuntimeError(f"replay failed (exit code {code}); see the log above")
+    replay: BagEnvNode = nodes["BagEnvNode"]  # type: ignore[assignment]
+    rows = timeline(replay.schedule[: len(replay.dangers)], replay.dangers)
+    plot_danger(rows, output_dir / "danger.png", title=f"{Path(bag).name} replayed ({mode})")
+    return {
+        "records": len(replay.schedule),
+        "scored": len(replay.dangers),
+        "catastrophes": sum(r.catastrophe for r in replay.schedule),
+        "csv": str(output_dir / "danger.csv"),
+        "plot": str(output_dir / "danger.png"),
+    }
