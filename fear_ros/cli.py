@@ -29,6 +29,13 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument("--step-log", action="store_true", help="env_node logs every record to env_steps.jsonl")
     launch.add_argument("--no-progress", action="store_true", help="no live progress bar")
     launch.add_argument("--record", metavar="DIR", help="also run recorder_node, writing the run to the bag DIR")
+    launch.add_argument(
+        "--robots",
+        type=int,
+        default=1,
+        metavar="N",
+        help="N env nodes in namespaces robot1..robotN feeding one fear node and one learner",
+    )
     commands.add_parser(
         "train", help="the in-process reference trainer (same as python -m fear_ros.train)", add_help=False
     )
@@ -96,6 +103,7 @@ def _launch(args: argparse.Namespace) -> int:
         not args.no_progress,
         args.step_log,
         args.record,
+        args.robots,
     )
     summary = launch(request)
     print(json.dumps(summary, indent=2))

@@ -22,7 +22,14 @@ from typing import Any
 
 import yaml
 
-from fear_ros.config import ConfigError, ExperimentConfig, experiment_to_dict, load_experiment, validate
+from fear_ros.config import (
+    OTHER_NODE_SECTIONS,
+    ConfigError,
+    ExperimentConfig,
+    experiment_to_dict,
+    load_experiment,
+    with_overrides,
+)
 
 NODE_MODULES = {
     "env_node": "fear_ros.nodes.env_node",
@@ -32,6 +39,9 @@ NODE_MODULES = {
 
 #: The recorder, started only for ``--record``.
 RECORDER_MODULE = "fear_ros.nodes.recorder_node"
+
+#: The simulated robot stack a real-time experiment file may configure (a ``robot_sim_node`` section).
+ROBOT_SIM_MODULE = "fear_ros.nodes.robot_sim_node"
 
 #: How long nodes get to write their checkpoints after SIGINT before they are killed.
 STOP_GRACE_S = 5.0
@@ -50,24 +60,26 @@ class LaunchRequest:
     progress: bool = True
     step_log: bool = False
     record: str | None = None
+    robots: int = 1
 
 
 def prepare_run(request: LaunchRequest) -> tuple[ExperimentConfig, Path, Path]:
     """Apply the command-line overrides; write the run's complete parameter file into its output dir."""
-    config = load_experiment(request.config_path)
-    agent = config.agent
-    if request.steps is not None:
-        agent = dataclasses.replace(agent, total_steps=request.steps)
-    if request.fear_factor is not None:
-        agent = dataclasses.replace(agent, fear_factor=request.fear_factor)
-    if request.output_dir is not None:
-        agent = dataclasses.replace(agent, output_dir=request.output_dir)
-    common = config.common if request.seed is None else dataclasses.replace(config.common, seed=request.seed)
-    config = dataclasses.replace(config, agent=agent, common=common)
-    validate(config)
+    config = with_overrides(
+        load_experiment(request.config_path), request.steps, request.fear_factor, request.seed, request.output_dir
+    )
+    if request.robots < 1:
+        raise ConfigError(f"--robots must be at least 1, got {request.robots}")
+    if request.robots > 1 and (request.composed or config.agent_node.stepping == "realtime"):
+        raise ConfigError("--robots runs lockstep env nodes as separate processes (no --composed, no real-time)")
     output_dir = Path(config.agent.output_dir).resolve()
     output_dir.mkdir(parents=True, exist_ok=True)
     document = experiment_to_dict(config)
+    original = yaml.safe_load(Path(request.config_path).read_text()) or {}
+    for name in OTHER_NODE_SECTIONS:  # e.g. the simulated robot's own section travels with the run
+        section = original.get(f"/**/{name}", original.get(name))
+        if section is not None:
+            document[f"/**/{name}"] = section
     document["/**/fear_node"]["ros__parameters"]["output_dir"] = str(output_dir)
     document["/**/agent_node"]["ros__parameters"]["output_dir"] = str(output_dir)
     document["/**/agent_node"]["ros__parameters"]["source"] = "composed" if request.composed else "multi-process"
@@ -80,9 +92,27 @@ def prepare_run(request: LaunchRequest) -> tuple[ExperimentConfig, Path, Path]:
         document["/**/recorder_node"] = {"ros__parameters": {"bag_path": str(bag_path)}}
         # The first record waits for the recorder too, so the bag holds the run from its first message.
         document["/**/env_node"]["ros__parameters"]["wait_for_subscribers"] = 3
+    if request.robots > 1:
+        sources = robot_namespaces(request.robots)
+        # Separate lists: a shared one would be written as a YAML alias, which rcl refuses.
+        document["/**/fear_node"]["ros__parameters"]["record_sources"] = list(sources)
+        document["/**/agent_node"]["ros__parameters"]["record_sources"] = list(sources)
     params_path = output_dir / "params.yaml"
     params_path.write_text(yaml.safe_dump(document, sort_keys=False))
+    for index, namespace in enumerate(robot_namespaces(request.robots) if request.robots > 1 else []):
+        # A node section beats -p on the command line, so each robot gets its own file (its env seed).
+        document["/**/env_node"]["ros__parameters"]["robot_index"] = index
+        if request.step_log:
+            document["/**/env_node"]["ros__parameters"]["step_log_path"] = str(
+                output_dir / f"env_steps_{namespace}.jsonl"
+            )
+        (output_dir / f"params_{namespace}.yaml").write_text(yaml.safe_dump(document, sort_keys=False))
     return config, output_dir, params_path
+
+
+def robot_namespaces(count: int) -> list[str]:
+    """``robot1`` … ``robotN``: the namespaces of the env nodes of a many-robot run."""
+    return [f"robot{k}" for k in range(1, count + 1)]
 
 
 def launch(request: LaunchRequest) -> dict[str, Any]:
@@ -93,7 +123,7 @@ def launch(request: LaunchRequest) -> dict[str, Any]:
     if request.composed:
         _run_composed(config, ros_args, request.progress, record)
     else:
-        _run_processes(config, ros_args, request.progress, record)
+        _run_processes(config, node_commands(config, output_dir, params_path, request.robots, record), request.progress)
     summary_path = output_dir / "summary.json"
     if not summary_path.exists():
         raise RuntimeError(f"the agent wrote no {summary_path}; see the node logs above")
@@ -148,7 +178,32 @@ def _run_composed(config: ExperimentConfig, ros_args: list[str], progress: bool,
         raise RuntimeError(f"composed pipeline failed with exit code {code}")
 
 
-def _run_processes(config: ExperimentConfig, ros_args: list[str], progress: bool, record: bool = False) -> None:
+def node_commands(
+    config: ExperimentConfig, output_dir: Path, params_path: Path, robots: int, record: bool
+) -> dict[str, list[str]]:
+    """The process of every node: env node(s) (or the stand-in robot), fear_node, agent_node, recorder."""
+
+    def command(module: str, params: Path, *extra: str) -> list[str]:
+        return [sys.executable, "-m", module, "--ros-args", "--params-file", str(params), *extra]
+
+    commands = {"recorder_node": command(RECORDER_MODULE, params_path)} if record else {}
+    if config.agent_node.stepping == "realtime":
+        # With a robot_sim_node section the simulated robot is started; otherwise your robot stack is running.
+        if "/**/robot_sim_node" in yaml.safe_load(params_path.read_text()):
+            commands["robot_sim_node"] = command(ROBOT_SIM_MODULE, params_path)
+    elif robots > 1:
+        for namespace in robot_namespaces(robots):
+            commands[f"env_node@{namespace}"] = command(
+                NODE_MODULES["env_node"], output_dir / f"params_{namespace}.yaml", "-r", f"__ns:=/{namespace}"
+            )
+    else:
+        commands["env_node"] = command(NODE_MODULES["env_node"], params_path)
+    commands["fear_node"] = command(NODE_MODULES["fear_node"], params_path)
+    commands["agent_node"] = command(NODE_MODULES["agent_node"], params_path)
+    return commands
+
+
+def _run_processes(config: ExperimentConfig, commands: dict[str, list[str]], progress: bool) -> None:
     """One process per node; the launcher watches the agent's diagnostics for the progress bar."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -159,11 +214,8 @@ def _run_processes(config: ExperimentConfig, ros_args: list[str], progress: bool
     from fear_ros.nodes.diagnostics import status_values
     from fear_ros.nodes.qos import DIAGNOSTICS_QOS
 
-    modules = {"recorder_node": RECORDER_MODULE, **NODE_MODULES} if record else NODE_MODULES
-    processes = {
-        name: subprocess.Popen([sys.executable, "-m", module, *ros_args], env=os.environ.copy())
-        for name, module in modules.items()
-    }
+    record = "recorder_node" in commands
+    processes = {name: subprocess.Popen(command, env=os.environ.copy()) for name, command in commands.items()}
     bar = TrainingProgress(config.agent.total_steps, enabled=progress, description="multi-process")
     stop_requested = False
 
