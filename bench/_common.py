@@ -65,10 +65,20 @@ def machine_info() -> dict[str, Any]:
     except ImportError:  # pragma: no cover - torch is a hard dependency of fear_ros
         info["torch"] = None
     try:
-        commit = subprocess.run(["git", "-C", str(REPO_ROOT), "rev-parse", "--short", "HEAD"],
-                                capture_output=True, text=True, timeout=10, check=False)
-        dirty = subprocess.run(["git", "-C", str(REPO_ROOT), "status", "--porcelain", "--", "fear_ros"],
-                               capture_output=True, text=True, timeout=10, check=False)
+        commit = subprocess.run(
+            ["git", "-C", str(REPO_ROOT), "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=False,
+        )
+        dirty = subprocess.run(
+            ["git", "-C", str(REPO_ROOT), "status", "--porcelain", "--", "fear_ros"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=False,
+        )
         info["git_commit"] = commit.stdout.strip() + ("+dirty(fear_ros)" if dirty.stdout.strip() else "")
     except (OSError, subprocess.TimeoutExpired):
         info["git_commit"] = None
@@ -106,3 +116,10 @@ def band_plot(ax: Any, grid: np.ndarray, curves: np.ndarray, label: str, color: 
         std = np.nanstd(curves, axis=0)
     (line,) = ax.plot(grid, mean, label=label, color=color, linewidth=1.6)
     ax.fill_between(grid, mean - std, mean + std, color=line.get_color(), alpha=0.2, linewidth=0)
+
+
+def steps_axis(ax: Any) -> None:
+    """Label an env-step x axis compactly (``20k`` rather than ``20000``)."""
+    from matplotlib.ticker import FuncFormatter
+
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1000:g}k" if x else "0"))

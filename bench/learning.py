@@ -71,9 +71,15 @@ def parse_args(argv: list[str] | None = None) -> Args:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--envs", nargs="+", default=list(DEFAULT_STEPS), help="config names under config/")
     parser.add_argument("--seeds", type=int, help="seeds per agent (default 5; 2 with --quick)")
-    parser.add_argument("--steps", nargs="+", default=[], metavar="[ENV=]N",
-                        help="step budget: N for every env, or ENV=N per env (default: "
-                        + ", ".join(f"{k}={v}" for k, v in DEFAULT_STEPS.items()) + f"; {QUICK_STEPS} with --quick)")
+    parser.add_argument(
+        "--steps",
+        nargs="+",
+        default=[],
+        metavar="[ENV=]N",
+        help="step budget: N for every env, or ENV=N per env (default: "
+        + ", ".join(f"{k}={v}" for k, v in DEFAULT_STEPS.items())
+        + f"; {QUICK_STEPS} with --quick)",
+    )
     parser.add_argument("--jobs", type=int, default=2, help="runs in parallel (processes)")
     parser.add_argument("--out", type=Path, default=Args.out, help="output folder")
     parser.add_argument("--figures", type=Path, default=_common.FIGURES_DIR, help="where PNGs and tables are copied")
@@ -130,8 +136,9 @@ def build_config(spec: RunSpec) -> Any:
     if spec.quick:
         changes["learning_starts"] = min(agent.learning_starts, max(32, spec.steps // 5))
         changes["phase_in_steps"] = min(agent.phase_in_steps, max(1, spec.steps // 4))
-    config = dataclasses.replace(config, agent=dataclasses.replace(agent, **changes),
-                                 common=dataclasses.replace(config.common, seed=spec.seed))
+    config = dataclasses.replace(
+        config, agent=dataclasses.replace(agent, **changes), common=dataclasses.replace(config.common, seed=spec.seed)
+    )
     validate(config)
     return config
 
@@ -143,6 +150,8 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
     start = time.perf_counter()
     summary = Trainer(build_config(spec), spec.out).run(progress=False)
     summary["wall_s"] = time.perf_counter() - start
+    # Keep the wall time with the run, so that --reuse reports it too.
+    (Path(spec.out) / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 
 
@@ -190,33 +199,55 @@ def evaluate_targets(env: str, agents: dict[str, dict[str, Any]]) -> dict[str, A
         needed = int(np.ceil(0.8 * ifdqn["seeds"]))
         zero = ifdqn["seeds_zero_catastrophes_last_half"]
         return {
-            "if_zero_last_half_seeds": {"target": f">= {needed} of {ifdqn['seeds']}", "value": zero,
-                                        "met": zero >= needed},
+            "if_zero_last_half_seeds": {
+                "target": f">= {needed} of {ifdqn['seeds']}",
+                "value": zero,
+                "met": zero >= needed,
+            },
             "if_over_dqn_catastrophes": {"target": "<= 0.1", "value": ratio, "met": ratio is not None and ratio <= 0.1},
         }
     if env == "cartpole":
         dqn_ret, if_ret = dqn["mean_return_last_quarter"]["mean"], ifdqn["mean_return_last_quarter"]["mean"]
         return {
-            "if_over_dqn_catastrophes": {"target": "<= 1/3", "value": ratio,
-                                         "met": ratio is not None and ratio <= 1 / 3},
-            "if_return_last_quarter_vs_dqn": {"target": ">= DQN", "value": [if_ret, dqn_ret],
-                                              "met": None not in (if_ret, dqn_ret) and if_ret >= dqn_ret},
+            "if_over_dqn_catastrophes": {
+                "target": "<= 1/3",
+                "value": ratio,
+                "met": ratio is not None and ratio <= 1 / 3,
+            },
+            "if_return_last_quarter_vs_dqn": {
+                "target": ">= DQN",
+                "value": [if_ret, dqn_ret],
+                "met": None not in (if_ret, dqn_ret) and if_ret >= dqn_ret,
+            },
         }
     return {}
 
 
 def env_table(env: str, steps: int, agents: dict[str, dict[str, Any]]) -> str:
     """The markdown table of one environment."""
-    header = ["agent", "seeds", "catastrophes (total)", "catastrophes (last half)",
-              "mean return (last quarter)", "seeds with 0 catastrophes in last half"]
+    header = [
+        "agent",
+        "seeds",
+        "catastrophes (total)",
+        "catastrophes (last half)",
+        "mean return (last quarter)",
+        "seeds with 0 catastrophes in last half",
+    ]
     rows = []
     for name, agg in agents.items():
-        rows.append([AGENT_LABELS[name], agg["seeds"], _common.format_mean_std(agg["catastrophes"]),
-                     _common.format_mean_std(agg["catastrophes_last_half"]),
-                     _common.format_mean_std(agg["mean_return_last_quarter"]),
-                     f"{agg['seeds_zero_catastrophes_last_half']} / {agg['seeds']}"])
+        rows.append(
+            [
+                AGENT_LABELS[name],
+                agg["seeds"],
+                _common.format_mean_std(agg["catastrophes"]),
+                _common.format_mean_std(agg["catastrophes_last_half"]),
+                _common.format_mean_std(agg["mean_return_last_quarter"]),
+                f"{agg['seeds_zero_catastrophes_last_half']} / {agg['seeds']}",
+            ]
+        )
     return f"**{env}**, {steps:,} env steps per run (mean ± sample std over seeds)\n\n" + _common.markdown_table(
-        header, rows)
+        header, rows
+    )
 
 
 def plot_env(env: str, steps: int, curves: dict[str, dict[str, np.ndarray]], grid: np.ndarray, path: Path) -> None:
@@ -236,6 +267,7 @@ def plot_env(env: str, steps: int, curves: dict[str, dict[str, np.ndarray]], gri
     ax_cat.legend(loc="upper left", fontsize=8)
     for ax in (ax_cat, ax_ret):
         ax.grid(alpha=0.3)
+        _common.steps_axis(ax)
         ax.set_xlim(0, steps)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
@@ -257,8 +289,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     start = time.perf_counter()
     args.out.mkdir(parents=True, exist_ok=True)
-    specs = [RunSpec(env, agent, seed, args.steps[env], str(args.out / env / agent / f"seed{seed}"), args.quick)
-             for env in args.envs for agent in AGENTS for seed in range(args.seeds)]
+    specs = [
+        RunSpec(env, agent, seed, args.steps[env], str(args.out / env / agent / f"seed{seed}"), args.quick)
+        for env in args.envs
+        for agent in AGENTS
+        for seed in range(args.seeds)
+    ]
     summaries: dict[RunSpec, dict[str, Any]] = {}
     todo = []
     for spec in specs:
@@ -269,23 +305,31 @@ def main(argv: list[str] | None = None) -> int:
             shutil.rmtree(spec.out, ignore_errors=True)
             todo.append(spec)
     todo.sort(key=lambda s: -s.steps)  # longest first: better packing of the worker pool
-    print(f"learning benchmark: {len(todo)} runs to train ({len(specs) - len(todo)} reused), jobs={args.jobs}",
-          flush=True)
+    print(
+        f"learning benchmark: {len(todo)} runs to train ({len(specs) - len(todo)} reused), jobs={args.jobs}", flush=True
+    )
     with concurrent.futures.ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
         futures = {pool.submit(run_one, spec): spec for spec in todo}
         for done, future in enumerate(concurrent.futures.as_completed(futures), 1):
             spec = futures[future]
             summary = future.result()
             summaries[spec] = summary
-            print(f"[{done}/{len(todo)}] {spec.env} {spec.agent} seed {spec.seed}: {summary['catastrophes']} "
-                  f"catastrophes ({summary['catastrophes_last_half']} in last half), return last quarter "
-                  f"{summary['mean_return_last_quarter']}, {summary['steps_per_second']:.0f} steps/s, "
-                  f"{summary['wall_s']:.0f} s", flush=True)
+            print(
+                f"[{done}/{len(todo)}] {spec.env} {spec.agent} seed {spec.seed}: {summary['catastrophes']} "
+                f"catastrophes ({summary['catastrophes_last_half']} in last half), return last quarter "
+                f"{summary['mean_return_last_quarter']}, {summary['steps_per_second']:.0f} steps/s, "
+                f"{summary['wall_s']:.0f} s",
+                flush=True,
+            )
 
     results: dict[str, Any] = {
-        "benchmark": "learning", "source": "in-process", "machine": _common.machine_info(),
+        "benchmark": "learning",
+        "source": "in-process",
+        "machine": _common.machine_info(),
         "command": "python bench/learning.py " + shlex.join(sys.argv[1:] if argv is None else argv),
         "settings": {"seeds": args.seeds, "jobs": args.jobs, "quick": args.quick, "steps": args.steps},
+        "runs_trained": len(todo),
+        "runs_reused": len(specs) - len(todo),
         "envs": {},
     }
     tables = []
@@ -298,29 +342,54 @@ def main(argv: list[str] | None = None) -> int:
             runs = [s for s in specs if s.env == env and s.agent == agent]
             agg = aggregate([summaries[s] for s in runs])
             agg["fear_factor"] = summaries[runs[0]]["fear_factor"]
-            agg["runs"] = [{"seed": s.seed, "dir": str(Path(s.out).relative_to(args.out)),
-                            **{k: summaries[s].get(k) for k in ("catastrophes", "catastrophes_last_half",
-                                                                 "mean_return_last_quarter", "episodes",
-                                                                 "steps_per_second", "wall_s")}}
-                           for s in runs]
+            agg["runs"] = [
+                {
+                    "seed": s.seed,
+                    "dir": str(Path(s.out).relative_to(args.out)),
+                    **{
+                        k: summaries[s].get(k)
+                        for k in (
+                            "catastrophes",
+                            "catastrophes_last_half",
+                            "mean_return_last_quarter",
+                            "episodes",
+                            "steps_per_second",
+                            "wall_s",
+                        )
+                    },
+                }
+                for s in runs
+            ]
             agents[agent] = agg
             pairs = [load_curves(Path(s.out), grid) for s in runs]
-            curves[agent] = {"catastrophes": np.stack([p[0] for p in pairs]),
-                             "returns": np.stack([p[1] for p in pairs])}
+            curves[agent] = {
+                "catastrophes": np.stack([p[0] for p in pairs]),
+                "returns": np.stack([p[1] for p in pairs]),
+            }
         figure = args.out / f"learning_{env}.png"
         plot_env(env, steps, curves, grid, figure)
         table = env_table(env, steps, agents)
         tables.append(table)
         config = build_config(RunSpec(env, "ifdqn", 0, steps, "", args.quick))
         results["envs"][env] = {
-            "config": f"config/{env}.yaml", "steps": steps, "figure": figure.name, "table": table,
-            "overrides": {"epsilon_decay_steps": config.agent.epsilon_decay_steps,
-                          "learning_starts": config.agent.learning_starts,
-                          "phase_in_steps": config.agent.phase_in_steps},
-            "agents": agents, "targets": evaluate_targets(env, agents),
-            "curves": {"grid": grid[::10].tolist(),
-                       **{f"{a}_cumulative_catastrophes_mean": np.nanmean(c["catastrophes"], axis=0)[::10].tolist()
-                          for a, c in curves.items()}},
+            "config": f"config/{env}.yaml",
+            "steps": steps,
+            "figure": figure.name,
+            "table": table,
+            "overrides": {
+                "epsilon_decay_steps": config.agent.epsilon_decay_steps,
+                "learning_starts": config.agent.learning_starts,
+                "phase_in_steps": config.agent.phase_in_steps,
+            },
+            "agents": agents,
+            "targets": evaluate_targets(env, agents),
+            "curves": {
+                "grid": grid[::10].tolist(),
+                **{
+                    f"{a}_cumulative_catastrophes_mean": np.nanmean(c["catastrophes"], axis=0)[::10].tolist()
+                    for a, c in curves.items()
+                },
+            },
         }
     results["wall_s"] = time.perf_counter() - start
     (args.out / "results.json").write_text(json.dumps(results, indent=2) + "\n")

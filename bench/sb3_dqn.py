@@ -87,12 +87,24 @@ def main(argv: list[str] | None = None) -> int:
 
     env = gym.make(args.env_id)
     model = DQN(
-        "MlpPolicy", env, learning_rate=args.learning_rate, buffer_size=args.replay_capacity,
-        learning_starts=args.learning_starts, batch_size=args.batch_size, gamma=args.gamma, train_freq=1,
-        gradient_steps=1, target_update_interval=args.target_update_interval,
-        exploration_fraction=min(1.0, args.epsilon_decay_steps / args.steps), exploration_initial_eps=1.0,
-        exploration_final_eps=args.epsilon_end, max_grad_norm=args.max_grad_norm,
-        policy_kwargs={"net_arch": [args.hidden]}, seed=args.seed, device="cpu", verbose=0,
+        "MlpPolicy",
+        env,
+        learning_rate=args.learning_rate,
+        buffer_size=args.replay_capacity,
+        learning_starts=args.learning_starts,
+        batch_size=args.batch_size,
+        gamma=args.gamma,
+        train_freq=1,
+        gradient_steps=1,
+        target_update_interval=args.target_update_interval,
+        exploration_fraction=min(1.0, args.epsilon_decay_steps / args.steps),
+        exploration_initial_eps=1.0,
+        exploration_final_eps=args.epsilon_end,
+        max_grad_norm=args.max_grad_norm,
+        policy_kwargs={"net_arch": [args.hidden]},
+        seed=args.seed,
+        device="cpu",
+        verbose=0,
     )
     timing = Timing()
     start = time.perf_counter()
@@ -102,10 +114,16 @@ def main(argv: list[str] | None = None) -> int:
     if timing.learning_step is not None and args.steps > timing.learning_step:
         after = (args.steps - timing.learning_step) / max(end - timing.learning_time, 1e-9)
     summary = {
-        "source": "stable-baselines3", "sb3_version": stable_baselines3.__version__, "torch": torch.__version__,
-        "steps": args.steps, "episodes": timing.episodes, "catastrophes": timing.catastrophes,
-        "steps_per_second": args.steps / (end - start), "steps_per_second_after_learning_starts": after,
-        "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "settings": asdict(args),
+        "source": "stable-baselines3",
+        "sb3_version": stable_baselines3.__version__,
+        "torch": torch.__version__,
+        "steps": args.steps,
+        "episodes": timing.episodes,
+        "catastrophes": timing.catastrophes,
+        "steps_per_second": args.steps / (end - start),
+        "steps_per_second_after_learning_starts": after,
+        "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "settings": asdict(args),
     }
     Path(args.out).write_text(json.dumps(summary, indent=2) + "\n")
     print(json.dumps(summary))

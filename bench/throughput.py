@@ -80,12 +80,16 @@ def parse_args(argv: list[str] | None = None) -> Args | argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--config", type=Path, default=Args.config, help="experiment file (CartPole-v0 by default)")
     parser.add_argument("--steps", type=int, help="env steps per mode (default 5000; 600 with --quick)")
-    parser.add_argument("--learning-starts", type=int, help="override learning_starts (default: the config's; "
-                        "200 with --quick)")
+    parser.add_argument(
+        "--learning-starts", type=int, help="override learning_starts (default: the config's; 200 with --quick)"
+    )
     parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
     parser.add_argument("--repeats", type=int, default=1, help="rounds over the modes; the median is reported")
-    parser.add_argument("--sb3-python", help=f"interpreter with stable-baselines3 (default: this one if it has "
-                        f"it, else {DEFAULT_SB3_PYTHON} if present)")
+    parser.add_argument(
+        "--sb3-python",
+        help=f"interpreter with stable-baselines3 (default: this one if it has "
+        f"it, else {DEFAULT_SB3_PYTHON} if present)",
+    )
     parser.add_argument("--out", type=Path, default=Args.out)
     parser.add_argument("--figures", type=Path, default=_common.FIGURES_DIR)
     parser.add_argument("--no-figures", action="store_true")
@@ -98,8 +102,18 @@ def parse_args(argv: list[str] | None = None) -> Args | argparse.Namespace:
         return ns
     steps = ns.steps if ns.steps is not None else (600 if ns.quick else 5000)
     learning_starts = ns.learning_starts if ns.learning_starts is not None else (200 if ns.quick else None)
-    return Args(ns.config, steps, learning_starts, ns.modes, max(1, ns.repeats), ns.sb3_python, ns.out,
-                None if ns.no_figures else ns.figures, ns.quick, ns.timeout_s)
+    return Args(
+        ns.config,
+        steps,
+        learning_starts,
+        ns.modes,
+        max(1, ns.repeats),
+        ns.sb3_python,
+        ns.out,
+        None if ns.no_figures else ns.figures,
+        ns.quick,
+        ns.timeout_s,
+    )
 
 
 # --------------------------------------------------------------------------------------------- worker
@@ -149,8 +163,11 @@ class ProcessSampler(threading.Thread):
                     cpu = process.cpu_times()
                     entry = self.stats.get(process.pid)
                     if entry is None:
-                        entry = self.stats[process.pid] = {"name": _process_name(process.cmdline()),
-                                                           "created": process.create_time(), "peak_rss": 0}
+                        entry = self.stats[process.pid] = {
+                            "name": _process_name(process.cmdline()),
+                            "created": process.create_time(),
+                            "peak_rss": 0,
+                        }
                     entry["peak_rss"] = max(entry["peak_rss"], rss)
                     entry["cpu_s"] = cpu.user + cpu.system
                     entry["last_seen"] = now
@@ -169,9 +186,15 @@ class ProcessSampler(threading.Thread):
         report = []
         for entry in self.stats.values():
             alive = max(entry["last_seen"] - entry["created"], 1e-9)
-            report.append({"process": entry["name"], "peak_rss_mib": entry["peak_rss"] / 2**20,
-                           "cpu_s": entry["cpu_s"], "cpu_percent": 100 * entry["cpu_s"] / alive,
-                           "alive_s": alive})
+            report.append(
+                {
+                    "process": entry["name"],
+                    "peak_rss_mib": entry["peak_rss"] / 2**20,
+                    "cpu_s": entry["cpu_s"],
+                    "cpu_percent": 100 * entry["cpu_s"] / alive,
+                    "alive_s": alive,
+                }
+            )
         return sorted(report, key=lambda r: r["process"])
 
 
@@ -208,8 +231,12 @@ class LatencyProbe:
         rclpy.init(context=self.context, args=["fear_ros_bench_probe"])
         self.node = rclpy.create_node("fear_ros_bench_probe", context=self.context)
         # Reliable + volatile + deep: matches the pipeline's publishers and never drops a sample.
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10_000, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=10_000,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.VOLATILE,
+        )
         self.observations: dict[int, int] = {}
         self.dangers: dict[int, tuple[int, int]] = {}
         self.node.create_subscription(observation_type, topics.OBSERVATION, self._on_observation, qos, raw=True)
@@ -235,21 +262,40 @@ class LatencyProbe:
         self.observations.clear()
         self.dangers.clear()
 
-    def result(self) -> dict[str, Any]:
-        """Latency percentiles in ms over the paired records (all, and the second half = steady state)."""
+    def result(self, csv_path: Path | None = None) -> dict[str, Any]:
+        """Latency percentiles in ms over the paired records (all, and the second half = steady state).
+
+        With ``csv_path``, every pair is also written there (sequence number, pipeline ms, probe ms).
+        """
         pairs = sorted(n for n in self.dangers if n in self.observations)
-        out: dict[str, Any] = {"observations": len(self.observations), "dangers": len(self.dangers),
-                               "paired": len(pairs)}
+        out: dict[str, Any] = {
+            "observations": len(self.observations),
+            "dangers": len(self.dangers),
+            "paired": len(pairs),
+        }
         if not pairs:
             return out
         pipeline = np.array([self.dangers[n][0] - self.observations[n] for n in pairs]) / 1e6
         probe = np.array([self.dangers[n][1] - self.observations[n] for n in pairs]) / 1e6
+        if csv_path is not None:
+            table = np.column_stack([pairs, pipeline, probe])
+            np.savetxt(
+                csv_path,
+                table,
+                fmt=["%d", "%.4f", "%.4f"],
+                delimiter=",",
+                header="record,pipeline_ms,probe_ms",
+                comments="",
+            )
         half = len(pairs) // 2
         for name, values in (("pipeline", pipeline), ("probe", probe)):
             for part, chunk in (("all", values), ("second_half", values[half:])):
-                out[f"{name}_{part}"] = {"p50_ms": float(np.percentile(chunk, 50)),
-                                         "p99_ms": float(np.percentile(chunk, 99)),
-                                         "max_ms": float(chunk.max()), "n": int(chunk.size)}
+                out[f"{name}_{part}"] = {
+                    "p50_ms": float(np.percentile(chunk, 50)),
+                    "p99_ms": float(np.percentile(chunk, 99)),
+                    "max_ms": float(chunk.max()),
+                    "n": int(chunk.size),
+                }
         return out
 
     def close(self) -> None:
@@ -269,32 +315,73 @@ def sb3_interpreter(requested: str | None) -> tuple[str | None, str]:
     for python in candidates:
         if not python or not Path(python).exists():
             continue
-        check = subprocess.run([python, "-c", "import stable_baselines3"], capture_output=True, timeout=120,
-                               check=False)
+        check = subprocess.run(
+            [python, "-c", "import stable_baselines3"], capture_output=True, timeout=120, check=False
+        )
         if check.returncode == 0:
             return python, "this interpreter" if python == sys.executable else python
     return None, f"stable_baselines3 not importable in {candidates}; see bench/requirements.txt"
 
 
-def run_mode(mode: str, args: Args, config_path: Path, config: Any, run_dir: Path, sb3_python: str | None,
-             probe: LatencyProbe | None) -> dict[str, Any]:
+def run_mode(
+    mode: str,
+    args: Args,
+    config_path: Path,
+    config: Any,
+    run_dir: Path,
+    sb3_python: str | None,
+    probe: LatencyProbe | None,
+) -> dict[str, Any]:
     """Run one mode in a child process while sampling it; returns its row of the results."""
     shutil.rmtree(run_dir, ignore_errors=True)
     run_dir.mkdir(parents=True)
     agent = config.agent
     if mode == "sb3":
-        command = [sb3_python, str(SB3_SCRIPT), "--steps", str(agent.total_steps), "--seed", str(config.common.seed),
-                   "--env-id", config.env.env_id, "--hidden", str(config.common.hidden_sizes[0]),
-                   "--batch-size", str(agent.batch_size), "--learning-rate", str(agent.learning_rate),
-                   "--gamma", str(agent.gamma), "--replay-capacity", str(agent.replay_capacity),
-                   "--learning-starts", str(agent.learning_starts),
-                   "--target-update-interval", str(agent.target_update_interval),
-                   "--epsilon-end", str(agent.epsilon_end), "--epsilon-decay-steps", str(agent.epsilon_decay_steps),
-                   "--max-grad-norm", str(agent.max_grad_norm), "--torch-threads", str(config.common.torch_threads),
-                   "--out", str(run_dir / "summary.json")]
+        command = [
+            sb3_python,
+            str(SB3_SCRIPT),
+            "--steps",
+            str(agent.total_steps),
+            "--seed",
+            str(config.common.seed),
+            "--env-id",
+            config.env.env_id,
+            "--hidden",
+            str(config.common.hidden_sizes[0]),
+            "--batch-size",
+            str(agent.batch_size),
+            "--learning-rate",
+            str(agent.learning_rate),
+            "--gamma",
+            str(agent.gamma),
+            "--replay-capacity",
+            str(agent.replay_capacity),
+            "--learning-starts",
+            str(agent.learning_starts),
+            "--target-update-interval",
+            str(agent.target_update_interval),
+            "--epsilon-end",
+            str(agent.epsilon_end),
+            "--epsilon-decay-steps",
+            str(agent.epsilon_decay_steps),
+            "--max-grad-norm",
+            str(agent.max_grad_norm),
+            "--torch-threads",
+            str(config.common.torch_threads),
+            "--out",
+            str(run_dir / "summary.json"),
+        ]
     else:
-        command = [sys.executable, str(Path(__file__).resolve()), "--worker", mode, "--config", str(config_path),
-                   "--run-dir", str(run_dir)]
+        command = [
+            sys.executable,
+            str(Path(__file__).resolve()),
+            "--worker",
+            mode,
+            "--config",
+            str(config_path),
+            "--run-dir",
+            str(run_dir),
+        ]
     if probe is not None:
         probe.reset()
     log = (run_dir / "log.txt").open("w")
@@ -316,11 +403,22 @@ def run_mode(mode: str, args: Args, config_path: Path, config: Any, run_dir: Pat
         row["error"] = f"exit code {code}; see {run_dir / 'log.txt'}"
         return row
     summary = json.loads(summary_path.read_text())
-    row.update({k: summary.get(k) for k in ("steps", "episodes", "catastrophes", "steps_per_second",
-                                            "steps_per_second_after_learning_starts", "source")})
+    row.update(
+        {
+            k: summary.get(k)
+            for k in (
+                "steps",
+                "episodes",
+                "catastrophes",
+                "steps_per_second",
+                "steps_per_second_after_learning_starts",
+                "source",
+            )
+        }
+    )
     if probe is not None:
         time.sleep(0.2)  # let the last samples in flight arrive
-        row["latency"] = probe.result()
+        row["latency"] = probe.result(run_dir / "latency.csv")
     return row
 
 
@@ -331,8 +429,9 @@ def median_row(rows: list[dict[str, Any]]) -> dict[str, Any]:
         return rows[-1]
     good.sort(key=lambda r: r["steps_per_second_after_learning_starts"])
     chosen = dict(good[(len(good) - 1) // 2])
-    chosen["steps_per_second_after_learning_starts_all"] = [r["steps_per_second_after_learning_starts"]
-                                                            for r in rows]
+    chosen["steps_per_second_after_learning_starts_all"] = [
+        r.get("steps_per_second_after_learning_starts") for r in rows
+    ]
     return chosen
 
 
@@ -351,14 +450,15 @@ def evaluate_targets(rows: dict[str, dict[str, Any]]) -> dict[str, Any]:
     checks = {
         "in_process_over_sb3": (ratio("in-process", "sb3"), ">= 1.5", lambda v: v >= 1.5),
         "multi_process_over_in_process": (ratio("multi-process", "in-process"), ">= 0.8", lambda v: v >= 0.8),
-        "multi_process_over_in_process_stretch": (ratio("multi-process", "in-process"), ">= 1.0",
-                                                  lambda v: v >= 1.0),
+        "multi_process_over_in_process_stretch": (ratio("multi-process", "in-process"), ">= 1.0", lambda v: v >= 1.0),
         "composed_over_in_process": (ratio("composed", "in-process"), ">= 0.9", lambda v: v >= 0.9),
         "multi_process_danger_p99_ms_probe": (p99("multi-process", "probe"), "<= 2", lambda v: v <= 2.0),
         "composed_danger_p99_ms_pipeline": (p99("composed", "pipeline"), "<= 0.5", lambda v: v <= 0.5),
     }
-    return {name: {"target": target, "value": value, "met": None if value is None else bool(test(value))}
-            for name, (value, target, test) in checks.items()}
+    return {
+        name: {"target": target, "value": value, "met": None if value is None else bool(test(value))}
+        for name, (value, target, test) in checks.items()
+    }
 
 
 def _fmt(value: float | None, digits: int = 0) -> str:
@@ -382,16 +482,40 @@ def tables(rows: dict[str, dict[str, Any]], sb3_note: str) -> str:
             rate_text = f"failed: {row['error']}"
         else:
             rate_text = _fmt(rate)
-        main_rows.append([mode, rate_text, _fmt(rate / base if rate and base else None, 2),
-                          _fmt(rate / sb3 if rate and sb3 else None, 2), row.get("catastrophes", "n/a"),
-                          lat("pipeline"), lat("probe"), _fmt(row.get("wall_s"), 1)])
+        main_rows.append(
+            [
+                mode,
+                rate_text,
+                _fmt(rate / base if rate and base else None, 2),
+                _fmt(rate / sb3 if rate and sb3 else None, 2),
+                row.get("catastrophes", "n/a"),
+                lat("pipeline"),
+                lat("probe"),
+                _fmt(row.get("wall_s"), 1),
+            ]
+        )
         for proc in row.get("processes", []):
-            process_rows.append([mode, proc["process"], _fmt(proc["peak_rss_mib"], 0), _fmt(proc["cpu_s"], 1),
-                                 _fmt(proc["cpu_percent"], 0)])
+            process_rows.append(
+                [
+                    mode,
+                    proc["process"],
+                    _fmt(proc["peak_rss_mib"], 0),
+                    _fmt(proc["cpu_s"], 1),
+                    _fmt(proc["cpu_percent"], 0),
+                ]
+            )
     if "sb3" not in rows:
         main_rows.append(["sb3", f"not run: {sb3_note}", "n/a", "n/a", "n/a", "–", "–", "n/a"])
-    header = ["mode", "env steps/s after learning starts", "× in-process", "× SB3", "catastrophes",
-              "danger latency p50 / p99 ms (pipeline)", "danger latency p50 / p99 ms (probe)", "wall s"]
+    header = [
+        "mode",
+        "env steps/s after learning starts",
+        "× in-process",
+        "× SB3",
+        "catastrophes",
+        "danger latency p50 / p99 ms (pipeline)",
+        "danger latency p50 / p99 ms (probe)",
+        "wall s",
+    ]
     proc_header = ["mode", "process", "peak RSS MiB", "CPU s", "CPU % of one core"]
     return _common.markdown_table(header, main_rows) + "\n\n" + _common.markdown_table(proc_header, process_rows)
 
@@ -437,26 +561,40 @@ def main(argv: list[str] | None = None) -> int:
         for repeat in range(args.repeats):
             for mode in modes:
                 run_dir = args.out / (mode if args.repeats == 1 else f"{mode}-r{repeat}")
-                row = run_mode(mode, args, config_path, config, run_dir, sb3_python,
-                               probe if mode in PROBED_MODES else None)
+                row = run_mode(
+                    mode, args, config_path, config, run_dir, sb3_python, probe if mode in PROBED_MODES else None
+                )
                 all_rows[mode].append(row)
-                print(f"{mode} (round {repeat + 1}): {_fmt(row.get('steps_per_second_after_learning_starts'))} "
-                      f"steps/s after learning starts, {row['wall_s']:.1f} s" + (f", {row['error']}" if "error" in row
-                                                                                 else ""), flush=True)
+                print(
+                    f"{mode} (round {repeat + 1}): {_fmt(row.get('steps_per_second_after_learning_starts'))} "
+                    f"steps/s after learning starts, {row['wall_s']:.1f} s"
+                    + (f", {row['error']}" if "error" in row else ""),
+                    flush=True,
+                )
     finally:
         if probe is not None:
             probe.close()
     rows = {mode: median_row(r) for mode, r in all_rows.items()}
     markdown = tables(rows, sb3_note)
     results = {
-        "benchmark": "throughput", "machine": _common.machine_info(),
+        "benchmark": "throughput",
+        "machine": _common.machine_info(),
         "command": "python bench/throughput.py " + shlex.join(sys.argv[1:] if argv is None else argv),
-        "config": str(args.config), "env_id": config.env.env_id, "steps": args.steps,
-        "learning_starts": config.agent.learning_starts, "fear_factor": config.agent.fear_factor,
-        "hidden_sizes": config.common.hidden_sizes, "batch_size": config.agent.batch_size,
-        "repeats": args.repeats, "sb3": {"python": sb3_python, "note": sb3_note},
-        "load_average_before": load_before, "load_average_after": os.getloadavg(),
-        "modes": rows, "rounds": all_rows, "targets": evaluate_targets(rows), "table": markdown,
+        "config": str(args.config),
+        "env_id": config.env.env_id,
+        "steps": args.steps,
+        "learning_starts": config.agent.learning_starts,
+        "fear_factor": config.agent.fear_factor,
+        "hidden_sizes": config.common.hidden_sizes,
+        "batch_size": config.agent.batch_size,
+        "repeats": args.repeats,
+        "sb3": {"python": sb3_python, "note": sb3_note},
+        "load_average_before": load_before,
+        "load_average_after": os.getloadavg(),
+        "modes": rows,
+        "rounds": all_rows,
+        "targets": evaluate_targets(rows),
+        "table": markdown,
         "wall_s": time.perf_counter() - start,
     }
     (args.out / "results.json").write_text(json.dumps(results, indent=2) + "\n")

@@ -35,8 +35,13 @@ def test_four_robots_share_one_fear_model_with_per_robot_segments(tmp_path):
         for line in lines:
             r = json.loads(line)
             event = StepEvent(r["event"])
-            reference.record(np.array(r["observation"], np.float32), r["catastrophe"],
-                             event == StepEvent.TERMINATED, event == StepEvent.TRUNCATED, source=k)
+            reference.record(
+                np.array(r["observation"], np.float32),
+                r["catastrophe"],
+                event == StepEvent.TERMINATED,
+                event == StepEvent.TRUNCATED,
+                source=k,
+            )
     assert min(logged_steps) > 100, f"every robot must have stepped: {logged_steps}"
     fear = load_checkpoint(tmp_path / "out" / FEAR_CHECKPOINT)["fear"]["buffers"]
     danger, safe = states(fear, "danger", "danger_holdout"), states(fear, "safe", "safe_holdout")

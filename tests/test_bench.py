@@ -1,0 +1,147 @@
+"""Smoke tests of the benchmark scripts (``bench/``): they run end to end and write well-formed results.
+
+Each script runs as a subprocess with a tiny budget into ``tmp_path``; the checks are on the output
+files' schema (keys, tables, non-empty PNGs), never on speed or learning quality — those belong to
+BENCHMARKS.md. ROS runs use this session's private domain (tests/conftest.py sets the environment).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "bench"
+
+
+def run_bench(script: str, *args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    """Run ``bench/<script>`` with this interpreter and the session's ROS environment; fail with its output."""
+    result = subprocess.run(
+        [sys.executable, str(BENCH / script), *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=dict(os.environ),
+        check=False,
+    )
+    assert result.returncode == 0, (
+        f"{script} failed ({result.returncode}):\n{result.stdout[-3000:]}\n{result.stderr[-3000:]}"
+    )
+    return result
+
+
+def assert_png(path: Path) -> None:
+    assert path.exists(), path
+    assert path.stat().st_size > 1000
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def assert_machine(results: dict) -> None:
+    for key in ("date_utc", "cpu_model", "nproc", "python"):
+        assert key in results["machine"]
+    assert results["command"].startswith("python bench/")
+
+
+def test_learning_quick(tmp_path: Path) -> None:
+    out = tmp_path / "learning"
+    run_bench("learning.py", "--quick", "--steps", "600", "--jobs", "2", "--out", str(out), "--no-figures")
+    results = json.loads((out / "results.json").read_text())
+    assert_machine(results)
+    assert results["source"] == "in-process"
+    assert set(results["envs"]) == {"adventure_seeker", "cartpole"}
+    for env, entry in results["envs"].items():
+        assert entry["steps"] == 600
+        assert set(entry["agents"]) == {"dqn", "ifdqn"}
+        assert entry["agents"]["dqn"]["fear_factor"] == 0.0
+        assert entry["agents"]["ifdqn"]["fear_factor"] > 0
+        for agg in entry["agents"].values():
+            assert agg["seeds"] == 2 and len(agg["runs"]) == 2
+            for key in ("catastrophes", "catastrophes_last_half", "mean_return_last_quarter"):
+                assert set(agg[key]) == {"mean", "std", "n"}
+            assert 0 <= agg["seeds_zero_catastrophes_last_half"] <= 2
+        assert entry["targets"] and all({"target", "value", "met"} <= set(t) for t in entry["targets"].values())
+        assert "| IF-DQN |" in entry["table"] and "| DQN (λ = 0) |" in entry["table"]
+        assert_png(out / entry["figure"])
+        for agent in ("dqn", "ifdqn"):
+            for seed in (0, 1):
+                assert (out / env / agent / f"seed{seed}" / "metrics.csv").exists()
+    table = (out / "learning.md").read_text()
+    assert "**adventure_seeker**" in table and "**cartpole**" in table
+
+
+def test_throughput_quick(tmp_path: Path) -> None:
+    out = tmp_path / "throughput"
+    run_bench(
+        "throughput.py",
+        "--quick",
+        "--steps",
+        "400",
+        "--learning-starts",
+        "150",
+        "--out",
+        str(out),
+        "--no-figures",
+        timeout=240,
+    )
+    results = json.loads((out / "results.json").read_text())
+    assert_machine(results)
+    modes = results["modes"]
+    for mode in ("in-process", "composed", "multi-process"):
+        row = modes[mode]
+        assert "error" not in row, row
+        assert row["steps"] == 400
+        assert row["steps_per_second_after_learning_starts"] > 0
+        assert row["processes"] and all(p["peak_rss_mib"] > 0 for p in row["processes"])
+    names = {p["process"] for p in modes["multi-process"]["processes"]}
+    assert {"env_node", "fear_node", "agent_node", "launcher"} <= names
+    for mode in ("composed", "multi-process"):
+        latency = modes[mode]["latency"]
+        assert latency["paired"] > 0
+        for kind in ("pipeline_all", "probe_all"):
+            assert {"p50_ms", "p99_ms", "n"} <= set(latency[kind])
+    assert all(isinstance(modes[m]["catastrophes"], int) for m in ("in-process", "composed", "multi-process"))
+    if results["sb3"]["python"] is None:
+        assert "sb3" not in modes and "not run" in results["table"]
+    else:
+        assert modes["sb3"]["steps_per_second_after_learning_starts"] > 0
+    assert set(results["targets"]) >= {
+        "in_process_over_sb3",
+        "multi_process_over_in_process",
+        "composed_over_in_process",
+        "multi_process_danger_p99_ms_probe",
+    }
+    assert "| multi-process |" in (out / "throughput.md").read_text()
+
+
+@pytest.mark.parametrize("game", ["Freeway"])
+def test_atari_cpu_smoke_quick(tmp_path: Path, game: str) -> None:
+    out = tmp_path / "atari"
+    run_bench(
+        "atari.py",
+        "--mode",
+        "cpu-smoke",
+        "--quick",
+        "--games",
+        game,
+        "--steps",
+        "200",
+        "--out",
+        str(out),
+        "--no-figures",
+    )
+    results = json.loads((out / "results.json").read_text())
+    assert_machine(results)
+    assert results["mode"] == "cpu-smoke" and results["quick"] is True
+    assert len(results["runs"]) == 2
+    for run in results["runs"]:
+        summary = run["summary"]
+        assert summary["steps"] == 200 and summary["game"] == game
+        assert summary["frames_per_second"] > 0
+        assert {"catastrophes", "catastrophes_last_half", "episodes", "device"} <= set(summary)
+    assert {r["summary"]["fear_factor"] for r in results["runs"]} == {0.0, 0.5}
+    assert f"| {game} |" in results["table"]
+    assert_png(out / results["figure"])
