@@ -5,6 +5,9 @@ fear penalty uses a replica of F that is refreshed from ``fear_model`` snapshots
 agent waits, at each sync step, for the snapshot fear_node publishes for that very step, so the
 pipeline learns exactly as the in-process trainer does. Results (metrics.csv, summary.json,
 curves.png) and agent.pt are the trainer's files.
+
+With ``stepping: realtime`` the node drives a robot stack instead (``realtime_driver``); with
+``record_sources`` one learner serves several env nodes (one shared replay, a chain per robot).
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 from rclpy.publisher import Publisher
 from std_msgs.msg import Float32MultiArray, Int32
 
@@ -214,10 +218,10 @@ class AgentNode(FearRosNode):
 
     def record_transition(
         self,
-        observation,
+        observation: np.ndarray,
         action: int,
         reward: float,
-        next_observation,
+        next_observation: np.ndarray,
         terminated: bool,
         truncated: bool,
         catastrophe: bool,
