@@ -163,7 +163,6 @@ def _run_composed(config: ExperimentConfig, ros_args: list[str], progress: bool,
             )
         return False
 
-    previous = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:
         factories = [build(EnvNode), build(FearNode), build(AgentNode)]
         if record:
@@ -171,8 +170,7 @@ def _run_composed(config: ExperimentConfig, ros_args: list[str], progress: bool,
 
             factories.insert(0, build(RecorderNode))  # closed last: run_nodes closes in reverse order
         code = run_nodes(factories, ["fear_ros", *ros_args], stop_when=report)
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    finally:  # run_nodes turns SIGTERM and Ctrl-C into a clean stop
         bar.close()
     if code:
         raise RuntimeError(f"composed pipeline failed with exit code {code}")

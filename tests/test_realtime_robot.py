@@ -66,6 +66,9 @@ def timeline(rng: np.random.Generator, duration_ns: int) -> list[tuple[int, str,
         if topic == "scan":
             outage = (int(duration_ns * 0.4), int(duration_ns * 0.5))  # the lidar stops for a while
             events = [e for e in events if not (e[1] == "scan" and outage[0] <= e[3] < outage[1])]
+    # a bumper reports continuously (false) and true at the moment of a hit
+    for quiet in range(0, duration_ns, 100_000_000):
+        events.append((quiet + 50_000_000, "bumper", Bool(data=False), quiet + 50_000_000))
     for hit in rng.uniform(0, duration_ns, size=12).astype(int):
         events.append((int(hit), "bumper", Bool(data=True), int(hit)))
     return sorted(events, key=lambda e: e[0])
@@ -77,8 +80,9 @@ def test_no_action_on_stale_data_and_no_missed_catastrophe():
     interface, stepper = robot(), RealtimeStepper(max_episode_ticks=0)
     events = timeline(rng, duration)
     taken_at: dict[str, int] = {}
-    hits_since_tick, pending_hits, acted, stale, ends = 0, 0, 0, 0, 0
+    hits_since_tick, acted, stale, ends = 0, 0, 0, 0
     resetting = False
+    armed = True  # after a reset the rule waits for one "no contact" reading before it trusts "contact"
     now = 0
     for delivery, topic, msg, sampled in events:
         while now + TICK_NS <= delivery:
@@ -103,11 +107,12 @@ def test_no_action_on_stale_data_and_no_missed_catastrophe():
                 stepper.reset_done()  # the robot resets within a tick
                 interface.clear()
                 taken_at.clear()
-                resetting = False
+                resetting, armed = False, False
             hits_since_tick = 0
         if topic == "bumper":
-            hits_since_tick += 1
-            pending_hits += 1
+            if msg.data and armed and not resetting:
+                hits_since_tick += 1
+            armed = armed or not msg.data
         else:
             taken_at[topic] = sampled
         interface.update(topic, msg, delivery)

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import signal
 import sys
 from collections.abc import Callable, Sequence
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from fear_ros.config import ConfigError
 from fear_ros.core.checkpoint import CheckpointError
@@ -41,8 +43,16 @@ def run_nodes(
     args: list[str] | None = None,
     stop_when: Callable[[], bool] | None = None,
 ) -> int:
-    """Init ROS, build the nodes, spin, and always close, destroy and shut down; returns an exit code."""
-    rclpy.init(args=args)
+    """Init ROS, build the nodes, spin, and always close, destroy and shut down; returns an exit code.
+
+    Ctrl-C and SIGTERM become KeyboardInterrupt here rather than going through rclpy's signal
+    handler: that handler shuts the context down first, and destroying nodes after that crashed
+    a node now and then (SIGSEGV at exit). This way the nodes are closed (checkpoints written) and
+    destroyed while the context is alive, and only then is ROS shut down.
+    """
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    previous_sigterm = signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
+    previous_sigint = signal.signal(signal.SIGINT, _raise_keyboard_interrupt)
     nodes: list[FearRosNode] = []
     code = 0
     try:
@@ -55,8 +65,15 @@ def run_nodes(
         print(f"[fear_ros] fatal: {err}", file=sys.stderr)
         code = 2
     finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut a checkpoint short
         for node in reversed(nodes):
             node.close()
             node.destroy_node()
         rclpy.try_shutdown()
+        signal.signal(signal.SIGTERM, previous_sigterm)
+        signal.signal(signal.SIGINT, previous_sigint)
     return code
+
+
+def _raise_keyboard_interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
