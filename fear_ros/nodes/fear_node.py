@@ -4,6 +4,8 @@ It runs the same :class:`fear_ros.core.fear.FearLearner` as the reference traine
 the env node publishes. Every ``fear_sync_interval`` env steps it publishes the fear model as a flat
 parameter vector (``fear_model``, latched) for the agent's replica; every state gets a danger
 score on ``danger``. On exit (end, Ctrl-C, SIGTERM) the buffers are checkpointed to ``fear.pt``.
+With ``record_sources`` one fear node learns from several env nodes (robots), each with its own
+segments, so a catastrophe of one robot never labels another's states.
 """
 
 from __future__ import annotations
