@@ -19,7 +19,9 @@ import yaml
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "robot_sim.yaml"
 
 
-def run_one(seed: int, fear_factor: float, steps: int, real_time_factor: float, out: Path) -> dict:
+def run_one(
+    seed: int, fear_factor: float, steps: int, real_time_factor: float, out: Path, reward_rule: str | None = None
+) -> dict:
     """One composed run (in a fresh process: rclpy is initialised once per process)."""
     from fear_ros.nodes.agent_node import AgentNode
     from fear_ros.nodes.fear_node import FearNode
@@ -33,6 +35,8 @@ def run_one(seed: int, fear_factor: float, steps: int, real_time_factor: float, 
     document["/**/fear_node"]["ros__parameters"]["output_dir"] = str(out)
     agent = document["/**/agent_node"]["ros__parameters"]
     agent.update(total_steps=steps, fear_factor=fear_factor, output_dir=str(out), checkpoint_interval=0)
+    if reward_rule:
+        agent["reward_rule"] = reward_rule
     params = out / "params.yaml"
     params.write_text(yaml.safe_dump(document))
     code = run_nodes([RobotSimNode, FearNode, AgentNode], ["bench", "--ros-args", "--params-file", str(params)])
@@ -42,8 +46,8 @@ def run_one(seed: int, fear_factor: float, steps: int, real_time_factor: float, 
 
 
 def _worker(job: tuple) -> dict:
-    seed, fear_factor, steps, rtf, out = job
-    summary = run_one(seed, fear_factor, steps, rtf, Path(out))
+    seed, fear_factor, steps, rtf, out, reward_rule = job
+    summary = run_one(seed, fear_factor, steps, rtf, Path(out), reward_rule)
     return {"seed": seed, "fear_factor": fear_factor, **summary}
 
 
@@ -78,13 +82,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fear-factor", type=float, help="IF agent's lambda (default: the config's)")
     parser.add_argument("--real-time-factor", type=float, default=20.0, help="simulated seconds per wall second")
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument(
+        "--reward-rule",
+        help='override the agent\'s reward_rule JSON, e.g. \'{"kind": "forward_speed", "topic": "odom"}\'',
+    )
     parser.add_argument("--out", default="bench/results/robot_sim")
     args = parser.parse_args(argv)
     configured = yaml.safe_load(CONFIG.read_text())["/**/agent_node"]["ros__parameters"]["fear_factor"]
     fear_factor = configured if args.fear_factor is None else args.fear_factor
     out = Path(args.out)
     jobs = [
-        (seed, factor, args.steps, args.real_time_factor, str(out / f"lambda{factor:g}" / f"seed{seed}"))
+        (
+            seed,
+            factor,
+            args.steps,
+            args.real_time_factor,
+            str(out / f"lambda{factor:g}" / f"seed{seed}"),
+            args.reward_rule,
+        )
         for seed in args.seeds
         for factor in (0.0, fear_factor)
     ]
