@@ -35,14 +35,12 @@ from fear_ros.bag.records import BAG_INPUT_SECTION, BagInput, BagRecord, BagReco
 from fear_ros.bag.storage import BagError
 from fear_ros.config import ConfigError, ExperimentConfig, experiment_from_dict, experiment_to_dict
 from fear_ros.core.buffers import FearBuffers
-from fear_ros.core.checkpoint import FEAR_CHECKPOINT, CheckpointError, load_checkpoint, save_checkpoint
+from fear_ros.core.checkpoint import FEAR_FORMAT, CheckpointError, load_checkpoint, save_fear_checkpoint
 from fear_ros.core.device import configure_torch, select_device
 from fear_ros.core.fear import FearLearner, FearModel, build_fear_model
 from fear_ros.core.seeding import derive_seed
 from fear_ros.core.stepping import StepEvent
 
-#: The payload format fear_node writes and reads (``fear_ros.nodes.fear_node``).
-FEAR_FORMAT = "fear_ros.fear/1"
 _SCORE_CHUNK = 4096
 #: Second seed word of the episode split (the core's named streams are its own).
 _SPLIT_STREAM = 0x6261_6701
@@ -199,16 +197,14 @@ def train_fear_from_bags(
     for state, label in zip(held_states, held_labels, strict=True):
         (learner.buffers.danger_holdout if label else learner.buffers.safe_holdout).add(state)
 
-    checkpoint = save_checkpoint(
-        output_dir / FEAR_CHECKPOINT,
-        {
-            "format": FEAR_FORMAT,
-            "step": sum(
-                r.event != StepEvent.RESET for e, held in zip(episodes, held_out, strict=True) if not held for r in e
-            ),
-            "fear": learner.state_dict(),
-            "config": experiment_to_dict(ExperimentConfig(common=config.common, fear=config.fear)),
-        },
+    trained_steps = sum(
+        r.event != StepEvent.RESET for e, held in zip(episodes, held_out, strict=True) if not held for r in e
+    )
+    checkpoint = save_fear_checkpoint(
+        output_dir,
+        trained_steps,
+        learner.state_dict(),
+        experiment_to_dict(ExperimentConfig(common=config.common, fear=config.fear)),
     )
     report: dict[str, Any] = {
         "bags": [_recording_summary(r) for r in recordings],

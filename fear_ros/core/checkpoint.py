@@ -49,3 +49,33 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
 #: run started in-process can be resumed by the pipeline and the other way round.
 AGENT_CHECKPOINT = "agent.pt"
 FEAR_CHECKPOINT = "fear.pt"
+
+#: Payload formats of the two files (checked on load by whoever needs to tell them apart).
+AGENT_FORMAT = "fear_ros.agent/1"
+FEAR_FORMAT = "fear_ros.fear/1"
+
+
+def save_fear_checkpoint(run_dir: str | Path, step: int, fear_state: dict, config_document: dict) -> Path:
+    """``run_dir/fear.pt``: the danger and safe buffers and the fear model after env step ``step``."""
+    payload = {"format": FEAR_FORMAT, "step": step, "fear": fear_state, "config": config_document}
+    return save_checkpoint(Path(run_dir) / FEAR_CHECKPOINT, payload)
+
+
+def save_agent_checkpoint(
+    run_dir: str | Path,
+    step: int,
+    agent_state: dict,
+    replica_network_state: dict,
+    recorder_state: dict,
+    config_document: dict,
+) -> Path:
+    """``run_dir/agent.pt``: Q-networks, optimiser, replay, the fear replica and the episode metrics."""
+    payload = {
+        "format": AGENT_FORMAT,
+        "step": step,
+        "agent": agent_state,
+        "fear_replica": replica_network_state,
+        "recorder": recorder_state,
+        "config": config_document,
+    }
+    return save_checkpoint(Path(run_dir) / AGENT_CHECKPOINT, payload)

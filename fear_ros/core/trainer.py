@@ -13,7 +13,13 @@ from pathlib import Path
 import numpy as np
 
 from fear_ros.config import ExperimentConfig, experiment_to_dict
-from fear_ros.core.checkpoint import AGENT_CHECKPOINT, FEAR_CHECKPOINT, load_checkpoint, save_checkpoint
+from fear_ros.core.checkpoint import (
+    AGENT_CHECKPOINT,
+    FEAR_CHECKPOINT,
+    load_checkpoint,
+    save_agent_checkpoint,
+    save_fear_checkpoint,
+)
 from fear_ros.core.device import configure_torch, select_device
 from fear_ros.core.dqn import DQNAgent
 from fear_ros.core.fear import FearLearner, build_fear_model
@@ -48,20 +54,14 @@ class Trainer:
     def save(self) -> None:
         """Write agent.pt and fear.pt (atomically) into the output directory."""
         document = experiment_to_dict(self.config)
-        save_checkpoint(
-            self.output_dir / FEAR_CHECKPOINT,
-            {"format": "fear_ros.fear/1", "step": self.step, "fear": self.fear.state_dict(), "config": document},
-        )
-        save_checkpoint(
-            self.output_dir / AGENT_CHECKPOINT,
-            {
-                "format": "fear_ros.agent/1",
-                "step": self.step,
-                "agent": self.agent.state_dict(),
-                "fear_replica": self.fear_replica.state_dict()["network"],
-                "recorder": self.recorder.state_dict(),
-                "config": document,
-            },
+        save_fear_checkpoint(self.output_dir, self.step, self.fear.state_dict(), document)
+        save_agent_checkpoint(
+            self.output_dir,
+            self.step,
+            self.agent.state_dict(),
+            self.fear_replica.state_dict()["network"],
+            self.recorder.state_dict(),
+            document,
         )
 
     def resume(self, run_dir: str | Path) -> None:

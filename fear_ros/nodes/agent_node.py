@@ -16,7 +16,6 @@ import dataclasses
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 from rclpy.publisher import Publisher
@@ -31,7 +30,7 @@ from fear_ros.config import (
     FearConfig,
     experiment_to_dict,
 )
-from fear_ros.core.checkpoint import AGENT_CHECKPOINT, save_checkpoint
+from fear_ros.core.checkpoint import save_agent_checkpoint
 from fear_ros.core.device import configure_torch, select_device
 from fear_ros.core.dqn import DQNAgent
 from fear_ros.core.fear import FearModel, build_fear_model
@@ -283,17 +282,13 @@ class AgentNode(FearRosNode):
     def save(self) -> None:
         if self.agent is None:
             return
-        document = experiment_to_dict(ExperimentConfig(common=self.common, agent=self.config))
-        save_checkpoint(
-            Path(self.config.output_dir) / AGENT_CHECKPOINT,
-            {
-                "format": "fear_ros.agent/1",
-                "step": self.step,
-                "agent": self.agent.state_dict(),
-                "fear_replica": self.replica.state_dict()["network"],
-                "recorder": self.recorder.state_dict(),
-                "config": document,
-            },
+        save_agent_checkpoint(
+            self.config.output_dir,
+            self.step,
+            self.agent.state_dict(),
+            self.replica.state_dict()["network"],
+            self.recorder.state_dict(),
+            experiment_to_dict(ExperimentConfig(common=self.common, agent=self.config)),
         )
 
     def close(self) -> None:

@@ -10,12 +10,10 @@ segments, so a catastrophe of one robot never labels another's states.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from std_msgs.msg import Float32, Float32MultiArray
 
-from fear_ros.config import CommonConfig, ConfigError, FearConfig, FearNodeOptions, experiment_to_dict
-from fear_ros.core.checkpoint import FEAR_CHECKPOINT, load_checkpoint, save_checkpoint
+from fear_ros.config import CommonConfig, ConfigError, ExperimentConfig, FearConfig, FearNodeOptions, experiment_to_dict
+from fear_ros.core.checkpoint import load_checkpoint, save_fear_checkpoint
 from fear_ros.core.device import configure_torch, select_device
 from fear_ros.core.fear import FearLearner
 from fear_ros.core.schedules import is_due
@@ -121,13 +119,8 @@ class FearNode(FearRosNode):
         """Checkpoint the buffers and model (the danger buffer is the run's most valuable data)."""
         if self.learner is None:
             return
-        from fear_ros.config import ExperimentConfig
-
         document = experiment_to_dict(ExperimentConfig(common=self.common, fear=self.config))
-        save_checkpoint(
-            Path(self.options.output_dir) / FEAR_CHECKPOINT,
-            {"format": "fear_ros.fear/1", "step": self.steps, "fear": self.learner.state_dict(), "config": document},
-        )
+        save_fear_checkpoint(self.options.output_dir, self.steps, self.learner.state_dict(), document)
 
     def close(self) -> None:
         self.save()
