@@ -23,6 +23,9 @@ def run_one(
     seed: int, fear_factor: float, steps: int, real_time_factor: float, out: Path, reward_rule: str | None = None
 ) -> dict:
     """One composed run (in a fresh process: rclpy is initialised once per process)."""
+    from fear_ros.ros_domain import isolate_this_process
+
+    isolate_this_process()  # parallel runs publish the same topic names: one domain each
     from fear_ros.nodes.agent_node import AgentNode
     from fear_ros.nodes.fear_node import FearNode
     from fear_ros.nodes.node_main import run_nodes

@@ -150,6 +150,11 @@ class FearNodeOptions:
     output_dir: str = param("runs/latest", "Directory for fear.pt (the danger and safe buffers and the model).")
     fear_checkpoint_interval: int = param(10_000, "Env steps between checkpoints (0 = only on exit).", 0, 10**12)
     initial_fear_checkpoint: str = param("", "Start from this fear.pt (buffers and model), e.g. a previous run.")
+    resume: bool = param(
+        False,
+        "Continue from output_dir's fear.pt and danger log (after a crash; the launcher's --respawn sets it). "
+        "Off: a previous danger log there is moved aside to danger_log.bin.prev.",
+    )
     record_sources: list[str] = param(
         [""],
         "Topic prefixes of the env nodes to learn from, e.g. [robot1, robot2] ('' = this namespace); "
@@ -169,6 +174,7 @@ class AgentNodeOptions:
         3600.0,
     )
     source: str = param("multi-process", "How this run is deployed, written into summary.json.")
+    resume: bool = param(False, "Continue from output_dir's agent.pt (after a crash; --respawn sets it).")
     record_sources: list[str] = param(
         [""],
         "Topic prefixes of the env nodes this learner drives, e.g. [robot1, robot2] ('' = this namespace); "

@@ -211,7 +211,9 @@ def _run_processes(config: ExperimentConfig, commands: dict[str, list[str]], pro
     from fear_ros.nodes import topics
     from fear_ros.nodes.diagnostics import status_values
     from fear_ros.nodes.qos import DIAGNOSTICS_QOS
+    from fear_ros.ros_domain import apply_training_defaults
 
+    apply_training_defaults()  # before the children start: they inherit the domain and discovery range
     record = "recorder_node" in commands
     processes = {name: subprocess.Popen(command, env=os.environ.copy()) for name, command in commands.items()}
     bar = TrainingProgress(config.agent.total_steps, enabled=progress, description="multi-process")

@@ -6,43 +6,16 @@ every process a test starts (they inherit ``os.environ``) discover only each oth
 
 from __future__ import annotations
 
-import fcntl
 import os
 import signal
 import subprocess
-import tempfile
 from collections.abc import Callable, Iterator
-from pathlib import Path
 
 import pytest
 
-# Fast DDS derives its ports from the domain id; 1..100 stays well inside the valid range (0..232).
-_DOMAIN_IDS = range(1, 101)
-_domain_locks = []  # open lock files, held (and so the domain reserved) until this process exits
+from fear_ros.ros_domain import isolate_this_process
 
-
-def _claim_domain_id() -> int:
-    """Pick a domain id no other test session on this machine holds (start from the pid, lock a file)."""
-    start = os.getpid() % len(_DOMAIN_IDS)
-    for offset in range(len(_DOMAIN_IDS)):
-        domain_id = _DOMAIN_IDS[(start + offset) % len(_DOMAIN_IDS)]
-        lock = open(Path(tempfile.gettempdir()) / f"fear_ros-test-domain-{domain_id}.lock", "w")
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            lock.close()
-            continue
-        _domain_locks.append(lock)
-        return domain_id
-    return _DOMAIN_IDS[start]  # every id taken: share one rather than fail
-
-
-ROS_DOMAIN_ID = _claim_domain_id()
-os.environ["ROS_DOMAIN_ID"] = str(ROS_DOMAIN_ID)
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-os.environ["ROS_STATIC_PEERS"] = ""
-# Deprecated in Jazzy and, when set, overrides the discovery range above with a warning.
-os.environ.pop("ROS_LOCALHOST_ONLY", None)
+ROS_DOMAIN_ID = isolate_this_process()
 
 
 @pytest.fixture

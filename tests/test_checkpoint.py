@@ -1,7 +1,15 @@
 import pytest
 import torch
 
-from fear_ros.core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from fear_ros.core.checkpoint import (
+    AGENT_FORMAT,
+    FEAR_FORMAT,
+    MAGIC,
+    CheckpointError,
+    load_checkpoint,
+    restoring_from,
+    save_checkpoint,
+)
 
 
 def test_round_trip_is_atomic(tmp_path):
@@ -31,7 +39,43 @@ class Arbitrary:
 
 
 def test_pickled_objects_are_refused(tmp_path):
+    import hashlib
+    import io
+
+    body = io.BytesIO()
+    torch.save({"x": Arbitrary()}, body)  # a well-formed container around a pickled object
     path = tmp_path / "evil.pt"
-    torch.save({"x": Arbitrary()}, path)
+    path.write_bytes(MAGIC + hashlib.sha256(body.getvalue()).digest() + body.getvalue())
     with pytest.raises(CheckpointError):
         load_checkpoint(path)
+
+
+def test_flipped_byte_fails_the_checksum(tmp_path):
+    path = save_checkpoint(tmp_path / "c.pt", {"x": torch.arange(1000)})
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    path.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match="checksum"):
+        load_checkpoint(path)
+
+
+def test_other_container_version_is_named(tmp_path):
+    path = save_checkpoint(tmp_path / "c.pt", {"x": 1})
+    data = bytearray(path.read_bytes())
+    data[len(MAGIC) - 1] = 9
+    path.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match="container version 9"):
+        load_checkpoint(path)
+
+
+def test_wrong_payload_format_is_refused(tmp_path):
+    path = save_checkpoint(tmp_path / "agent.pt", {"format": AGENT_FORMAT})
+    with pytest.raises(CheckpointError, match="expected 'fear_ros.fear/1'"):
+        load_checkpoint(path, FEAR_FORMAT)
+
+
+def test_checkpoint_of_another_configuration_is_a_clear_error(tmp_path):
+    small, large = torch.nn.Linear(2, 3), torch.nn.Linear(4, 3)
+    path = save_checkpoint(tmp_path / "c.pt", {"net": small.state_dict()})
+    with pytest.raises(CheckpointError, match="does not fit this configuration"), restoring_from(path):
+        large.load_state_dict(load_checkpoint(path)["net"])

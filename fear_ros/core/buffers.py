@@ -285,17 +285,20 @@ class FearBuffers:
         terminated: bool,
         truncated: bool,
         source: Hashable = 0,
-    ) -> None:
+    ) -> list[np.ndarray]:
         """Process one record: close the segment if it ended, then add ``state`` if an agent acts from it.
 
         ``catastrophe`` means this record's state *is* a catastrophe (it followed the previous state).
         A catastrophe that does not end the episode (Atari life loss, a Freeway collision) closes the
-        segment and ``state`` starts the next one.
+        segment and ``state`` starts the next one. Returns the states this record labelled dangerous
+        (the catastrophe's window, oldest first; usually none), for a durable danger log.
         """
         labeller = self._labeller(source)
+        dangerous_states: list[np.ndarray] = []
         if catastrophe:
             self.counts.catastrophes += 1
-            for dangerous_state in labeller.flush():
+            dangerous_states = labeller.flush()
+            for dangerous_state in dangerous_states:
                 self._store(dangerous_state, dangerous=True)
         elif terminated:
             for safe_state in labeller.flush():
@@ -306,6 +309,13 @@ class FearBuffers:
             now_safe = labeller.observe(np.array(state, copy=True))
             if now_safe is not None:
                 self._store(now_safe, dangerous=False)
+        return dangerous_states
+
+    def restore_danger(self, states: np.ndarray) -> None:
+        """Put danger states recovered from a danger log back into D_D (after a crash)."""
+        for state in states:
+            self.danger.add(state)
+        self.counts.danger += len(states)
 
     def interrupt(self, source: Hashable = 0) -> None:
         """A record went missing: the open window can no longer be labelled; drop it, start afresh."""

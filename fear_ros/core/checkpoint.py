@@ -1,48 +1,111 @@
-"""Atomic checkpoint files, read back without unpickling arbitrary objects."""
+"""Atomic, checksummed checkpoint files, read back without unpickling arbitrary objects.
+
+File layout: ``MAGIC`` (8 bytes, the container version in its last byte), the SHA-256 of the body
+(32 bytes), then the body, a ``torch.save`` archive of plain tensors, numbers, strings and dicts.
+A file is written to a temporary name, fsynced and renamed, and its directory fsynced, so a crash
+leaves either the previous checkpoint or the new one, never half of one.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import io
 import os
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import torch
+
+#: First bytes of every fear_ros checkpoint; the last byte is the container version.
+MAGIC = b"FEARROS\x01"
+_DIGEST_SIZE = hashlib.sha256().digest_size
 
 
 class CheckpointError(RuntimeError):
     """A checkpoint is missing, truncated, corrupt or from an incompatible configuration."""
 
 
-def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
-    """Write ``payload`` to ``path`` atomically: a crash mid-write never destroys the previous checkpoint."""
+def write_durably(path: str | Path, data: bytes) -> Path:
+    """Replace ``path`` by ``data`` atomically (temporary file, fsync, rename, fsync of the directory)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(handle, "wb") as stream:
-            torch.save(payload, stream)
+            stream.write(data)
             stream.flush()
             os.fsync(stream.fileno())
         os.replace(temporary, path)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)
         raise
+    fsync_directory(path.parent)
     return path
 
 
-def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Read a checkpoint with ``weights_only=True``; any failure becomes a clear :class:`CheckpointError`."""
+def fsync_directory(directory: Path) -> None:
+    """Make a rename or a new file in ``directory`` survive a power cut."""
+    descriptor = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(descriptor)
+    finally:
+        os.close(descriptor)
+
+
+def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
+    """Write ``payload`` to ``path`` atomically: a crash mid-write never destroys the previous checkpoint."""
+    body = io.BytesIO()
+    torch.save(payload, body)
+    data = body.getvalue()
+    return write_durably(path, MAGIC + hashlib.sha256(data).digest() + data)
+
+
+def load_checkpoint(path: str | Path, expected_format: str | None = None) -> dict[str, Any]:
+    """Read and verify a checkpoint; any failure becomes a clear :class:`CheckpointError`.
+
+    Checks the container version, the checksum, loads with ``weights_only=True`` (no code runs from
+    a foreign file) and, with ``expected_format``, the payload's ``format`` (agent vs fear file).
+    """
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"no checkpoint at {path}")
+    data = path.read_bytes()
+    header_size = len(MAGIC) + _DIGEST_SIZE
+    if data[: len(MAGIC) - 1] != MAGIC[:-1]:
+        raise CheckpointError(f"checkpoint {path} is unreadable (not a fear_ros checkpoint)")
+    if data[: len(MAGIC)] != MAGIC:
+        raise CheckpointError(
+            f"checkpoint {path} has container version {data[len(MAGIC) - 1]}, this fear_ros reads {MAGIC[-1]}"
+        )
+    body = data[header_size:]
+    if len(data) < header_size or hashlib.sha256(body).digest() != data[len(MAGIC) : header_size]:
+        raise CheckpointError(f"checkpoint {path} is unreadable (checksum mismatch: truncated or corrupt)")
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # torch raises many types for truncated or foreign files
+        payload = torch.load(io.BytesIO(body), map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises many types for foreign content
         raise CheckpointError(f"checkpoint {path} is unreadable ({type(err).__name__}: {err})") from None
     if not isinstance(payload, dict):
         raise CheckpointError(f"checkpoint {path} does not hold a dict")
+    if expected_format is not None and payload.get("format") != expected_format:
+        raise CheckpointError(f"checkpoint {path} holds {payload.get('format')!r}, expected {expected_format!r}")
     return payload
+
+
+@contextlib.contextmanager
+def restoring_from(path: str | Path) -> Iterator[None]:
+    """Wrap the ``load_state_dict`` calls that apply a checkpoint: a mismatch is a clear CheckpointError.
+
+    A checkpoint from another configuration (other observation shape, network size, capacities) makes
+    torch and numpy raise shape or key errors; they are reported as the file not fitting this run.
+    """
+    try:
+        yield
+    except (RuntimeError, KeyError, ValueError, TypeError, IndexError) as err:
+        message = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise CheckpointError(f"checkpoint {path} does not fit this configuration: {message}") from None
 
 
 #: File names inside a run directory. The trainer and the ROS nodes write the same two files, so a
@@ -55,9 +118,21 @@ AGENT_FORMAT = "fear_ros.agent/1"
 FEAR_FORMAT = "fear_ros.fear/1"
 
 
-def save_fear_checkpoint(run_dir: str | Path, step: int, fear_state: dict, config_document: dict) -> Path:
-    """``run_dir/fear.pt``: the danger and safe buffers and the fear model after env step ``step``."""
-    payload = {"format": FEAR_FORMAT, "step": step, "fear": fear_state, "config": config_document}
+def save_fear_checkpoint(
+    run_dir: str | Path, step: int, fear_state: dict, config_document: dict, danger_log_entries: int = 0
+) -> Path:
+    """``run_dir/fear.pt``: the danger and safe buffers and the fear model after env step ``step``.
+
+    ``danger_log_entries``: how many entries of the run's danger log the buffers already hold, so a
+    restart replays only the newer ones.
+    """
+    payload = {
+        "format": FEAR_FORMAT,
+        "step": step,
+        "fear": fear_state,
+        "config": config_document,
+        "danger_log_entries": danger_log_entries,
+    }
     return save_checkpoint(Path(run_dir) / FEAR_CHECKPOINT, payload)
 
 

@@ -127,9 +127,9 @@ class FearLearner:
 
     def record(
         self, state: np.ndarray, catastrophe: bool, terminated: bool, truncated: bool, source: Hashable = 0
-    ) -> None:
-        """Label one environment record (see :meth:`FearBuffers.record`)."""
-        self.buffers.record(state, catastrophe, terminated, truncated, source)
+    ) -> list[np.ndarray]:
+        """Label one environment record; returns the states it labelled dangerous (:meth:`FearBuffers.record`)."""
+        return self.buffers.record(state, catastrophe, terminated, truncated, source)
 
     def train_step(self, step: int) -> float | None:
         """After env step ``step`` (1-based): one fear update if due and both buffers hold states."""

@@ -3,17 +3,28 @@
 It runs the same :class:`fear_ros.core.fear.FearLearner` as the reference trainer, on the records
 the env node publishes. Every ``fear_sync_interval`` env steps it publishes the fear model as a flat
 parameter vector (``fear_model``, latched) for the agent's replica; every state gets a danger
-score on ``danger``. On exit (end, Ctrl-C, SIGTERM) the buffers are checkpointed to ``fear.pt``.
+score on ``danger``. The buffers are checkpointed to ``fear.pt`` every ``fear_checkpoint_interval``
+steps and on exit (end, Ctrl-C, SIGTERM); each catastrophe's danger states are also appended to
+``danger_log.bin`` and fsynced at once, so a SIGKILL loses no danger state (``resume`` replays them).
 With ``record_sources`` one fear node learns from several env nodes (robots), each with its own
 segments, so a catastrophe of one robot never labels another's states.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from std_msgs.msg import Float32, Float32MultiArray
 
 from fear_ros.config import CommonConfig, ConfigError, ExperimentConfig, FearConfig, FearNodeOptions, experiment_to_dict
-from fear_ros.core.checkpoint import load_checkpoint, save_fear_checkpoint
+from fear_ros.core.checkpoint import (
+    FEAR_CHECKPOINT,
+    FEAR_FORMAT,
+    load_checkpoint,
+    restoring_from,
+    save_fear_checkpoint,
+)
+from fear_ros.core.danger_log import DANGER_LOG, DangerLog
 from fear_ros.core.device import configure_torch, select_device
 from fear_ros.core.fear import FearLearner
 from fear_ros.core.schedules import is_due
@@ -66,12 +77,37 @@ class FearNode(FearRosNode):
             self.common, self.config, info.observation_shape, info.observation_dtype, self.device
         )
         if self.options.initial_fear_checkpoint:
-            state = load_checkpoint(self.options.initial_fear_checkpoint)
-            self.learner.load_state_dict(state["fear"])
-            self.get_logger().info(
-                f"started from {self.options.initial_fear_checkpoint}: {len(self.learner.buffers.danger)} danger states"
-            )
+            self._load(Path(self.options.initial_fear_checkpoint))
+        run_dir = Path(self.options.output_dir)
+        self.danger_log = DangerLog(run_dir / DANGER_LOG, info.observation_shape, info.observation_dtype)
+        logged = self.danger_log.open(keep_existing=self.options.resume)
+        if self.options.resume:
+            self._resume(run_dir, logged)
         self._publish_snapshot()  # the agent's replica starts equal to this model
+
+    def _load(self, path: Path) -> dict:
+        payload = load_checkpoint(path, FEAR_FORMAT)
+        with restoring_from(path):
+            self.learner.load_state_dict(payload["fear"])
+        self.get_logger().info(f"loaded {path}: {len(self.learner.buffers.danger)} danger states")
+        return payload
+
+    def _resume(self, run_dir: Path, logged: list) -> None:
+        """Continue after a crash: fear.pt if there is one, then the danger windows it does not hold yet."""
+        included = 0
+        if (run_dir / FEAR_CHECKPOINT).exists():
+            payload = self._load(run_dir / FEAR_CHECKPOINT)
+            self.steps = int(payload["step"])
+            included = int(payload.get("danger_log_entries", 0))
+        replayed = logged[included:]
+        for states in replayed:
+            self.learner.buffers.restore_danger(states)
+        if self.danger_log.torn_bytes:
+            self.get_logger().warning(f"danger log: dropped a torn last entry ({self.danger_log.torn_bytes} bytes)")
+        self.get_logger().info(
+            f"resumed at step {self.steps}: {sum(len(s) for s in replayed)} danger states replayed from "
+            f"{len(replayed)} logged catastrophes; D_D holds {len(self.learner.buffers.danger)}"
+        )
 
     def _on_record(self, source: str, record: StepRecord) -> None:
         learner = self.learner
@@ -79,7 +115,9 @@ class FearNode(FearRosNode):
             learner.buffers.interrupt(source)
         terminated = record.event == StepEvent.TERMINATED
         truncated = record.event == StepEvent.TRUNCATED
-        learner.record(record.observation, record.catastrophe, terminated, truncated, source)
+        dangerous = learner.record(record.observation, record.catastrophe, terminated, truncated, source)
+        if dangerous:
+            self.danger_log.append(dangerous)
         self.danger_publishers[source].publish(Float32(data=float(learner.model.score(record.observation[None])[0])))
         if record.event == StepEvent.RESET:
             return
@@ -120,10 +158,14 @@ class FearNode(FearRosNode):
         if self.learner is None:
             return
         document = experiment_to_dict(ExperimentConfig(common=self.common, fear=self.config))
-        save_fear_checkpoint(self.options.output_dir, self.steps, self.learner.state_dict(), document)
+        save_fear_checkpoint(
+            self.options.output_dir, self.steps, self.learner.state_dict(), document, self.danger_log.entries
+        )
 
     def close(self) -> None:
         self.save()
+        if self.learner is not None:
+            self.danger_log.close()
 
 
 def main(args: list[str] | None = None) -> int:

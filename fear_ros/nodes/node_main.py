@@ -13,6 +13,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from fear_ros.config import ConfigError
 from fear_ros.core.checkpoint import CheckpointError
+from fear_ros.ros_domain import apply_training_defaults
 
 
 class FearRosNode(Node):
@@ -50,6 +51,7 @@ def run_nodes(
     a node now and then (SIGSEGV at exit). This way the nodes are closed (checkpoints written) and
     destroyed while the context is alive, and only then is ROS shut down.
     """
+    apply_training_defaults()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     previous_sigterm = signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
     previous_sigint = signal.signal(signal.SIGINT, _raise_keyboard_interrupt)
