@@ -1,32 +1,44 @@
 """Atari benchmark: DQN vs IF-DQN on Freeway, Seaquest and Asteroids (paper Sec. 5.2), CPU smoke or GPU mode.
 
-Each (game, agent, seed) run is one in-process :class:`fear_ros.core.trainer.Trainer` in its own
-child process (``--jobs`` at a time). DQN and IF-DQN differ only in ``fear_factor`` (0 vs the config's
-0.5). The configs (``config/<game>.yaml``) carry the authors' hyperparameters, sized for 10M+ steps;
-each mode scales the budget-bound ones down (``dataclasses.replace`` on the loaded config):
+Each (game, agent, seed) run is one in-process trainer in its own child process (``--jobs`` at a
+time): the single-env :class:`fear_ros.core.trainer.Trainer` in ``cpu-smoke`` mode, the vectorised
+:class:`fear_ros.core.vector_trainer.VectorTrainer` in ``gpu`` mode (or whenever ``--num-envs`` is
+given). DQN and IF-DQN differ only in ``fear_factor`` (0 vs the config's 0.5). The configs
+(``config/<game>.yaml``) carry the authors' hyperparameters, sized for 10M+ steps; each mode scales
+the budget-bound ones down (``dataclasses.replace`` on the loaded config):
 
 ``cpu-smoke`` (minutes on 2 CPU cores)
     2,000 env steps per run, learning starts 500, replay 5,000, fear warm-up 200, lambda phased in
     over 1,000 steps, epsilon 1 -> 0.1 over 1,000 steps, target sync 500, danger/safe buffers 5,000,
     and a 500-step time limit (truncation, not a catastrophe) so that every game finishes episodes.
     Proves the pipeline end to end (labelling, fear training, penalty, results); learns nothing.
+    One env per run (the single-env Trainer).
 ``gpu`` (about 10 minutes on one H100-class GPU)
-    The Trainer has no vectorised envs: each run is one env, one process, and all 6 runs share the
-    GPU (``--jobs 6``). 100,000 env steps (400k frames) per run, learning starts 10k, replay 100k,
-    fear warm-up 5k, lambda and epsilon over 50k steps, target sync 5k. A wall-clock guard
-    (``--max-wall-s``, default 540 s) sends SIGTERM to runs still going; the Trainer stops cleanly and
-    writes its results with ``interrupted: true`` and the steps it reached. Even so this is ~1 % of
-    the paper's budget: a systems check at scale, not a reproduction of its Atari curves.
+    Vectorised envs: each run steps ``--num-envs`` (default 8) copies of the game with gymnasium's
+    vector API (``SyncVectorEnv``, or worker processes with ``--async-envs``), acts for all of them
+    with one batched forward pass on the GPU, stores every env's transitions in the one replay,
+    labels fear per env (a catastrophe in env 3 never marks env 5's states) and runs the learning
+    rule once per env step, so Q updates (every 4 env steps: 2 per vector step of 8), fear updates
+    and target syncs come after the same env-step counts as in the single-env Trainer. All 6 runs
+    share the GPU (``--jobs 6``). 100,000 env steps (400k frames) per run over all envs, learning
+    starts 10k, replay 100k, fear warm-up 5k, lambda and epsilon over 50k steps, target sync 5k. A
+    wall-clock guard (``--max-wall-s``, default 540 s) sends SIGTERM to runs still going; the trainer
+    stops cleanly and writes its results with ``interrupted: true`` and the steps it reached. Even so
+    this is ~1 % of the paper's budget: a systems check at scale, not a reproduction of its Atari
+    curves. ``--quick`` shrinks it to the cpu-smoke ``--quick`` budget (still vectorised) and
+    ``--device cpu`` keeps it off the GPU: the test suite's check of this mode.
 
 Usage::
 
     python bench/atari.py --mode cpu-smoke
     python bench/atari.py --mode gpu
     python bench/atari.py --mode cpu-smoke --quick --games Freeway     # test-suite smoke (seconds)
+    python bench/atari.py --mode gpu --quick --device cpu --num-envs 2 --games Freeway   # gpu mode, tiny
 
 Everything (per-run folders, ``results.json``, ``atari.md``, ``atari_<mode>.png``) goes to one folder,
 ``--out`` (default ``bench/results/atari-<mode>``); the PNG, table and results.json are copied to
-``--figures`` unless ``--no-figures``. Frames/s = env steps x 4 (frame skip) / wall seconds.
+``--figures`` unless ``--no-figures``. Frames/s = env steps (over all envs of a run) x 4 (frame
+skip) / wall seconds of the run.
 """
 
 from __future__ import annotations
@@ -55,7 +67,8 @@ AGENT_LABELS = {"dqn": "DQN (λ = 0)", "ifdqn": "IF-DQN"}
 AGENT_COLORS = {"dqn": "tab:red", "ifdqn": "tab:blue"}
 FRAME_SKIP = 4
 
-#: Per-mode overrides: agent section, fear section, env section, jobs and wall guard.
+#: Per-mode overrides: agent section, fear section, env section, jobs, wall guard, and envs per run
+#: (None: the single-env Trainer; a number: the VectorTrainer with that many envs).
 MODES: dict[str, dict[str, Any]] = {
     "cpu-smoke": {
         "agent": {
@@ -70,6 +83,7 @@ MODES: dict[str, dict[str, Any]] = {
         "env": {"max_episode_steps": 500},
         "jobs": 2,
         "max_wall_s": 1800.0,
+        "num_envs": None,
     },
     "gpu": {
         "agent": {
@@ -84,9 +98,10 @@ MODES: dict[str, dict[str, Any]] = {
         "env": {},
         "jobs": 6,
         "max_wall_s": 540.0,
+        "num_envs": 8,
     },
 }
-#: ``--quick`` shrinks the cpu-smoke budget further, for the test suite.
+#: ``--quick`` shrinks the cpu-smoke budget further, for the test suite (in either mode).
 QUICK = {
     "total_steps": 300,
     "learning_starts": 100,
@@ -111,6 +126,9 @@ class Args:
     figures: Path | None = _common.FIGURES_DIR
     quick: bool = False
     reuse: bool = False
+    num_envs: int | None = None
+    async_envs: bool = False
+    device: str | None = None
 
 
 def parse_args(argv: list[str] | None = None) -> Args | argparse.Namespace:
@@ -125,14 +143,20 @@ def parse_args(argv: list[str] | None = None) -> Args | argparse.Namespace:
     parser.add_argument("--out", type=Path, help="output folder (default bench/results/atari-<mode>)")
     parser.add_argument("--figures", type=Path, default=_common.FIGURES_DIR)
     parser.add_argument("--no-figures", action="store_true")
-    parser.add_argument("--quick", action="store_true", help="cpu-smoke at a few hundred steps (test suite)")
+    parser.add_argument("--quick", action="store_true", help="the cpu-smoke budget cut to a few hundred steps")
+    parser.add_argument("--num-envs", type=int, help="vectorised envs per run (default: gpu 8; cpu-smoke single env)")
+    parser.add_argument("--async-envs", action="store_true", help="step a run's envs in worker processes")
+    parser.add_argument("--device", choices=("auto", "cpu", "cuda"), help="torch device (default: the config's)")
     parser.add_argument("--reuse", action="store_true", help="keep finished runs with the same settings (re-report)")
     parser.add_argument("--worker", type=Path, help=argparse.SUPPRESS)
     ns = parser.parse_args(argv)
     if ns.worker:
         return ns
-    if ns.quick and ns.mode != "cpu-smoke":
-        parser.error("--quick is a cpu-smoke option")
+    num_envs = ns.num_envs if ns.num_envs is not None else MODES[ns.mode]["num_envs"]
+    if num_envs is not None and num_envs < 1:
+        parser.error("--num-envs must be at least 1")
+    if ns.async_envs and num_envs is None:
+        parser.error("--async-envs needs vectorised envs (--mode gpu or --num-envs)")
     return Args(
         ns.mode,
         ns.games,
@@ -144,6 +168,9 @@ def parse_args(argv: list[str] | None = None) -> Args | argparse.Namespace:
         None if ns.no_figures else ns.figures,
         ns.quick,
         ns.reuse,
+        num_envs,
+        ns.async_envs,
+        ns.device,
     )
 
 
@@ -152,7 +179,7 @@ def build_config(game: str, agent: str, seed: int, args: Args, out: Path) -> Any
     from fear_ros.config import load_experiment, validate
 
     config = load_experiment(_common.CONFIG_DIR / f"{game.lower()}.yaml")
-    mode = MODES[args.mode]
+    mode = MODES["cpu-smoke" if args.quick else args.mode]
     agent_changes = dict(mode["agent"])
     fear_changes = dict(mode["fear"])
     env_changes = dict(mode["env"])
@@ -178,21 +205,31 @@ def build_config(game: str, agent: str, seed: int, args: Args, out: Path) -> Any
         agent=dataclasses.replace(config.agent, **agent_changes),
         fear=dataclasses.replace(config.fear, **fear_changes),
         env=dataclasses.replace(config.env, **env_changes),
-        common=dataclasses.replace(config.common, seed=seed),
+        common=dataclasses.replace(config.common, seed=seed, device=args.device or config.common.device),
     )
     validate(config)
     return config
 
 
+def make_trainer(spec: dict[str, Any]) -> Any:
+    """The run's trainer: single-env when the spec names no ``num_envs``, vectorised otherwise."""
+    from fear_ros.config import experiment_from_dict
+
+    config = experiment_from_dict(spec["config"])
+    if spec["num_envs"] is None:
+        from fear_ros.core.trainer import Trainer
+
+        return Trainer(config, spec["out"])
+    from fear_ros.core.vector_trainer import VectorTrainer
+
+    return VectorTrainer(config, spec["out"], num_envs=spec["num_envs"], asynchronous=spec["async_envs"])
+
+
 def worker_main(spec_path: Path) -> int:
     """Child process: train one run described by the JSON file ``spec_path``."""
-    from fear_ros.config import experiment_from_dict
-    from fear_ros.core.trainer import Trainer
-
     spec = json.loads(spec_path.read_text())
-    config = experiment_from_dict(spec["config"])
     start = time.perf_counter()
-    trainer = Trainer(config, spec["out"])
+    trainer = make_trainer(spec)
     summary = trainer.run(progress=False)
     wall = time.perf_counter() - start
     summary.update(
@@ -201,6 +238,8 @@ def worker_main(spec_path: Path) -> int:
         device=str(trainer.device),
         game=spec["game"],
         agent=spec["agent"],
+        num_envs=spec["num_envs"] or 1,
+        trainer=type(trainer).__name__,
     )
     out = Path(spec["out"])
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -328,6 +367,8 @@ def main(argv: list[str] | None = None) -> int:
                     "agent": agent,
                     "seed": seed,
                     "out": str(out),
+                    "num_envs": args.num_envs,
+                    "async_envs": args.async_envs,
                     "config": experiment_to_dict(config),
                 }
                 job = {"game": game, "agent": agent, "seed": seed, "out": str(out), "spec": str(out / "spec.json")}
@@ -339,9 +380,10 @@ def main(argv: list[str] | None = None) -> int:
                     out.mkdir(parents=True)
                     (out / "spec.json").write_text(json.dumps(spec, indent=2))
                 jobs.append(job)
+    envs = "1 env (single-env Trainer)" if args.num_envs is None else f"{args.num_envs} vectorised envs"
     print(
         f"atari benchmark ({args.mode}{', quick' if args.quick else ''}): {len(jobs)} runs ({reused} reused), "
-        f"{parallel} at a time, wall guard {max_wall_s:.0f} s",
+        f"{envs} per run, {parallel} at a time, wall guard {max_wall_s:.0f} s",
         flush=True,
     )
     run_all([job for job in jobs if not job.get("reused")], parallel, max_wall_s)
@@ -355,6 +397,7 @@ def main(argv: list[str] | None = None) -> int:
         "catastrophes",
         "catastrophes (last half)",
         "mean return (last quarter)",
+        "envs",
         "env steps/s",
         "frames/s",
         "device",
@@ -367,7 +410,7 @@ def main(argv: list[str] | None = None) -> int:
         s = job["summary"]
         if s is None:
             rows.append(
-                [job["game"], AGENT_LABELS[job["agent"]], job["seed"], "failed or skipped (see log.txt)", *["n/a"] * 8]
+                [job["game"], AGENT_LABELS[job["agent"]], job["seed"], "failed or skipped (see log.txt)", *["n/a"] * 9]
             )
             continue
         ret = s["mean_return_last_quarter"]
@@ -381,6 +424,7 @@ def main(argv: list[str] | None = None) -> int:
                 s["catastrophes"],
                 s["catastrophes_last_half"],
                 "n/a" if ret is None else f"{ret:.2f}",
+                s.get("num_envs", 1),
                 f"{s['steps_per_second']:.1f}",
                 f"{s['frames_per_second']:.0f}",
                 s["device"],
@@ -407,6 +451,10 @@ def main(argv: list[str] | None = None) -> int:
             "jobs": parallel,
             "max_wall_s": max_wall_s,
             "frame_skip": FRAME_SKIP,
+            "num_envs": args.num_envs or 1,
+            "trainer": "Trainer" if args.num_envs is None else "VectorTrainer",
+            "async_envs": args.async_envs,
+            "device": sample.common.device,
             "max_episode_steps": sample.env.max_episode_steps,
             "agent": {k: getattr(sample.agent, k) for k in mode["agent"]},
             "fear": {k: getattr(sample.fear, k) for k in mode["fear"]},

@@ -117,6 +117,23 @@ def test_throughput_quick(tmp_path: Path) -> None:
     assert "| multi-process |" in (out / "throughput.md").read_text()
 
 
+def assert_atari_results(out: Path, mode: str, game: str, steps: int) -> dict:
+    """The schema of an Atari quick run's results.json: one DQN and one IF-DQN run of ``steps`` env steps."""
+    results = json.loads((out / "results.json").read_text())
+    assert_machine(results)
+    assert results["mode"] == mode and results["quick"] is True
+    assert len(results["runs"]) == 2
+    for run in results["runs"]:
+        summary = run["summary"]
+        assert summary["steps"] == steps and summary["game"] == game
+        assert summary["frames_per_second"] > 0
+        assert {"catastrophes", "catastrophes_last_half", "episodes", "device", "num_envs", "trainer"} <= set(summary)
+    assert {r["summary"]["fear_factor"] for r in results["runs"]} == {0.0, 0.5}
+    assert f"| {game} |" in results["table"] and "| envs |" in results["table"]
+    assert_png(out / results["figure"])
+    return results
+
+
 @pytest.mark.parametrize("game", ["Freeway"])
 def test_atari_cpu_smoke_quick(tmp_path: Path, game: str) -> None:
     out = tmp_path / "atari"
@@ -133,15 +150,35 @@ def test_atari_cpu_smoke_quick(tmp_path: Path, game: str) -> None:
         str(out),
         "--no-figures",
     )
-    results = json.loads((out / "results.json").read_text())
-    assert_machine(results)
-    assert results["mode"] == "cpu-smoke" and results["quick"] is True
-    assert len(results["runs"]) == 2
+    results = assert_atari_results(out, "cpu-smoke", game, 200)
+    assert results["settings"]["trainer"] == "Trainer"
+    assert all(r["summary"]["trainer"] == "Trainer" and r["summary"]["num_envs"] == 1 for r in results["runs"])
+
+
+def test_atari_gpu_mode_quick_on_cpu(tmp_path: Path) -> None:
+    """The gpu mode's vectorised trainer, shrunk to seconds and kept on the CPU."""
+    out = tmp_path / "atari-gpu"
+    run_bench(
+        "atari.py",
+        "--mode",
+        "gpu",
+        "--quick",
+        "--device",
+        "cpu",
+        "--num-envs",
+        "2",
+        "--games",
+        "Freeway",
+        "--steps",
+        "120",
+        "--out",
+        str(out),
+        "--no-figures",
+    )
+    results = assert_atari_results(out, "gpu", "Freeway", 120)
+    assert (results["settings"]["trainer"], results["settings"]["num_envs"]) == ("VectorTrainer", 2)
     for run in results["runs"]:
         summary = run["summary"]
-        assert summary["steps"] == 200 and summary["game"] == game
-        assert summary["frames_per_second"] > 0
-        assert {"catastrophes", "catastrophes_last_half", "episodes", "device"} <= set(summary)
-    assert {r["summary"]["fear_factor"] for r in results["runs"]} == {0.0, 0.5}
-    assert f"| {game} |" in results["table"]
-    assert_png(out / results["figure"])
+        assert (summary["trainer"], summary["num_envs"], summary["device"]) == ("VectorTrainer", 2, "cpu")
+        assert summary["vector_env"] == "sync" and summary["q_updates_per_vector_step"] == 0.5
+        assert summary["q_updates"] == (120 - 100) // 4 + 1  # learning starts 100, one update per 4 env steps
