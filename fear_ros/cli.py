@@ -36,6 +36,15 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="N env nodes in namespaces robot1..robotN feeding one fear node and one learner",
     )
+    launch.add_argument(
+        "--respawn",
+        type=int,
+        nargs="?",
+        const=10,
+        default=0,
+        metavar="N",
+        help="restart a crashed node up to N times (default 10); fear_node and agent_node resume from checkpoints",
+    )
     commands.add_parser(
         "train", help="the in-process reference trainer (same as python -m fear_ros.train)", add_help=False
     )
@@ -104,6 +113,7 @@ def _launch(args: argparse.Namespace) -> int:
         args.step_log,
         args.record,
         args.robots,
+        args.respawn,
     )
     summary = launch(request)
     print(json.dumps(summary, indent=2))

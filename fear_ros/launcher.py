@@ -46,6 +46,9 @@ ROBOT_SIM_MODULE = "fear_ros.nodes.robot_sim_node"
 #: How long nodes get to write their checkpoints after SIGINT before they are killed.
 STOP_GRACE_S = 5.0
 
+#: Parameter file (in the run's output dir) that a respawned node gets on top of params.yaml.
+RESUME_PARAMS = "params_resume.yaml"
+
 
 @dataclasses.dataclass
 class LaunchRequest:
@@ -61,6 +64,7 @@ class LaunchRequest:
     step_log: bool = False
     record: str | None = None
     robots: int = 1
+    respawn: int = 0  #: restarts allowed per crashed node (0: a crash stops the run)
 
 
 def prepare_run(request: LaunchRequest) -> tuple[ExperimentConfig, Path, Path]:
@@ -70,6 +74,8 @@ def prepare_run(request: LaunchRequest) -> tuple[ExperimentConfig, Path, Path]:
     )
     if request.robots < 1:
         raise ConfigError(f"--robots must be at least 1, got {request.robots}")
+    if request.respawn < 0 or (request.respawn and request.composed):
+        raise ConfigError("--respawn takes a count >= 0 and restarts separate processes (no --composed)")
     if request.robots > 1 and (request.composed or config.agent_node.stepping == "realtime"):
         raise ConfigError("--robots runs lockstep env nodes as separate processes (no --composed, no real-time)")
     output_dir = Path(config.agent.output_dir).resolve()
@@ -99,6 +105,9 @@ def prepare_run(request: LaunchRequest) -> tuple[ExperimentConfig, Path, Path]:
         document["/**/agent_node"]["ros__parameters"]["record_sources"] = list(sources)
     params_path = output_dir / "params.yaml"
     params_path.write_text(yaml.safe_dump(document, sort_keys=False))
+    # Given after params.yaml to a respawned node: the later file wins, so it resumes from its checkpoint.
+    resume = {f"/**/{name}": {"ros__parameters": {"resume": True}} for name in ("fear_node", "agent_node")}
+    (output_dir / RESUME_PARAMS).write_text(yaml.safe_dump(resume, sort_keys=False))
     for index, namespace in enumerate(robot_namespaces(request.robots) if request.robots > 1 else []):
         # A node section beats -p on the command line, so each robot gets its own file (its env seed).
         document["/**/env_node"]["ros__parameters"]["robot_index"] = index
@@ -123,7 +132,8 @@ def launch(request: LaunchRequest) -> dict[str, Any]:
     if request.composed:
         _run_composed(config, ros_args, request.progress, record)
     else:
-        _run_processes(config, node_commands(config, output_dir, params_path, request.robots, record), request.progress)
+        commands = node_commands(config, output_dir, params_path, request.robots, record)
+        _run_processes(config, commands, request.progress, request.respawn, output_dir / RESUME_PARAMS)
     summary_path = output_dir / "summary.json"
     if not summary_path.exists():
         raise RuntimeError(f"the agent wrote no {summary_path}; see the node logs above")
@@ -201,8 +211,19 @@ def node_commands(
     return commands
 
 
-def _run_processes(config: ExperimentConfig, commands: dict[str, list[str]], progress: bool) -> None:
-    """One process per node; the launcher watches the agent's diagnostics for the progress bar."""
+def _run_processes(
+    config: ExperimentConfig,
+    commands: dict[str, list[str]],
+    progress: bool,
+    respawn: int = 0,
+    resume_params: Path | None = None,
+) -> None:
+    """One process per node; the launcher watches the agent's diagnostics for the progress bar.
+
+    With ``respawn`` > 0 a node that crashes (any exit but 0, SIGINT or SIGTERM) is started again, up
+    to ``respawn`` times, with ``resume_params`` on top: fear_node and agent_node resume from their
+    checkpoints (and fear_node from its danger log), env_node starts a new episode.
+    """
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import ExternalShutdownException
@@ -240,10 +261,20 @@ def _run_processes(config: ExperimentConfig, commands: dict[str, list[str]], pro
                 )
 
     node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics, DIAGNOSTICS_QOS)
+    respawns = dict.fromkeys(processes, 0)
     try:
-        while not stop_requested and processes["agent_node"].poll() is None:
-            if any(p.poll() not in (None, 0) for p in processes.values()):
-                break  # a node failed: stop the others
+        while not stop_requested and not _agent_done(processes["agent_node"]):
+            crashed = [name for name, p in processes.items() if p.poll() not in (None, 0)]
+            if any(respawns[name] >= respawn for name in crashed):
+                break  # a node failed for good: stop the others
+            for name in crashed:
+                respawns[name] += 1
+                print(
+                    f"[fear_ros] {name} exited with {processes[name].returncode}: respawn {respawns[name]}/{respawn}",
+                    file=sys.stderr,
+                )
+                resume = ["--ros-args", "--params-file", str(resume_params)] if resume_params else []
+                processes[name] = subprocess.Popen(commands[name] + resume, env=os.environ.copy())
             rclpy.spin_once(node, timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -260,6 +291,11 @@ def _run_processes(config: ExperimentConfig, commands: dict[str, list[str]], pro
     failed = {name: code for name, code in codes.items() if code not in (0, -signal.SIGINT, -signal.SIGTERM)}
     if failed:
         raise RuntimeError(f"node(s) exited with errors: {failed}")
+
+
+def _agent_done(agent: subprocess.Popen) -> bool:
+    """The agent finished its run (exit 0); a crashed agent is not done (it may be respawned)."""
+    return agent.poll() == 0
 
 
 def stop_processes(processes: dict[str, subprocess.Popen]) -> dict[str, int]:

@@ -43,6 +43,7 @@ Catastrophe (:class:`CatastropheRule`, config key ``catastrophe_rule``)
 Reward (config key ``reward_rule``; :meth:`take` gives the reward of one agent tick)
     * ``{"kind": "float_topic", "topic": "reward"}``: the *sum* of the ``std_msgs/Float32`` values
       received since the last tick (a publisher of per-step rewards loses nothing to a slower agent);
+      a value that would take the sum beyond float32 is rejected (``"range"``) and left out of it;
     * ``{"kind": "forward_speed", "topic": "odom", "scale": 1.0}``: ``scale`` × the mean
       ``twist.linear.x`` (m/s) of the Odometry messages since the last tick (0 if none);
     * ``{"kind": "angular_progress", "topic": "odom", "center": [0, 0], "reward_per_lap": 1.0}``:
@@ -78,6 +79,8 @@ from msg_adapters.laser import LaserScanAdapter, min_range
 from msg_adapters.odometry import OdometryAdapter
 from msg_adapters.scalars import flag_from_msg, reward_from_msg
 from msg_adapters.twist import TwistTable
+
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 #: The message types this module reads, by their ROS 2 names.
 MESSAGE_TYPES: dict[str, type] = {
@@ -434,7 +437,12 @@ class FloatTopicReward:
     def update(self, topic: str, msg: Any, stamp_ns: int) -> bool:
         if topic != self.topic:
             return False
-        self.total += reward_from_msg(msg)
+        reward = reward_from_msg(msg)
+        total = self.total + reward
+        # Every value fits float32, but a sum may not: the tick's record and the replay buffer hold float32.
+        if abs(total) > _FLOAT32_MAX:
+            raise MessageRejected("range", f"reward {reward} would take the sum since the last tick beyond float32")
+        self.total = total
         return True
 
     def take(self) -> float:

@@ -21,6 +21,7 @@ from collections.abc import Sequence
 import numpy as np
 from sensor_msgs.msg import Imu
 
+from msg_adapters.arrays import cast_exactly
 from msg_adapters.errors import MessageRejected, require_type
 from msg_adapters.odometry import (
     ANGULAR_VELOCITY_FIELDS,
@@ -61,7 +62,7 @@ class ImuAdapter:
         """The configured fields as float32.
 
         Rejects a requested quantity the message marks as not provided (``"layout"``), NaN/inf
-        (``"nan"``) and a zero orientation quaternion (``"range"``).
+        (``"nan"``), a zero orientation quaternion and values beyond float32 (``"range"``).
         """
         require_type(msg, Imu)
         values: dict[str, float] = {}
@@ -78,4 +79,4 @@ class ImuAdapter:
         if not np.isfinite(out).all():
             bad = [name for name, value in zip(self.fields, out, strict=True) if not math.isfinite(value)]
             raise MessageRejected("nan", f"Imu field(s) {bad} are not finite")
-        return out.astype(np.float32)
+        return cast_exactly(out, np.dtype(np.float32))

@@ -22,6 +22,7 @@ from geometry_msgs.msg import Quaternion
 from nav_msgs.msg import Odometry
 from std_msgs.msg import Header
 
+from msg_adapters.arrays import cast_exactly
 from msg_adapters.errors import MessageRejected, require_type
 
 #: Orientation as Euler angles (and yaw as a unit vector), shared with :mod:`msg_adapters.imu`.
@@ -105,7 +106,11 @@ class OdometryAdapter:
         return len(self.fields)
 
     def to_array(self, msg: Odometry) -> np.ndarray:
-        """The configured fields as float32; rejects NaN/inf (``"nan"``) and a zero quaternion (``"range"``)."""
+        """The configured fields as float32.
+
+        Rejects NaN/inf (``"nan"``), a zero quaternion and values beyond float32 (``"range"``: they
+        would become infinities in the state vector).
+        """
         require_type(msg, Odometry)
         values = oriented_values(msg.pose.pose.orientation, self._orientation) if self._orientation else {}
         out = np.array(
@@ -114,7 +119,7 @@ class OdometryAdapter:
         if not np.isfinite(out).all():
             bad = [name for name, value in zip(self.fields, out, strict=True) if not math.isfinite(value)]
             raise MessageRejected("nan", f"Odometry field(s) {bad} are not finite")
-        return out.astype(np.float32)
+        return cast_exactly(out, np.dtype(np.float32))
 
 
 def from_planar_pose(

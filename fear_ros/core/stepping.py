@@ -11,6 +11,7 @@ each topic in order, so once a later record is complete, any earlier incomplete 
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Any
@@ -53,6 +54,7 @@ class AssemblerStats:
     duplicates: int = 0
     lost: int = 0
     first_index: int | None = None
+    restarts: int = 0  #: times the publisher came back (restarted) and numbered its records from 1 again
 
 
 @dataclass
@@ -64,6 +66,9 @@ class StepAssembler:
     pending: dict[int, dict[str, Any]] = field(default_factory=dict)
     last_released: int | None = None
     stats: AssemblerStats = field(default_factory=AssemblerStats)
+    #: parts dropped as already released, kept briefly: after a restart they may be the new publisher's
+    recent_drops: deque[tuple[str, int, Any]] = field(default_factory=lambda: deque(maxlen=64))
+    _restarted: bool = False
 
     def add(self, part: str, index: int, value: Any) -> list[StepRecord]:
         """Add one part; return the records this completes, oldest first."""
@@ -71,6 +76,7 @@ class StepAssembler:
             raise ValueError(f"unknown record part {part!r}")
         if self.last_released is not None and index <= self.last_released:
             self.stats.duplicates += 1
+            self.recent_drops.append((part, index, value))
             return []
         slot = self.pending.setdefault(index, {})
         if part in slot:
@@ -82,15 +88,36 @@ class StepAssembler:
             return []
         return self._release_through(index)
 
+    def restart(self) -> list[StepRecord]:
+        """The publisher restarted and numbers its records from 1 again (its env_info came anew).
+
+        Its first parts may have arrived before the news and been dropped as duplicates; those with
+        small indices are replayed. The next record released is marked ``gap_before``, so no
+        transition or fear segment spans the two incarnations.
+        """
+        replay = [(part, index, value) for part, index, value in self.recent_drops if index <= self.recent_drops.maxlen]
+        self.recent_drops.clear()
+        self.pending.clear()
+        self.last_released = None
+        self.stats.restarts += 1
+        self.stats.duplicates -= len(replay)
+        self._restarted = True
+        released = []
+        for part, index, value in replay:
+            released.extend(self.add(part, index, value))
+        return released
+
     def _release_through(self, index: int) -> list[StepRecord]:
         released = []
         for earlier in sorted(i for i in self.pending if i < index):
             del self.pending[earlier]  # incomplete while a later record is complete: lost
         gap = (
-            self.last_released is None
+            self._restarted
+            or self.last_released is None
             and index != 1
             or (self.last_released is not None and index != self.last_released + 1)
         )
+        self._restarted = False
         if self.last_released is not None:
             self.stats.lost += index - self.last_released - 1
         else:

@@ -16,6 +16,7 @@ import dataclasses
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from rclpy.publisher import Publisher
@@ -30,7 +31,13 @@ from fear_ros.config import (
     FearConfig,
     experiment_to_dict,
 )
-from fear_ros.core.checkpoint import save_agent_checkpoint
+from fear_ros.core.checkpoint import (
+    AGENT_CHECKPOINT,
+    AGENT_FORMAT,
+    load_checkpoint,
+    restoring_from,
+    save_agent_checkpoint,
+)
 from fear_ros.core.device import configure_torch, select_device
 from fear_ros.core.dqn import DQNAgent
 from fear_ros.core.fear import FearModel, build_fear_model
@@ -89,6 +96,9 @@ class AgentNode(FearRosNode):
         self.train_pending = False
         self.blocked_since: float | None = None
         self.stale_syncs = 0
+        self.fear_resyncs = 0
+        self.known_fear_publishers: set[tuple[int, ...]] = set()
+        self.last_snapshot_time: float | None = None
         self.create_subscription(Float32MultiArray, topics.FEAR_MODEL, self._on_snapshot, LATCHED_QOS)
         self.diagnostics = DiagnosticsPublisher(self, "fear_ros/agent_node")
         self.streams: dict[str, RecordStream] = {}
@@ -129,10 +139,26 @@ class AgentNode(FearRosNode):
         # Learning rate is irrelevant for a replica; the architecture and seed make it equal to F at start.
         self.replica = build_fear_model(self.common, FearConfig(), shape, dtype, self.device)
         self.replica_step = 0
-        self.recorder.start_file()
-        self.timer = StepTimer(0, self.config.learning_starts)
+        resumed = self.options.resume and self._resume()
+        self.recorder.start_file(append=resumed)
+        self.timer = StepTimer(self.step, self.config.learning_starts)
         if self.latest_snapshot is not None:
             self._on_snapshot(self.latest_snapshot)
+
+    def _resume(self) -> bool:
+        """Continue from output_dir's agent.pt, if there is one (after a crash, or a --respawn)."""
+        path = Path(self.config.output_dir) / AGENT_CHECKPOINT
+        if not path.exists():
+            self.get_logger().info(f"resume: no {path} yet, starting from scratch")
+            return False
+        payload = load_checkpoint(path, AGENT_FORMAT)
+        with restoring_from(path):
+            self.agent.load_state_dict(payload["agent"])
+            self.replica.network.load_state_dict(payload["fear_replica"])
+            self.recorder.load_state_dict(payload["recorder"])
+        self.step = int(payload["step"])
+        self.get_logger().info(f"resumed from {path} at step {self.step}")
+        return True
 
     def _on_snapshot(self, msg: Float32MultiArray) -> None:
         if self.replica is None:
@@ -143,9 +169,20 @@ class AgentNode(FearRosNode):
         except MessageRejected as err:
             self.rejections.reject(topics.FEAR_MODEL, err.kind, str(err))
             return
-        if step >= self.replica_step:
-            self.replica.load_flat_parameters(vector)
-            self.replica_step = step
+        publishers = self._fear_model_publishers()
+        if step < self.replica_step:
+            # Snapshots of one fear node only grow. An older step from a new publisher is a restarted
+            # fear node (resumed from its checkpoint): take its model; lockstep exactness is over.
+            # From a known publisher it is stale: ignored.
+            if not publishers - self.known_fear_publishers:
+                return
+            self.fear_resyncs += 1
+            self.exact_sync = False
+            self.get_logger().warning(f"fear_node restarted (snapshot of step {step}): replica resynchronised")
+        self.known_fear_publishers |= publishers
+        self.replica.load_flat_parameters(vector)
+        self.replica_step = step
+        self.last_snapshot_time = time.monotonic()
         self._drain()
 
     def _on_record(self, source: str, record: StepRecord) -> None:
@@ -178,9 +215,12 @@ class AgentNode(FearRosNode):
             if self._waiting_for_snapshot():
                 return False
             if self.blocked_since is not None and self.replica_step < self.step:
+                # fear_node is gone or far behind: keep training on the last replica, stop waiting for it.
                 self.stale_syncs += 1
+                self.exact_sync = False
                 self.get_logger().warning(
-                    f"no fear snapshot for step {self.step} in time; training on step {self.replica_step}'s replica"
+                    f"no fear snapshot for step {self.step} in time: training on step {self.replica_step}'s "
+                    "replica from now on (resynchronised when fear_node publishes again)"
                 )
             self.blocked_since = None
             self.train_pending = False
@@ -273,11 +313,24 @@ class AgentNode(FearRosNode):
                 "lost_records": lost,
                 "duplicates": duplicates,
                 "rejected": self.rejections.total,
+                **self.rejections.as_values(),
                 "stale_syncs": self.stale_syncs,
+                "fear_resyncs": self.fear_resyncs,
+                "seconds_since_snapshot": self._seconds_since_snapshot(),
                 "finished": self.finished,
                 **self._realtime_counts(),
             }
         )
+
+    def _fear_model_publishers(self) -> set[tuple[int, ...]]:
+        """GIDs of the publishers on fear_model (one per fear_node incarnation)."""
+        infos = self.get_publishers_info_by_topic(self.resolve_topic_name(topics.FEAR_MODEL))
+        return {tuple(info.endpoint_gid) for info in infos}
+
+    def _seconds_since_snapshot(self) -> str:
+        if self.last_snapshot_time is None:
+            return ""
+        return f"{time.monotonic() - self.last_snapshot_time:.1f}"
 
     def save(self) -> None:
         if self.agent is None:
@@ -308,6 +361,7 @@ class AgentNode(FearRosNode):
                 "duplicates": duplicates,
                 "rejected": self.rejections.total,
                 "stale_syncs": self.stale_syncs,
+                "fear_resyncs": self.fear_resyncs,
                 **self._realtime_counts(),
             },
         )

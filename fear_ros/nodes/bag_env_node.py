@@ -23,6 +23,7 @@ scored; the danger score of each record is written to ``danger_log_path`` if set
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -40,7 +41,7 @@ from fear_ros.config import ConfigError, ExperimentConfig, experiment_from_dict,
 from fear_ros.core.checkpoint import load_checkpoint
 from fear_ros.core.stepping import StepEvent
 from fear_ros.nodes import topics
-from fear_ros.nodes.diagnostics import DiagnosticsPublisher
+from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
 from fear_ros.nodes.parameters import declare_config
 from fear_ros.nodes.qos import DANGER_QOS
@@ -107,6 +108,7 @@ class BagEnvNode(FearRosNode):
         )
         self.record_publisher = RecordPublisher(self, self.info)
         self.danger_subscription = self.create_subscription(Float32, topics.DANGER, self._on_danger, DANGER_QOS)
+        self.rejections = RejectionCounter(self)
         self.diagnostics = DiagnosticsPublisher(self, "fear_ros/bag_env_node")
         self.published = 0
         self.dangers: list[float] = []
@@ -153,7 +155,14 @@ class BagEnvNode(FearRosNode):
     def _on_danger(self, msg: Float32) -> None:
         if self.started_at is None or len(self.dangers) >= self.published:
             return  # a score for nothing this node published
-        self.dangers.append(float(msg.data))
+        danger = float(msg.data)
+        if not math.isfinite(danger):
+            self.rejections.reject(topics.DANGER, "nan", f"danger score {danger}")
+            return
+        if not 0.0 <= danger <= 1.0:
+            self.rejections.reject(topics.DANGER, "range", f"danger score {danger} outside [0, 1]")
+            return
+        self.dangers.append(danger)
         if self.options.mode != "lockstep":
             return
         if self.published < len(self.schedule):
@@ -163,7 +172,13 @@ class BagEnvNode(FearRosNode):
 
     def _publish_diagnostics(self) -> None:
         self.diagnostics.publish(
-            {"records": len(self.schedule), "published": self.published, "scored": len(self.dangers)}
+            {
+                "records": len(self.schedule),
+                "published": self.published,
+                "scored": len(self.dangers),
+                "rejected": self.rejections.total,
+                **self.rejections.as_values(),
+            }
         )
 
     def close(self) -> None:

@@ -11,9 +11,16 @@ from rclpy.node import Node
 from fear_ros.nodes import topics
 from fear_ros.nodes.qos import DIAGNOSTICS_QOS
 
+#: Diagnostics keys of rejection counts: ``rejected/<topic>/<kind>`` (the topic as the node names it).
+REJECTED_PREFIX = "rejected/"
+
 
 class RejectionCounter:
-    """Counts rejected messages per (topic, kind) and logs the first of each kind, never crashing."""
+    """Counts rejected messages per (topic, kind), never crashing.
+
+    Only the first message of each (topic, kind) is logged, so a publisher flooding a topic with bad
+    input cannot flood the log; the counts go out on the diagnostics topic (:meth:`as_values`).
+    """
 
     def __init__(self, node: Node) -> None:
         self.logger = node.get_logger()
@@ -28,6 +35,10 @@ class RejectionCounter:
     @property
     def total(self) -> int:
         return sum(self.counts.values())
+
+    def as_values(self) -> dict[str, int]:
+        """The counts as diagnostics key/values, ``{"rejected/<topic>/<kind>": n}``, sorted by key."""
+        return {f"{REJECTED_PREFIX}{topic}/{kind}": n for (topic, kind), n in sorted(self.counts.items())}
 
 
 class DiagnosticsPublisher:
@@ -54,3 +65,16 @@ class DiagnosticsPublisher:
 def status_values(status: DiagnosticStatus) -> dict[str, str]:
     """The key/value pairs of a status as a dict (for subscribers such as the launcher)."""
     return {kv.key: kv.value for kv in status.values}
+
+
+def rejection_counts(values: dict[str, str]) -> dict[tuple[str, str], int]:
+    """The ``(topic, kind) -> count`` pairs in a status's values (:func:`status_values`); inverse of ``as_values``.
+
+    A topic may contain ``/`` (``robot2/reward``); a kind never does, so the key splits at its last ``/``.
+    """
+    counts = {}
+    for key, value in values.items():
+        if key.startswith(REJECTED_PREFIX):
+            topic, _, kind = key.removeprefix(REJECTED_PREFIX).rpartition("/")
+            counts[(topic, kind)] = int(value)
+    return counts

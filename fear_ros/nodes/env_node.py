@@ -3,6 +3,9 @@
 Per record it publishes one message on each of ``observation``, ``reward``, ``catastrophe`` and
 ``episode_event`` (always all four, so publication sequence numbers pair them), and ``env_info``
 once, latched. After a terminal step it resets at once and publishes the reset record.
+
+A restarted agent (a new publisher on ``action``, numbering its actions from 1 again) gets a fresh
+episode: the current one is truncated, so no transition spans the two agents.
 """
 
 from __future__ import annotations
@@ -51,7 +54,12 @@ class EnvNode(FearRosNode):
         self.records = 0
         self.steps = 0
         self.episodes = 0
+        self.agent_publishers: set[tuple[int, ...]] = set()
+        self.record_subscribers: set[tuple[int, ...]] = set()
+        self.agent_restarts = 0
+        self.last_observation: np.ndarray | None = None
         self.start_timer = self.create_timer(0.05, self._start_when_subscribed)
+        self.create_timer(0.25, self._watch_for_new_agent)
         self.create_timer(1.0, self._publish_diagnostics)
         self.get_logger().info(
             f"env {self.info.env_id}: observation {self.info.observation_shape} "
@@ -64,11 +72,50 @@ class EnvNode(FearRosNode):
             return
         self.start_timer.cancel()
         self.started = True
+        self.agent_publishers = set(self._endpoints(self.get_publishers_info_by_topic, topics.ACTION))
+        self.record_subscribers = set(self._endpoints(self.get_subscriptions_info_by_topic, topics.OBSERVATION))
+        observation, _ = self.env.reset()
+        self._publish_record(observation, 0.0, False, StepEvent.RESET)
+
+    def _endpoints(self, graph_query, topic: str) -> dict[tuple[int, ...], tuple[str, str]]:
+        """Endpoint GID -> (namespace, node name) of the publishers or subscriptions on ``topic``."""
+        infos = graph_query(self.resolve_topic_name(topic))
+        return {tuple(info.endpoint_gid): (info.node_namespace, info.node_name) for info in infos}
+
+    def _watch_for_new_agent(self) -> None:
+        """A new action publisher after the first one is a restarted agent: start it a fresh episode.
+
+        Endpoints are told apart by GID, not counted: a SIGKILLed agent stays in the graph until its
+        DDS lease expires. The new episode starts only once the new agent also subscribes to the
+        records, so it hears the reset record.
+        """
+        if not self.started:
+            return
+        publishers = self._endpoints(self.get_publishers_info_by_topic, topics.ACTION)
+        new = publishers.keys() - self.agent_publishers
+        if not new:
+            return
+        if not self.agent_publishers:
+            self.agent_publishers |= new  # discovered late: the agent the run started with
+            return
+        new_nodes = {publishers[gid] for gid in new}
+        subscribers = self._endpoints(self.get_subscriptions_info_by_topic, topics.OBSERVATION)
+        if not any(node in new_nodes for gid, node in subscribers.items() if gid not in self.record_subscribers):
+            return  # its record subscriptions are not matched yet
+        self.agent_publishers |= new
+        self.record_subscribers |= subscribers.keys()
+        self.agent_restarts += 1
+        self.last_action_sequence = 0  # the new agent numbers its actions from 1
+        self.get_logger().warning("a new agent appeared on 'action': truncating the episode, starting a new one")
+        if self.awaiting_action and self.last_observation is not None:
+            self._publish_record(self.last_observation, 0.0, False, StepEvent.TRUNCATED)
+            self.episodes += 1
         observation, _ = self.env.reset()
         self._publish_record(observation, 0.0, False, StepEvent.RESET)
 
     def _publish_record(self, observation: np.ndarray, reward: float, catastrophe: bool, event: StepEvent) -> None:
         self.records = self.record_publisher.publish(observation, reward, catastrophe, event)
+        self.last_observation = observation
         self.awaiting_action = not event.ends_episode
         if self.step_log is not None:
             self.step_log.write(
@@ -115,6 +162,8 @@ class EnvNode(FearRosNode):
                 "steps": self.steps,
                 "episodes": self.episodes,
                 "rejected": self.rejections.total,
+                "agent_restarts": self.agent_restarts,
+                **self.rejections.as_values(),
             }
         )
 

@@ -139,6 +139,7 @@ class FearNode(FearRosNode):
             "lost_records": sum(source.assembler.stats.lost for source in self.sources),
             "duplicates": sum(source.assembler.stats.duplicates for source in self.sources),
             "rejected": self.rejections.total,
+            **self.rejections.as_values(),
         }
         if learner is not None:
             counts = learner.buffers.counts

@@ -25,15 +25,30 @@ class FearRosNode(Node):
         """Called once on the way out (end of run, Ctrl-C, SIGTERM): write checkpoints and results."""
 
 
+class StopRequest:
+    """Set by SIGINT / SIGTERM; the spin loop checks it between callbacks."""
+
+    requested = False
+
+    @classmethod
+    def handle_signal(cls, signum, frame) -> None:
+        cls.requested = True
+
+
 def spin_nodes(nodes: Sequence[FearRosNode], stop_when: Callable[[], bool] | None = None) -> None:
-    """Spin ``nodes`` on one SingleThreadedExecutor until a node finishes or ROS shuts down."""
+    """Spin ``nodes`` on one SingleThreadedExecutor until a node finishes, a stop is requested or ROS shuts down."""
     # rclpy's EventsExecutor is faster but fails (SystemError) on callbacks that take MessageInfo,
     # which the lockstep pairing needs.
     executor = SingleThreadedExecutor()
     for node in nodes:
         executor.add_node(node)
     try:
-        while rclpy.ok() and not any(node.finished for node in nodes) and not (stop_when and stop_when()):
+        while (
+            rclpy.ok()
+            and not StopRequest.requested
+            and not any(node.finished for node in nodes)
+            and not (stop_when and stop_when())
+        ):
             executor.spin_once(timeout_sec=0.1)
     finally:
         executor.shutdown(timeout_sec=1.0)
@@ -46,19 +61,24 @@ def run_nodes(
 ) -> int:
     """Init ROS, build the nodes, spin, and always close, destroy and shut down; returns an exit code.
 
-    Ctrl-C and SIGTERM become KeyboardInterrupt here rather than going through rclpy's signal
-    handler: that handler shuts the context down first, and destroying nodes after that crashed
-    a node now and then (SIGSEGV at exit). This way the nodes are closed (checkpoints written) and
-    destroyed while the context is alive, and only then is ROS shut down.
+    Ctrl-C and SIGTERM only set :class:`StopRequest` here, rather than going through rclpy's
+    signal handler (which shuts the context down first; destroying nodes after that crashed a node
+    now and then, SIGSEGV at exit) or raising KeyboardInterrupt wherever the main thread is (a
+    signal in the middle of an import or a checkpoint load left a half-initialised module). The
+    running callback finishes, the nodes are closed (checkpoints written) and destroyed while the
+    context is alive, and only then is ROS shut down.
     """
     apply_training_defaults()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    previous_sigterm = signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
-    previous_sigint = signal.signal(signal.SIGINT, _raise_keyboard_interrupt)
+    StopRequest.requested = False
+    previous_sigterm = signal.signal(signal.SIGTERM, StopRequest.handle_signal)
+    previous_sigint = signal.signal(signal.SIGINT, StopRequest.handle_signal)
     nodes: list[FearRosNode] = []
     code = 0
     try:
         for factory in factories:
+            if StopRequest.requested:
+                break
             nodes.append(factory())
         spin_nodes(nodes, stop_when)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -75,7 +95,3 @@ def run_nodes(
         signal.signal(signal.SIGTERM, previous_sigterm)
         signal.signal(signal.SIGINT, previous_sigint)
     return code
-
-
-def _raise_keyboard_interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt

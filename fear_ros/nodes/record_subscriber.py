@@ -7,6 +7,7 @@ Used by fear_node and agent_node alike; the pairing itself is the pure
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -14,6 +15,7 @@ from typing import Any
 from rclpy.node import Node
 from std_msgs.msg import Bool, Float32, String, UInt8
 
+from fear_ros.core.networks import is_image_observation
 from fear_ros.core.stepping import StepAssembler, StepEvent, StepRecord
 from fear_ros.nodes import topics
 from fear_ros.nodes.diagnostics import RejectionCounter
@@ -21,6 +23,18 @@ from fear_ros.nodes.qos import LATCHED_QOS, STEP_QOS
 from msg_adapters import MessageRejected
 from msg_adapters.observation import msg_to_observation, observation_message_type
 from msg_adapters.scalars import event_from_msg, flag_from_msg, reward_from_msg
+
+ENV_INFO_KEYS_ORDER = ("env_id", "observation_shape", "observation_dtype", "num_actions")
+ENV_INFO_KEYS = frozenset(ENV_INFO_KEYS_ORDER)
+#: The observation dtypes an env_info may name (numeric dtypes the buffers and networks take).
+OBSERVATION_DTYPES = frozenset(
+    {"bool", "uint8", "int8", "uint16", "int16", "uint32", "int32", "int64", "float32", "float64"}
+)
+#: At most this many elements per observation (37 Atari stacks of 4x84x84): a bigger one is refused, not allocated.
+MAX_OBSERVATION_ELEMENTS = 2**20
+#: The Nature CNN's three convolutions need images of at least 36x36.
+MIN_IMAGE_SIDE = 36
+MAX_ACTIONS = 2**16
 
 
 @dataclass(frozen=True)
@@ -44,16 +58,29 @@ class EnvInfo:
 
     @classmethod
     def from_json(cls, text: str) -> EnvInfo:
+        """Parse and check an env description; anything a learner could not be built from is rejected."""
         try:
             data = json.loads(text)
-            return cls(
-                str(data["env_id"]),
-                tuple(int(s) for s in data["observation_shape"]),
-                str(data["observation_dtype"]),
-                int(data["num_actions"]),
-            )
-        except (ValueError, KeyError, TypeError) as err:
-            raise MessageRejected("layout", f"env_info is not the expected JSON object: {err}") from None
+        except (ValueError, RecursionError) as err:  # RecursionError: nesting deeper than the decoder's stack
+            raise MessageRejected("layout", f"env_info is not JSON: {err}") from None
+        if not isinstance(data, dict) or not ENV_INFO_KEYS <= data.keys():
+            raise MessageRejected("layout", f"env_info must be an object with {sorted(ENV_INFO_KEYS)}")
+        env_id, shape, dtype, num_actions = (data[key] for key in ENV_INFO_KEYS_ORDER)
+        if not isinstance(env_id, str) or not isinstance(dtype, str):
+            raise MessageRejected("layout", "env_info's env_id and observation_dtype must be strings")
+        if not isinstance(shape, list) or not shape or not all(type(size) is int for size in shape):
+            raise MessageRejected("layout", f"observation_shape must be a non-empty list of integers, got {shape!r}")
+        if type(num_actions) is not int:
+            raise MessageRejected("layout", f"num_actions must be an integer, got {num_actions!r}")
+        if min(shape) < 1 or math.prod(shape) > MAX_OBSERVATION_ELEMENTS:
+            raise MessageRejected("size", f"observation_shape {shape} is not 1 to {MAX_OBSERVATION_ELEMENTS} elements")
+        if dtype not in OBSERVATION_DTYPES:
+            raise MessageRejected("dtype", f"observation_dtype {dtype!r} is not one of {sorted(OBSERVATION_DTYPES)}")
+        if is_image_observation(shape, dtype) and min(shape[1:]) < MIN_IMAGE_SIDE:
+            raise MessageRejected("size", f"image observations need at least {MIN_IMAGE_SIDE}x{MIN_IMAGE_SIDE} pixels")
+        if not 1 <= num_actions <= MAX_ACTIONS:
+            raise MessageRejected("range", f"num_actions {num_actions} outside [1, {MAX_ACTIONS}]")
+        return cls(env_id, tuple(shape), dtype, num_actions)
 
 
 class RecordSubscriber:
@@ -78,6 +105,7 @@ class RecordSubscriber:
         self.on_record = on_record
         self.assembler = StepAssembler()
         self.env_info: EnvInfo | None = None
+        self.known_env_publishers: set[tuple[int, ...]] = set()
         self._subscriptions: list[Any] = []
         self.decoders: dict[str, tuple[str, type, Callable[[Any], Any]]] = {}
         node.create_subscription(String, topics.in_source(source, topics.ENV_INFO), self.receive_env_info, LATCHED_QOS)
@@ -94,7 +122,17 @@ class RecordSubscriber:
                 self.rejections.reject(
                     topics.in_source(self.source, topics.ENV_INFO), "changed", f"{info} differs from {self.env_info}"
                 )
+                return
+            # env_info is latched and published once per env node: the same one from a new publisher is a
+            # restarted env node, whose records are numbered from 1 again. From a known publisher: a repeat.
+            publishers = self._env_info_publishers()
+            if publishers - self.known_env_publishers:
+                self.known_env_publishers |= publishers
+                self.node.get_logger().warning(f"env node '{self.source or '/'}' restarted: its records start anew")
+                for record in self.assembler.restart():
+                    self.on_record(self.source, record)
             return
+        self.known_env_publishers = self._env_info_publishers()
         self.env_info = info
         self.on_env_info(info)
         obs_type = observation_message_type(info.observation_shape, info.observation_dtype)
@@ -115,6 +153,11 @@ class RecordSubscriber:
             self._subscriptions.append(
                 self.node.create_subscription(msg_type, topic, self._part_callback(part), STEP_QOS)
             )
+
+    def _env_info_publishers(self) -> set[tuple[int, ...]]:
+        """GIDs of the publishers on this source's env_info topic (one per env node incarnation)."""
+        topic = self.node.resolve_topic_name(topics.in_source(self.source, topics.ENV_INFO))
+        return {tuple(info.endpoint_gid) for info in self.node.get_publishers_info_by_topic(topic)}
 
     def _part_callback(self, part: str) -> Callable[[Any, dict], None]:
         def callback(msg: Any, info: dict) -> None:

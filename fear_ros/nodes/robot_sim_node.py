@@ -183,6 +183,7 @@ class RobotSimNode(FearRosNode):
                 "collided": self.world.collided,
                 "pose": f"{pose.x:.3f} {pose.y:.3f} {pose.yaw:.3f}",
                 "rejected": self.rejections.total,
+                **self.rejections.as_values(),
             }
         )
 

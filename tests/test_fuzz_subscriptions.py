@@ -1,0 +1,876 @@
+"""Hostile input (issue 7, item 2): seeded fuzzing of every subscription callback of every node.
+
+Valid and bad messages are mixed (wrong lengths and shapes, NaN/inf, wrong image encodings, huge
+arrays, out-of-range actions and events, duplicates, reordered sequence numbers) and handed to the
+callbacks of nodes built in this process, taken from ``node.subscriptions`` as the executor takes
+them. Every test checks three claims: no exception escapes a callback; no buffer (replay, danger /
+safe, the robot's state readings) holds anything of a bad message; the per-(topic, kind) rejection
+counts equal the bad messages of each kind that were sent, with one log line per (topic, kind).
+The last test does the same over real DDS and reads the counts from the diagnostics topic.
+"""
+
+from __future__ import annotations
+
+import array
+import json
+import math
+import time
+from collections import Counter
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry
+from rclpy.executors import SingleThreadedExecutor
+from sensor_msgs.msg import Image, LaserScan
+from std_msgs.msg import (
+    Bool,
+    Float32,
+    Float32MultiArray,
+    Float64,
+    Float64MultiArray,
+    Int32,
+    MultiArrayDimension,
+    String,
+    UInt8,
+)
+
+from fear_ros.core.stepping import StepEvent, StepRecord
+from fear_ros.nodes.diagnostics import rejection_counts, status_values
+from fear_ros.nodes.record_subscriber import EnvInfo
+from msg_adapters import KINDS, MessageRejected, arrays, image, laser
+from msg_adapters.composite import RobotInterface
+from msg_adapters.observation import observation_to_msg
+from msg_adapters.odometry import OdometryAdapter, quaternion_from_yaw
+from msg_adapters.scalars import event_to_msg, flag_to_msg, reward_to_msg
+
+SEED = 20240607
+CONFIG = Path(__file__).resolve().parents[1] / "config" / "robot_sim.yaml"
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+#: Subscriptions rclpy makes by itself (the time source's, under use_sim_time): not the nodes' input.
+RCLPY_TOPICS = {"/clock"}
+
+VECTOR_INFO = EnvInfo("fuzz/Vector-v0", (4,), "float32", 2)
+IMAGE_INFO = EnvInfo("fuzz/Image-v0", (2, 40, 40), "uint8", 3)  # the smallest stack the Nature CNN takes is 36x36
+
+#: A message and what the node must make of it: ``None`` to accept it, else the rejection kind.
+Fuzzed = tuple[Any, str | None]
+
+
+# --- helpers ------------------------------------------------------------------------------------
+
+
+class LogRecorder:
+    """Stands in for a node's logger inside its RejectionCounter: keeps the warnings."""
+
+    def __init__(self) -> None:
+        self.warnings: list[str] = []
+
+    def warning(self, message: str) -> None:
+        self.warnings.append(message)
+
+
+def watch_rejections(node: Any) -> LogRecorder:
+    node.rejections.logger = LogRecorder()
+    return node.rejections.logger
+
+
+def assert_counted(node: Any, expected: Counter, log: LogRecorder) -> None:
+    """Counts per (topic, kind) as sent, as diagnostics values too, and logged once per (topic, kind)."""
+    counter = node.rejections
+    assert dict(counter.counts) == dict(expected)
+    assert counter.as_values() == {f"rejected/{topic}/{kind}": n for (topic, kind), n in sorted(expected.items())}
+    assert len(log.warnings) == len(expected), "one log line per (topic, kind), however many messages"
+    for topic, kind in expected:
+        assert sum(f"'{topic}' ({kind})" in line for line in log.warnings) == 1
+    assert {kind for _, kind in expected} <= KINDS | {"duplicate", "unexpected", "changed"}
+
+
+def callbacks(node: Any) -> dict[str, Callable]:
+    """The node's subscription callbacks by resolved topic name (rclpy's own subscriptions left out)."""
+    return {s.topic_name: s.callback for s in node.subscriptions if s.topic_name not in RCLPY_TOPICS}
+
+
+def message_info(sequence_number: int) -> dict[str, int]:
+    return {
+        "publication_sequence_number": sequence_number,
+        "reception_sequence_number": sequence_number,
+        "source_timestamp": 0,
+        "received_timestamp": 0,
+    }
+
+
+def float_array(values: Any, sizes: tuple[int, ...] | None = None, strides=None, offset: int = 0) -> Float32MultiArray:
+    msg = Float32MultiArray()
+    msg.data = array.array("f", np.asarray(values, dtype=np.float32).tobytes())
+    if sizes is not None:
+        strides = strides or [math.prod(sizes[axis:]) for axis in range(len(sizes))]
+        msg.layout.dim = [MultiArrayDimension(size=s, stride=t) for s, t in zip(sizes, strides, strict=True)]
+    msg.layout.data_offset = offset
+    return msg
+
+
+def raw_image(height: int, width: int, encoding: str, channels: int, step: int | None = None, length=None) -> Image:
+    step = width * channels if step is None else step
+    msg = Image(height=height, width=width, encoding=encoding, step=step)
+    msg.data = array.array("B", bytes(step * height if length is None else length))
+    return msg
+
+
+def finite_and_shaped(values: np.ndarray, shape: tuple[int, ...]) -> bool:
+    values = np.asarray(values)
+    return values.shape == shape and bool(np.isfinite(values.astype(np.float64)).all())
+
+
+@pytest.fixture
+def ros(tmp_path: Path) -> Iterator[Callable[..., None]]:
+    """``ros(*extra_args)`` inits rclpy with small buffers and no learning; shut down at teardown."""
+
+    def init(*extra: str) -> None:
+        params = {
+            "env_id": "CartPole-v0",
+            "wait_for_subscribers": 0,
+            "fear_radius": 5,
+            "fear_factor": 0.0,
+            "fear_warmup_steps": 1_000_000,
+            "learning_starts": 1_000_000,
+            "holdout_fraction": 0.0,
+            "replay_capacity": 2000,
+            "danger_capacity": 2000,
+            "safe_capacity": 2000,
+            "output_dir": str(tmp_path),
+        }
+        args = ["fuzz", "--ros-args"]
+        for name, value in params.items():
+            args += ["-p", f"{name}:={value}"]
+        rclpy.init(args=[*args, *extra])
+
+    yield init
+    rclpy.try_shutdown()
+
+
+# --- the diagnostics keys -----------------------------------------------------------------------
+
+
+def test_rejection_counter_values_and_one_log_line_per_kind(ros):
+    from fear_ros.nodes.diagnostics import RejectionCounter
+
+    ros()
+    node = rclpy.create_node("fuzz_counter")
+    counter = RejectionCounter(node)
+    counter.logger = log = LogRecorder()
+    for _ in range(1000):
+        counter.reject("robot2/reward", "nan", "NaN reward")
+    counter.reject("action", "range", "action 9 outside [0, 2)")
+    counter.reject("action", "range", "action -1 outside [0, 2)")
+    values = counter.as_values()
+    assert values == {"rejected/action/range": 2, "rejected/robot2/reward/nan": 1000}
+    assert list(values) == sorted(values)
+    assert len(log.warnings) == 2 and counter.total == 1002
+    # what a subscriber of the diagnostics topic reads back (values travel as strings)
+    received = {"steps": "3", "rejected": "1002", **{k: str(v) for k, v in values.items()}}
+    assert rejection_counts(received) == {("action", "range"): 2, ("robot2/reward", "nan"): 1000}
+    node.destroy_node()
+
+
+# --- record topics: fear_node and agent_node through RecordSubscriber ----------------------------
+
+
+@cache
+def huge_vector() -> Float32MultiArray:
+    return float_array(np.ones(2**20))
+
+
+@cache
+def huge_image() -> Image:
+    return raw_image(1024, 2048, "8UC2", 2)
+
+
+def observation_messages(info: EnvInfo, observation: np.ndarray, rng: np.random.Generator) -> list[Fuzzed]:
+    """Valid encodings of ``observation`` and bad observation messages of every kind (one fault each)."""
+    if info is VECTOR_INFO:
+        nan_at = rng.integers(4)
+        poisoned = observation.copy()
+        poisoned[nan_at] = rng.choice([np.nan, np.inf, -np.inf])
+        return [
+            (observation_to_msg(observation), None),
+            (float_array(observation), None),  # no layout: reshaped to the expected shape
+            (float_array(np.r_[np.nan, observation], sizes=(4,), offset=1), None),  # NaN before data_offset
+            (float_array(observation[: rng.integers(0, 4)]), "size"),
+            (float_array(np.r_[observation, observation]), "size"),
+            (huge_vector(), "size"),
+            (float_array(observation, sizes=(2, 2)), "size"),
+            (float_array(observation, sizes=(5,)), "layout"),
+            (float_array(observation, sizes=(4,), strides=[3]), "layout"),
+            (float_array(observation, offset=10), "layout"),
+            (float_array(poisoned, sizes=(4,)), "nan"),
+            (image.from_array(np.zeros((2, 4, 4), np.uint8)), "type"),
+        ]
+    valid = image.from_array(observation)
+    big_endian = image.from_array(observation)
+    big_endian.is_bigendian = 1  # meaningless for bytes
+    wrong_encoding = image.from_array(observation)
+    wrong_encoding.encoding = str(rng.choice(["bayer_rggb8", "yuv422", "16UC2", "32FC2", "8SC2", "64FC1", "jpeg", ""]))
+    return [
+        (valid, None),
+        (big_endian, None),
+        (wrong_encoding, "encoding"),
+        (raw_image(40, 40, "mono16", 1, step=80), "encoding"),
+        (raw_image(40, 40, str(rng.choice(["mono8", "rgb8", "bgra8", "8UC3"])), 3), "size"),  # channel count
+        (raw_image(40, 41, "8UC2", 2), "size"),
+        (raw_image(40, 40, "8UC2", 2, step=84), "size"),  # padded rows
+        (raw_image(40, 40, "8UC2", 2, length=40 * 80 - 1), "size"),  # truncated
+        (huge_image(), "size"),
+        (float_array(observation.reshape(-1).astype(np.float32)), "type"),
+    ]
+
+
+def part_messages(part: str, valid: Any, rng: np.random.Generator) -> list[Fuzzed]:
+    """A valid message of ``part`` and its bad variants (the observation has its own)."""
+    if part == "reward":  # a Float32 cannot hold more than float32, so beyond NaN/inf only the class can be wrong
+        return [(valid, None), (Float32(data=float(rng.choice([np.nan, np.inf, -np.inf]))), "nan"), (Float64(), "type")]
+    if part == "catastrophe":
+        return [(valid, None), (UInt8(data=1), "type")]
+    return [(valid, None), (UInt8(data=int(rng.integers(4, 256))), "range"), (Int32(data=0), "type")]
+
+
+@dataclass
+class SentRecord:
+    index: int
+    observation: np.ndarray
+    reward: float
+    catastrophe: bool
+    event: StepEvent
+    valid: bool = True
+
+
+def record_stream(info: EnvInfo, count: int, rng: np.random.Generator, bad_fraction: float = 0.06):
+    """Records as an env node makes them, each part replaced by a bad message with ``bad_fraction``.
+
+    Returns the records and, per part, the list of ``(index, message, kind)`` in publication order.
+    """
+    records, per_part = [], {"observation": [], "reward": [], "catastrophe": [], "event": []}
+    event = StepEvent.RESET
+    for index in range(1, count + 1):
+        if info is VECTOR_INFO:
+            observation = rng.standard_normal(4).astype(np.float32)
+            if rng.random() < 0.05:
+                observation[rng.integers(4)] = rng.choice([FLOAT32_MAX, -FLOAT32_MAX, 1e-45, -0.0])
+        else:
+            observation = rng.integers(0, 256, size=info.observation_shape, dtype=np.uint8)
+        reward = 0.0 if event == StepEvent.RESET else float(rng.choice([rng.normal(), 1.0, FLOAT32_MAX, -1e-40]))
+        reward = float(np.float32(reward))  # what a Float32 carries
+        catastrophe = event == StepEvent.TERMINATED and bool(rng.random() < 0.7)
+        record = SentRecord(index, observation, reward, catastrophe, event)
+        valid = {
+            "reward": reward_to_msg(reward),
+            "catastrophe": flag_to_msg(catastrophe),
+            "event": event_to_msg(int(event)),
+        }
+        for part in per_part:
+            if part == "observation":
+                options = observation_messages(info, observation, rng)
+            else:
+                options = part_messages(part, valid[part], rng)
+            good = [o for o in options if o[1] is None]
+            bad = [o for o in options if o[1] is not None]
+            message, kind = (
+                bad[rng.integers(len(bad))] if rng.random() < bad_fraction else good[rng.integers(len(good))]
+            )
+            record.valid &= kind is None
+            per_part[part].append((index, message, kind))
+        records.append(record)
+        if event.ends_episode:
+            event = StepEvent.RESET
+        else:
+            roll = rng.random()
+            event = StepEvent.TERMINATED if roll < 0.08 else StepEvent.TRUNCATED if roll < 0.1 else StepEvent.STEP
+    return records, per_part
+
+
+def deliveries(per_part: dict[str, list], rng: np.random.Generator, keep_topic_order: bool):
+    """``(part, index, message, kind, duplicate)`` in arrival order: interleaved topics, duplicates.
+
+    With ``keep_topic_order`` each topic stays in publication order (as reliable DDS delivers it);
+    otherwise neighbours within a topic swap places now and then, so sequence numbers arrive out of
+    order (as from a best-effort or restarted publisher).
+    """
+    queues = {part: list(items) for part, items in per_part.items()}
+    if not keep_topic_order:
+        for queue in queues.values():
+            for i in np.flatnonzero(rng.random(len(queue) - 1) < 0.1):
+                queue[i], queue[i + 1] = queue[i + 1], queue[i]
+    arrivals = []
+    while any(queues.values()):
+        part = str(rng.choice([p for p, q in queues.items() if q]))
+        arrival = (part, *queues[part].pop(0), False)
+        arrivals.append(arrival)
+        if rng.random() < 0.05:
+            arrivals.append((*arrival[:4], True))  # the same message again, right away
+    return arrivals
+
+
+TOPIC_OF = {"observation": "observation", "reward": "reward", "catastrophe": "catastrophe", "event": "episode_event"}
+BAD_ENV_INFO: list[Fuzzed] = [
+    (String(data="{not json"), "layout"),
+    (String(data="[1, 2, 3]"), "layout"),
+    (String(data='"CartPole-v0"'), "layout"),
+    (String(data='{"env_id": "x", "observation_shape": [4]}'), "layout"),
+    (String(data='{"env_id": "x", "observation_shape": "abc", "observation_dtype": "f", "num_actions": 2}'), "layout"),
+]
+
+
+def build(node_name: str, info: EnvInfo):
+    from fear_ros.nodes.agent_node import AgentNode
+    from fear_ros.nodes.fear_node import FearNode
+
+    node = FearNode() if node_name == "fear_node" else AgentNode()
+    subscriber = node.sources[0] if node_name == "fear_node" else node.streams[""].records
+    return node, subscriber
+
+
+@pytest.mark.parametrize("keep_topic_order", [True, False], ids=["topic_order", "reordered"])
+@pytest.mark.parametrize("info", [VECTOR_INFO, IMAGE_INFO], ids=["Float32MultiArray", "Image"])
+@pytest.mark.parametrize("node_name", ["fear_node", "agent_node"])
+def test_record_topics_survive_fuzzing(ros, node_name, info, keep_topic_order):
+    ros()
+    rng = np.random.default_rng([SEED, len(node_name), len(info.observation_shape), int(keep_topic_order)])
+    node, subscriber = build(node_name, info)
+    log = watch_rejections(node)
+    expected = Counter()
+    released: list[StepRecord] = []
+    on_record = subscriber.on_record
+    subscriber.on_record = lambda source, record: (released.append(record), on_record(source, record))
+
+    initial = {"/env_info"} | ({"/fear_model"} if node_name == "agent_node" else set())
+    assert set(callbacks(node)) == initial
+    callbacks(node)["/env_info"](String(data=info.to_json()))
+    topics = {f"/{topic}" for topic in TOPIC_OF.values()}
+    assert set(callbacks(node)) == initial | topics, "every subscription is fuzzed below"
+    receive = callbacks(node)
+
+    records, per_part = record_stream(info, 240, rng)
+    arrivals = deliveries(per_part, rng, keep_topic_order)
+    env_info_at = set(rng.choice(len(arrivals), size=12, replace=False).tolist())
+    other_info = json.dumps({**json.loads(info.to_json()), "num_actions": info.num_actions + 1})
+    env_infos = [*BAD_ENV_INFO, (String(data=other_info), "changed"), (String(data=info.to_json()), None)]
+    valid_duplicates = 0
+    for position, (part, index, message, kind, duplicate) in enumerate(arrivals):
+        if position in env_info_at:  # env_info again, among the records: bad, changed, or the same (fine)
+            extra, extra_kind = env_infos[rng.integers(len(env_infos))]
+            receive["/env_info"](extra)
+            if extra_kind is not None:
+                expected[("env_info", extra_kind)] += 1
+        receive[f"/{TOPIC_OF[part]}"](message, message_info(index))
+        if kind is not None:
+            expected[(TOPIC_OF[part], kind)] += 1
+        valid_duplicates += duplicate and kind is None
+
+    assert_counted(node, expected, log)
+    sent = {r.index: r for r in records}
+    valid_indices = [r.index for r in records if r.valid]
+    indices = [r.index for r in released]
+    assert indices == sorted(set(indices)) and set(indices) <= set(valid_indices)
+    for record in released:
+        truth = sent[record.index]
+        assert np.array_equal(record.observation, truth.observation) and record.reward == truth.reward
+        assert (record.catastrophe, record.event) == (truth.catastrophe, truth.event)
+    stats = subscriber.assembler.stats
+    if keep_topic_order:  # reliable DDS order: every valid record is released, every duplicate caught
+        assert indices == valid_indices
+        assert stats.duplicates == valid_duplicates > 0
+    assert len(released) > 100, "enough valid records got through for the buffers to mean something"
+
+    valid_states = {r.observation.tobytes() for r in records if r.valid}
+    if node_name == "fear_node":
+        buffers = node.learner.buffers
+        stored = [*buffers.danger.contents(), *buffers.safe.contents()]
+        stored += [state for labeller in buffers.labellers.values() for state in labeller.window]
+        assert len(buffers.danger) > 0 and len(buffers.safe) > 0
+    else:
+        replay = node.agent.replay
+        n = len(replay)
+        expected_transitions = [
+            (before, after)
+            for before, after in zip(released, released[1:], strict=False)
+            if after.index == before.index + 1 and not before.event.ends_episode
+        ]
+        assert n == len(expected_transitions) == node.step > 50
+        for slot, (before, after) in enumerate(expected_transitions):
+            assert np.array_equal(replay.observations[slot], before.observation)
+            assert np.array_equal(replay.next_observations[slot], after.observation)
+            assert replay.rewards[slot] == np.float32(after.reward)
+        assert ((replay.actions[:n] >= 0) & (replay.actions[:n] < info.num_actions)).all()
+        assert np.isfinite(replay.rewards[:n]).all()
+        stored = [*replay.observations[:n], *replay.next_observations[:n]]
+    for state in stored:
+        assert finite_and_shaped(state, info.observation_shape)
+        assert np.asarray(state).tobytes() in valid_states, "a state of a rejected or incomplete record was stored"
+    node.destroy_node()
+
+
+# Bad env_info that arrives first: the node must not build a learner from it (nor crash).
+HOSTILE_FIRST_ENV_INFO = [
+    ("[" * 100_000, "layout"),  # nesting beyond the JSON decoder's recursion limit
+    ('{"env_id": "x", "observation_shape": [-1], "observation_dtype": "float32", "num_actions": 2}', "size"),
+    ('{"env_id": "x", "observation_shape": [0], "observation_dtype": "float32", "num_actions": 2}', "size"),
+    (
+        '{"env_id": "x", "observation_shape": [1048576, 1048576], "observation_dtype": "float32", "num_actions": 2}',
+        "size",
+    ),
+    ('{"env_id": "x", "observation_shape": [2, 3, 3], "observation_dtype": "uint8", "num_actions": 2}', "size"),
+    ('{"env_id": "x", "observation_shape": [4.7], "observation_dtype": "float32", "num_actions": 2}', "layout"),
+    ('{"env_id": "x", "observation_shape": [true], "observation_dtype": "float32", "num_actions": 2}', "layout"),
+    ('{"env_id": "x", "observation_shape": [4], "observation_dtype": "foo", "num_actions": 2}', "dtype"),
+    ('{"env_id": "x", "observation_shape": [4], "observation_dtype": "object", "num_actions": 2}', "dtype"),
+    ('{"env_id": "x", "observation_shape": [4], "observation_dtype": "complex64", "num_actions": 2}', "dtype"),
+    ('{"env_id": "x", "observation_shape": [4], "observation_dtype": "float32", "num_actions": 0}', "range"),
+    ('{"env_id": "x", "observation_shape": [4], "observation_dtype": "float32", "num_actions": -3}', "range"),
+    (
+        '{"env_id": "x", "observation_shape": [4], "observation_dtype": "float32", "num_actions": 1' + "0" * 30 + "}",
+        "range",
+    ),
+    ('{"env_id": "x", "observation_shape": [4], "observation_dtype": "float32", "num_actions": Infinity}', "layout"),
+]
+
+
+@pytest.mark.parametrize(
+    "text,kind", HOSTILE_FIRST_ENV_INFO, ids=[f"{k}{i}" for i, (_, k) in enumerate(HOSTILE_FIRST_ENV_INFO)]
+)
+@pytest.mark.parametrize("node_name", ["fear_node", "agent_node"])
+def test_hostile_first_env_info_builds_nothing(ros, node_name, text, kind):
+    ros()
+    node, subscriber = build(node_name, VECTOR_INFO)
+    log = watch_rejections(node)
+    callbacks(node)["/env_info"](String(data=text))
+    assert subscriber.env_info is None and node.env_info is None
+    assert (node.learner if node_name == "fear_node" else node.agent) is None
+    assert_counted(node, Counter({("env_info", kind): 1}), log)
+    callbacks(node)["/env_info"](String(data=VECTOR_INFO.to_json()))  # the real env node is still heard
+    assert subscriber.env_info == VECTOR_INFO
+    node.destroy_node()
+
+
+# --- agent_node: fear-model snapshots -----------------------------------------------------------
+
+
+def snapshot(values: np.ndarray, label: str, msg_type: type = Float32MultiArray, sizes=None) -> Any:
+    msg = arrays.from_array(values.astype(np.float32), labels=[label], msg_type=msg_type)
+    if sizes is not None:
+        msg.layout.dim = [MultiArrayDimension(label=label, size=s, stride=0) for s in sizes]
+    return msg
+
+
+def test_fear_model_snapshots_survive_fuzzing(ros):
+    from fear_ros.nodes.agent_node import AgentNode
+
+    ros()
+    rng = np.random.default_rng([SEED, 2])
+    node = AgentNode()
+    log = watch_rejections(node)
+    expected = Counter()
+    receive = callbacks(node)
+    # a bad snapshot before the learner exists is checked (and counted) once the learner is built
+    receive["/fear_model"](snapshot(np.full(8, np.nan), "fear_parameters step=0 fingerprint=ab"))
+    receive["/env_info"](String(data=VECTOR_INFO.to_json()))
+    expected[("fear_model", "fingerprint")] += 1  # checked before the size and the values
+    replica = node.replica
+    size, fingerprint = replica.num_parameters, replica.fingerprint
+    other = "0" * len(fingerprint) if fingerprint != "0" * len(fingerprint) else "1" * len(fingerprint)
+    newest, newest_step = replica.flat_parameters().copy(), 0
+    huge = snapshot(np.ones(2**20), f"fear_parameters step=0 fingerprint={fingerprint}")
+    step = 0
+    for _ in range(150):
+        vector = (rng.standard_normal(size) * rng.choice([1e-3, 1.0, 1e30])).astype(np.float32)
+        step = max(0, step + int(rng.integers(-3, 10)))  # sometimes older than the last: kept, not loaded
+        label = f"fear_parameters step={step} fingerprint={fingerprint}"
+        poisoned = vector.copy()
+        poisoned[rng.integers(size)] = rng.choice([np.nan, np.inf, -np.inf])
+        options: list[Fuzzed] = [
+            (arrays.flat_parameters_to_msg(vector, step, fingerprint), None),
+            (snapshot(poisoned, label), "nan"),
+            (snapshot(vector[:-1], label), "size"),
+            (snapshot(np.r_[vector, vector], label), "size"),
+            (huge, "size"),
+            (snapshot(vector, f"fear_parameters step={step} fingerprint={other}"), "fingerprint"),
+            (snapshot(vector, f"fear_parameters step=-{step + 1} fingerprint={fingerprint}"), "layout"),
+            (snapshot(vector, "weights"), "layout"),
+            (snapshot(vector, label, sizes=(size // 2, 2) if size % 2 == 0 else (size, 1)), "layout"),
+            (snapshot(vector, label, sizes=(size + 1,)), "layout"),
+            (snapshot(vector, label, msg_type=Float64MultiArray), "type"),
+        ]
+        message, kind = options[0] if rng.random() < 0.4 else options[rng.integers(len(options))]
+        receive["/fear_model"](message)
+        if kind is None and step >= newest_step:
+            newest, newest_step = vector, step
+        if kind is not None:
+            expected[("fear_model", kind)] += 1
+        assert node.replica_step == newest_step
+        assert np.array_equal(replica.flat_parameters(), newest), "the replica holds the newest valid snapshot"
+    assert_counted(node, expected, log)
+    assert newest_step > 100
+    node.destroy_node()
+
+
+# --- env_node: actions --------------------------------------------------------------------------
+
+
+def test_env_node_actions_survive_fuzzing(ros):
+    from fear_ros.nodes.env_node import EnvNode
+
+    ros()
+    rng = np.random.default_rng([SEED, 3])
+    node = EnvNode()
+    log = watch_rejections(node)
+    assert set(callbacks(node)) == {"/action"}
+    receive = callbacks(node)["/action"]
+    expected = Counter()
+    num_actions = node.info.num_actions
+    for sequence in (1, 2, 3):  # before the first record: nothing awaits an action
+        receive(Int32(data=0), message_info(sequence))
+    expected[("action", "unexpected")] = 3
+    node._start_when_subscribed()
+    assert node.started
+    sequences = np.arange(4, 1500, dtype=np.int64)
+    swaps = np.flatnonzero(rng.random(sequences.size - 1) < 0.05)
+    for i in swaps:  # reordered: a later action overtakes an earlier one, which is then stale
+        sequences[i], sequences[i + 1] = sequences[i + 1], sequences[i]
+    last_applied = applied = 0
+    for sequence in sequences.tolist():
+        if rng.random() < 0.05:
+            sequence = int(rng.integers(1, last_applied + 1)) if last_applied else sequence  # a repeat
+        roll = rng.random()
+        if roll < 0.1:
+            message, kind = Int32(data=int(rng.choice([-1, num_actions, 2**31 - 1, -(2**31), 1000, -77]))), "range"
+        elif roll < 0.13:
+            message, kind = Float32(data=1.0), "type"
+        else:
+            message, kind = Int32(data=int(rng.integers(num_actions))), None
+        if sequence <= last_applied:
+            kind = "duplicate"  # checked before the payload
+        receive(message, message_info(sequence))
+        if kind is None:
+            last_applied, applied = sequence, applied + 1
+        else:
+            expected[("action", kind)] += 1
+    assert_counted(node, expected, log)
+    assert node.steps == applied > 1000
+    assert node.records == 1 + node.steps + node.episodes  # one record per step plus one per reset
+    node.destroy_node()
+
+
+# --- agent_node in real-time mode: the robot's sensors (config/robot_sim.yaml) --------------------
+
+
+def realtime_params(tmp_path: Path) -> Path:
+    document = yaml.safe_load(CONFIG.read_text())
+    document["/**/agent_node"]["ros__parameters"].update(
+        reset_service="", output_dir=str(tmp_path), replay_capacity=5000, checkpoint_interval=0
+    )
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(document))
+    return path
+
+
+def scan(ranges: Any, range_min: float = 0.12, range_max: float = 3.5) -> LaserScan:
+    msg = LaserScan(angle_min=-math.pi, angle_increment=2 * math.pi / max(len(ranges), 1))
+    msg.range_min, msg.range_max = range_min, range_max
+    msg.ranges = array.array("f", np.asarray(ranges, dtype=np.float32).tobytes())
+    return msg
+
+
+@cache
+def huge_scan() -> LaserScan:
+    return scan(np.random.default_rng(SEED).uniform(0.2, 3.0, 1_000_000))
+
+
+def scan_messages(rng: np.random.Generator) -> list[Fuzzed]:
+    ranges = rng.uniform(0.0, 5.0, 360).astype(np.float32)
+    ranges[rng.random(360) < 0.05] = np.float32(rng.choice([np.inf, -np.inf, np.nan]))  # REP 117: all valid
+    return [
+        (laser.from_ranges(ranges, angle_min=-math.pi, angle_increment=0.0175, range_min=0.12, range_max=3.5), None),
+        (scan(ranges, 0.0, 10.0), None),
+        (huge_scan(), None),  # huge, but a scan: the sector minima of a million beams
+        (scan(ranges[:0]), "size"),
+        (scan(ranges[:10]), "size"),  # fewer beams than the 24 sectors
+        (scan(ranges, 0.12, 0.0), "layout"),
+        (scan(ranges, 3.0, 1.0), "layout"),
+        (scan(ranges, 0.12, float(rng.choice([np.inf, np.nan]))), "layout"),
+        (scan(ranges, -1.0, 3.5), "layout"),
+        (Odometry(), "type"),
+    ]
+
+
+def odom_messages(rng: np.random.Generator) -> list[Fuzzed]:
+    def odom(x=0.0, y=0.0, yaw=0.0, vx=0.0, vyaw=0.0, **elsewhere) -> Odometry:
+        msg = Odometry()
+        msg.pose.pose.position.x, msg.pose.pose.position.y = x, y
+        msg.pose.pose.orientation = quaternion_from_yaw(yaw)
+        msg.twist.twist.linear.x, msg.twist.twist.angular.z = vx, vyaw
+        for name, value in elsewhere.items():
+            setattr(msg.pose.pose.position if name == "z" else msg.twist.twist.linear, name[-1], value)
+        return msg
+
+    x, y, yaw, vx, vyaw = rng.uniform(-2, 2, 5)
+    unnormalised = odom(x, y)
+    unnormalised.pose.pose.orientation.z, unnormalised.pose.pose.orientation.w = 3.0, 4.0
+    zero_quaternion = odom(x, y)
+    zero_quaternion.pose.pose.orientation.w = 0.0
+    nan_quaternion = odom(x, y)
+    nan_quaternion.pose.pose.orientation.x = float("nan")
+    bad = float(rng.choice([np.nan, np.inf, -np.inf]))
+    return [
+        (odom(x, y, yaw, vx, vyaw), None),
+        (unnormalised, None),
+        (odom(x, y, yaw, 1e38, vyaw), None),  # large, but it fits float32
+        (odom(x, y, yaw, vx, vyaw, z=float("nan"), vy=float("inf")), None),  # fields not in the state are ignored
+        (odom(bad, y, yaw, vx, vyaw), "nan"),
+        (odom(x, y, yaw, vx, bad), "nan"),
+        (nan_quaternion, "nan"),
+        (zero_quaternion, "range"),
+        (odom(1e300, y, yaw, vx, vyaw), "range"),  # finite, but infinite in the float32 state vector
+        (odom(x, y, yaw, -1e39, vyaw), "range"),
+        (LaserScan(), "type"),
+    ]
+
+
+def test_realtime_robot_sensors_survive_fuzzing(tmp_path):
+    from fear_ros.nodes.agent_node import AgentNode
+
+    rclpy.init(args=["fuzz", "--ros-args", "--params-file", str(realtime_params(tmp_path))])
+    try:
+        node = AgentNode()
+        rng = np.random.default_rng([SEED, 4])
+        log = watch_rejections(node)
+        driver = node.realtime
+        receive = callbacks(node)
+        assert set(receive) == {"/fear_model", "/scan", "/odom", "/bumper", "/reward"}
+        section = yaml.safe_load(CONFIG.read_text())["/**/agent_node"]["ros__parameters"]
+        fields = json.loads(section["state_topics"])[1]["fields"]
+        scan_reading, odom_reading = laser.LaserScanAdapter(24), OdometryAdapter(fields)
+        valid_scans, valid_odoms = set(), set()
+        expected = Counter()
+        reward_sum = 0.0  # what the reward rule holds since the last tick
+        for _ in range(1500):
+            topic = str(rng.choice(["scan", "odom", "bumper", "reward"], p=[0.3, 0.3, 0.15, 0.25]))
+            if topic == "scan":
+                options = scan_messages(rng)
+            elif topic == "odom":
+                options = odom_messages(rng)
+            elif topic == "bumper":
+                options = [(Bool(data=bool(rng.random() < 0.1)), None), (Float32(data=1.0), "type")]
+            else:
+                value = float(rng.choice([rng.normal(), 0.5, FLOAT32_MAX, -FLOAT32_MAX]))
+                in_range = abs(reward_sum + value) <= FLOAT32_MAX
+                options = [
+                    (Float32(data=value), None if in_range else "range"),
+                    (Float32(data=float(rng.choice([np.nan, np.inf, -np.inf]))), "nan"),
+                    (Bool(data=True), "type"),
+                ]
+            message, kind = options[0] if rng.random() < 0.5 else options[rng.integers(len(options))]
+            receive[f"/{topic}"](message)
+            if kind is not None:
+                expected[(topic, kind)] += 1
+            elif topic == "scan":
+                valid_scans.add(scan_reading.to_array(message).tobytes())
+            elif topic == "odom":
+                valid_odoms.add(odom_reading.to_array(message).tobytes())
+            elif topic == "reward":
+                reward_sum += message.data
+            if rng.random() < 0.3:
+                driver.tick()  # a reset is done at once (no reset service): readings cleared, fresh ones awaited
+                reward_sum = 0.0
+        assert_counted(node, expected, log)
+        readings = driver.robot.state._readings
+        for topic, reading in readings.items():
+            assert finite_and_shaped(reading.values, (24,) if topic == "scan" else (6,))
+        replay = node.agent.replay
+        n = len(replay)
+        assert n == node.step > 100 and driver.stepper.counters.catastrophes > 3
+        for state in [*replay.observations[:n], *replay.next_observations[:n]]:
+            assert finite_and_shaped(state, (30,))
+            assert state[:24].tobytes() in valid_scans and state[24:].tobytes() in valid_odoms
+        assert np.isfinite(replay.rewards[:n]).all()
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+
+
+def test_a_tick_never_sums_rewards_beyond_float32():
+    rng = np.random.default_rng([SEED, 5])
+    section = yaml.safe_load(CONFIG.read_text())["/**/agent_node"]["ros__parameters"]
+    robot = RobotInterface.from_json(
+        section["state_topics"], section["catastrophe_rule"], section["reward_rule"], section["twist_table"]
+    )
+    rejected = 0
+    for _ in range(200):
+        try:
+            robot.update("reward", Float32(data=float(rng.choice([FLOAT32_MAX, -FLOAT32_MAX, 1e38]))), 0)
+        except MessageRejected as err:
+            assert err.kind == "range"
+            rejected += 1
+        if rng.random() < 0.2:
+            assert abs(robot.reward.take()) <= FLOAT32_MAX
+    assert rejected > 10 and abs(robot.reward.take()) <= FLOAT32_MAX
+
+
+@pytest.mark.parametrize("adapter", ["odometry", "imu"])
+def test_finite_values_beyond_float32_are_rejected_not_made_infinite(adapter):
+    from sensor_msgs.msg import Imu
+
+    from msg_adapters.imu import ImuAdapter
+
+    if adapter == "odometry":
+        reader, msg = OdometryAdapter(["x", "vyaw"]), Odometry()
+        msg.pose.pose.position.x = 1e300
+        fits = Odometry()
+        fits.pose.pose.position.x = 1e38
+    else:
+        reader, msg = ImuAdapter(["vyaw", "ax"]), Imu()
+        msg.linear_acceleration.x = -1e39
+        fits = Imu()
+        fits.linear_acceleration.x = -1e38
+    with pytest.raises(MessageRejected) as rejected:
+        reader.to_array(msg)
+    assert rejected.value.kind == "range"
+    assert np.isfinite(reader.to_array(fits)).all()
+
+
+# --- robot_sim_node: cmd_vel --------------------------------------------------------------------
+
+
+def test_robot_sim_cmd_vel_survives_fuzzing(tmp_path):
+    from fear_ros.nodes.robot_sim_node import RobotSimNode
+
+    rclpy.init(args=["fuzz", "--ros-args", "--params-file", str(CONFIG)])
+    try:
+        node = RobotSimNode()
+        rng = np.random.default_rng([SEED, 6])
+        log = watch_rejections(node)
+        assert set(callbacks(node)) == {"/cmd_vel"}
+        receive = callbacks(node)["/cmd_vel"]
+        expected = Counter()
+        last_valid = (0.0, 0.0)
+        for _ in range(1000):
+            linear, angular = (float(v) for v in rng.choice([rng.normal(), 1e300, -1e300, 0.3], size=2))
+            message = Twist()
+            message.linear.x, message.angular.z = linear, angular
+            message.linear.y = float(rng.choice([0.0, np.nan, np.inf]))  # a planar base ignores it
+            kind = None
+            if rng.random() < 0.2:
+                bad = float(rng.choice([np.nan, np.inf, -np.inf]))
+                if rng.random() < 0.5:
+                    message.linear.x = bad
+                else:
+                    message.angular.z = bad
+                kind = "nan"
+            elif rng.random() < 0.05:
+                message, kind = Float32(data=0.1), "type"
+            receive(message)
+            if kind is None:
+                last_valid = (message.linear.x, message.angular.z)
+                assert node.command.command == last_valid
+            else:
+                expected[("cmd_vel", kind)] += 1
+                assert node.command.command == last_valid, "a bad command must not replace the held one"
+            node._step()
+            if node.world.collided:
+                node._reset()
+            pose = node.world.pose
+            assert all(math.isfinite(v) for v in (pose.x, pose.y, pose.yaw, node.world.linear, node.world.angular))
+        assert_counted(node, expected, log)
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+
+
+# --- bag_env_node: danger scores ----------------------------------------------------------------
+
+
+def test_bag_env_node_danger_scores_survive_fuzzing(ros, tmp_path):
+    from fear_ros.bag.synthetic import rollout, write_pipeline_bag
+    from fear_ros.config import EnvConfig
+    from fear_ros.nodes.bag_env_node import BagEnvNode
+
+    bag = write_pipeline_bag(tmp_path / "bag", *rollout(EnvConfig(env_id="CartPole-v0"), 300, seed=3))
+    ros("-p", f"bag_path:={bag}")
+    rng = np.random.default_rng([SEED, 7])
+    node = BagEnvNode()
+    assert set(callbacks(node)) == {"/danger"}
+    receive = callbacks(node)["/danger"]
+    node.started_at = time.monotonic()  # what the start timer does once fear_node is matched
+    node._publish_next()
+    expected, valid = Counter(), 0
+    while node.published < len(node.schedule):
+        roll = rng.random()
+        if roll < 0.1:
+            message, kind = Float32(data=float(rng.choice([np.nan, np.inf, -np.inf]))), "nan"
+        elif roll < 0.15:
+            message, kind = Float32(data=float(rng.choice([-0.5, 1.5, -FLOAT32_MAX]))), "range"
+        else:
+            message, kind = Float32(data=float(rng.uniform(0, 1))), None
+        receive(message)
+        if kind is None:
+            valid += 1
+        else:
+            expected[("danger", kind)] += 1
+    assert all(math.isfinite(d) and 0.0 <= d <= 1.0 for d in node.dangers), "a bad danger score was kept"
+    assert len(node.dangers) == valid
+    assert dict(node.rejections.counts) == dict(expected)
+    node.destroy_node()
+
+
+# --- over DDS: the counts on the diagnostics topic ----------------------------------------------
+
+
+def test_rejections_reach_the_diagnostics_topic_over_dds(ros):
+    from fear_ros.nodes.env_node import EnvNode
+    from fear_ros.nodes.qos import ACTION_QOS, DIAGNOSTICS_QOS
+
+    ros()
+    env = EnvNode()
+    probe = rclpy.create_node("fuzz_probe")
+    actions = probe.create_publisher(Int32, "action", ACTION_QOS)
+    statuses: list[dict[str, str]] = []
+
+    def keep(array: DiagnosticArray) -> None:
+        statuses.extend(status_values(s) for s in array.status if s.name == "fear_ros/env_node")
+
+    probe.create_subscription(DiagnosticArray, "diagnostics", keep, DIAGNOSTICS_QOS)
+    executor = SingleThreadedExecutor()
+    executor.add_node(env)
+    executor.add_node(probe)
+
+    def spin_until(done: Callable[[], bool], timeout_s: float, what: str) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not done():
+            assert time.monotonic() < deadline, f"timed out waiting for {what}"
+            executor.spin_once(timeout_sec=0.05)
+
+    try:
+        action_subscription = next(s for s in env.subscriptions if s.topic_name == "/action")
+
+        def ready() -> bool:
+            matched = actions.get_subscription_count() > 0 and action_subscription.get_publisher_count() > 0
+            return env.started and matched
+
+        spin_until(ready, 10, "env_node to start and the action topic to match")
+        bad = [-1, 2, 7, 2**31 - 1, -(2**31), 99, -5]
+        for value in [0, *bad, 1, 1]:
+            actions.publish(Int32(data=value))
+        spin_until(lambda: env.steps == 3 and env.rejections.total == len(bad), 10, "the actions")
+        expected = {("action", "range"): len(bad)}
+        spin_until(lambda: statuses and rejection_counts(statuses[-1]) == expected, 5, "the counts on diagnostics")
+        assert statuses[-1]["rejected/action/range"] == str(len(bad)) and statuses[-1]["steps"] == "3"
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        probe.destroy_node()
+        env.destroy_node()
