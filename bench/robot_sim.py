@@ -78,6 +78,33 @@ def table(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def plot(out: Path, steps: int, seeds: list[int], fear_factor: float, path: Path) -> None:
+    """Fig. 3 style: cumulative collisions and return vs ticks, mean and ±1 std band per agent."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import _common
+    import matplotlib.pyplot as plt
+    from learning import RETURN_WINDOW, load_curves
+
+    grid = np.linspace(0, steps, 200)
+    fig, (ax_cat, ax_ret) = plt.subplots(1, 2, figsize=(9, 3.4))
+    for label, factor, color in (("DQN (λ = 0)", 0.0, "tab:red"), ("IF-DQN", fear_factor, "tab:blue")):
+        curves = [load_curves(out / f"lambda{factor:g}" / f"seed{seed}", grid) for seed in seeds]
+        label = f"{label} ({len(seeds)} seeds)"
+        _common.band_plot(ax_cat, grid, np.array([c[0] for c in curves]), label, color)
+        _common.band_plot(ax_ret, grid, np.array([c[1] for c in curves]), label, color)
+    ax_cat.set(xlabel="agent ticks", ylabel="cumulative collisions", title="robot_sim: collisions")
+    ax_ret.set(xlabel="agent ticks", ylabel=f"episode return (mean of last {RETURN_WINDOW})", title="robot_sim: return")
+    ax_cat.legend(loc="upper left", fontsize=8)
+    for ax in (ax_cat, ax_ret):
+        ax.grid(alpha=0.3)
+        ax.set_xlim(0, steps)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=4000, help="agent ticks per run")
@@ -90,10 +117,14 @@ def main(argv: list[str] | None = None) -> int:
         help='override the agent\'s reward_rule JSON, e.g. \'{"kind": "forward_speed", "topic": "odom"}\'',
     )
     parser.add_argument("--out", default="bench/results/robot_sim")
+    parser.add_argument("--plot-only", action="store_true", help="only redraw robot_sim.png from --out's runs")
     args = parser.parse_args(argv)
     configured = yaml.safe_load(CONFIG.read_text())["/**/agent_node"]["ros__parameters"]["fear_factor"]
     fear_factor = configured if args.fear_factor is None else args.fear_factor
     out = Path(args.out)
+    if args.plot_only:
+        plot(out, args.steps, args.seeds, fear_factor, out / "robot_sim.png")
+        return 0
     jobs = [
         (
             seed,
@@ -110,6 +141,7 @@ def main(argv: list[str] | None = None) -> int:
         results = pool.map(_worker, jobs)
     markdown = table(results)
     (out / "results.json").write_text(json.dumps({"results": results, "table": markdown}, indent=2))
+    plot(out, args.steps, args.seeds, fear_factor, out / "robot_sim.png")
     print(markdown)
     return 0
 
