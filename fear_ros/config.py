@@ -144,7 +144,26 @@ class EnvNodeOptions:
 
 
 @dataclass
-class FearNodeOptions:
+class PublisherTrustOptions:
+    """Who may publish on the topics where a rogue would do harm (``fear_ros.nodes.publisher_guard``)."""
+
+    trusted_record_publishers: list[str] = param(
+        ["env_node", "agent_node", "bag_env_node"],
+        "Nodes that may publish the record topics (observation, reward, catastrophe, episode_event, env_info), "
+        "one publisher each per topic ('/ns/name' for one namespace only); any other publisher is warned about.",
+    )
+    trusted_fear_publishers: list[str] = param(
+        ["fear_node"], "Nodes that may publish danger and fear_model, one publisher each per topic."
+    )
+    strict_publishers: bool = param(
+        False,
+        "Ignore every message on a guarded topic while it has an unexpected publisher (a quarantine: "
+        "graph introspection cannot tell one publisher's messages from another's; SROS2 authenticates them).",
+    )
+
+
+@dataclass
+class FearNodeOptions(PublisherTrustOptions):
     """Parameters of fear_node beyond the experiment's FearConfig."""
 
     output_dir: str = param("runs/latest", "Directory for fear.pt (the danger and safe buffers and the model).")
@@ -163,7 +182,7 @@ class FearNodeOptions:
 
 
 @dataclass
-class AgentNodeOptions:
+class AgentNodeOptions(PublisherTrustOptions):
     """Parameters of agent_node beyond the experiment's AgentConfig."""
 
     snapshot_timeout_s: float = param(

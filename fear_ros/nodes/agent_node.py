@@ -48,6 +48,7 @@ from fear_ros.nodes import topics
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
 from fear_ros.nodes.parameters import declare_config
+from fear_ros.nodes.publisher_guard import PublisherGuard
 from fear_ros.nodes.qos import ACTION_QOS, LATCHED_QOS
 from fear_ros.nodes.record_subscriber import EnvInfo, RecordSubscriber
 from msg_adapters import MessageRejected
@@ -99,6 +100,10 @@ class AgentNode(FearRosNode):
         self.fear_resyncs = 0
         self.known_fear_publishers: set[tuple[int, ...]] = set()
         self.last_snapshot_time: float | None = None
+        # In real time the agent itself publishes the records fear_node learns from (under tick_record_source).
+        realtime = self.options.stepping == "realtime"
+        sources = [self.options.tick_record_source] if realtime else self.options.record_sources
+        self.publisher_guard = PublisherGuard.for_pipeline(self, sources, self.options, self.rejections)
         self.create_subscription(Float32MultiArray, topics.FEAR_MODEL, self._on_snapshot, LATCHED_QOS)
         self.diagnostics = DiagnosticsPublisher(self, "fear_ros/agent_node")
         self.streams: dict[str, RecordStream] = {}
@@ -118,7 +123,9 @@ class AgentNode(FearRosNode):
         self.streams = {
             source: RecordStream(
                 source,
-                RecordSubscriber(self, self.rejections, self._on_env_info, self._on_record, source),
+                RecordSubscriber(
+                    self, self.rejections, self._on_env_info, self._on_record, source, self.publisher_guard.admit
+                ),
                 self.create_publisher(Int32, topics.in_source(source, topics.ACTION), ACTION_QOS),
             )
             for source in self.options.record_sources
@@ -161,6 +168,8 @@ class AgentNode(FearRosNode):
         return True
 
     def _on_snapshot(self, msg: Float32MultiArray) -> None:
+        if not self.publisher_guard.admit(topics.FEAR_MODEL):
+            return
         if self.replica is None:
             self.latest_snapshot = msg
             return
@@ -314,6 +323,7 @@ class AgentNode(FearRosNode):
                 "duplicates": duplicates,
                 "rejected": self.rejections.total,
                 **self.rejections.as_values(),
+                **self.publisher_guard.as_values(),
                 "stale_syncs": self.stale_syncs,
                 "fear_resyncs": self.fear_resyncs,
                 "seconds_since_snapshot": self._seconds_since_snapshot(),

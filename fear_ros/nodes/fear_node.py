@@ -7,7 +7,8 @@ score on ``danger``. The buffers are checkpointed to ``fear.pt`` every ``fear_ch
 steps and on exit (end, Ctrl-C, SIGTERM); each catastrophe's danger states are also appended to
 ``danger_log.bin`` and fsynced at once, so a SIGKILL loses no danger state (``resume`` replays them).
 With ``record_sources`` one fear node learns from several env nodes (robots), each with its own
-segments, so a catastrophe of one robot never labels another's states.
+segments, so a catastrophe of one robot never labels another's states. Publishers beyond the expected
+ones on its record, danger and fear_model topics are warned about (``publisher_guard``).
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from fear_ros.nodes import topics
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
 from fear_ros.nodes.parameters import declare_config
+from fear_ros.nodes.publisher_guard import PublisherGuard
 from fear_ros.nodes.qos import DANGER_QOS, LATCHED_QOS
 from fear_ros.nodes.record_subscriber import EnvInfo, RecordSubscriber
 from msg_adapters.arrays import flat_parameters_to_msg
@@ -58,8 +60,13 @@ class FearNode(FearRosNode):
         self.snapshot_publisher = self.create_publisher(Float32MultiArray, topics.FEAR_MODEL, LATCHED_QOS)
         self.diagnostics = DiagnosticsPublisher(self, "fear_ros/fear_node")
         self.env_info: EnvInfo | None = None
+        self.publisher_guard = PublisherGuard.for_pipeline(
+            self, self.options.record_sources, self.options, self.rejections
+        )
         self.sources = [
-            RecordSubscriber(self, self.rejections, self._on_env_info, self._on_record, source)
+            RecordSubscriber(
+                self, self.rejections, self._on_env_info, self._on_record, source, self.publisher_guard.admit
+            )
             for source in self.options.record_sources
         ]
         self.create_timer(1.0, self._publish_diagnostics)
@@ -140,6 +147,7 @@ class FearNode(FearRosNode):
             "duplicates": sum(source.assembler.stats.duplicates for source in self.sources),
             "rejected": self.rejections.total,
             **self.rejections.as_values(),
+            **self.publisher_guard.as_values(),
         }
         if learner is not None:
             counts = learner.buffers.counts

@@ -87,7 +87,9 @@ class RecordSubscriber:
     """Waits for ``env_info``, then assembles records from the four per-step topics of one source.
 
     ``on_record(source, record)`` receives them in publication order; ``source`` is the topic prefix
-    (a robot's namespace, ``''`` for a single env node in this namespace).
+    (a robot's namespace, ``''`` for a single env node in this namespace). ``admit(topic)``, if given
+    (the node's :class:`~fear_ros.nodes.publisher_guard.PublisherGuard`), may refuse a message before
+    it is decoded, counting the refusal itself.
     """
 
     def __init__(
@@ -97,9 +99,11 @@ class RecordSubscriber:
         on_env_info: Callable[[EnvInfo], None],
         on_record: Callable[[str, StepRecord], None],
         source: str = "",
+        admit: Callable[[str], bool] | None = None,
     ) -> None:
         self.node = node
         self.source = source
+        self.admit = admit or (lambda topic: True)
         self.rejections = rejections
         self.on_env_info = on_env_info
         self.on_record = on_record
@@ -112,6 +116,8 @@ class RecordSubscriber:
 
     def receive_env_info(self, msg: String) -> None:
         """Handle the env description; the per-step subscriptions are made once it is known."""
+        if not self.admit(topics.in_source(self.source, topics.ENV_INFO)):
+            return
         try:
             info = EnvInfo.from_json(msg.data)
         except MessageRejected as err:
@@ -168,6 +174,8 @@ class RecordSubscriber:
     def receive(self, part: str, msg: Any, sequence_number: int) -> None:
         """Decode one message (rejecting bad ones, counted) and hand on whatever records it completes."""
         topic, _, decode = self.decoders[part]
+        if not self.admit(topic):
+            return
         try:
             value = decode(msg)
         except MessageRejected as err:

@@ -1,0 +1,221 @@
+"""Who may speak: publishers beyond the expected ones on the topics where a rogue would do harm.
+
+A fake ``catastrophe`` labels safe states dangerous, a fake ``danger`` score misleads whoever acts
+on it, a fake ``fear_model`` snapshot replaces the agent's fear replica. Each guarded topic expects
+publishers of a few node names, one endpoint per name; the pure :func:`unexpected_publishers` tells
+the others apart, and :class:`PublisherGuard` watches the ROS graph, warns and counts.
+
+This is graph introspection, not authentication: a node name is whatever its owner says it is, so a
+rogue under an expected name shows only by the count (a second endpoint under that name). rclpy's
+message info carries no publisher GID, so strict mode cannot drop a rogue's messages alone; it
+quarantines the topic instead (every message on it is dropped while an unexpected publisher is
+there, the expected publishers' too). A quarantine costs data: the records it cuts short are lost, and
+a latched env_info or snapshot that arrives during it is not sent again; a killed node stays in the
+graph until its DDS lease runs out, so its restarted successor is a second endpoint until then.
+Real per-message authentication is SROS2's job (DDS security: signed participants, access control
+per topic).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from rclpy.node import Node
+
+from fear_ros.config import PublisherTrustOptions
+from fear_ros.nodes import topics
+from fear_ros.nodes.diagnostics import RejectionCounter
+
+#: Rejection kind of a message dropped because its topic is quarantined (strict mode).
+UNTRUSTED = "untrusted"
+#: Diagnostics key of the unexpected publishers, in total and per topic (``unexpected_publishers/<topic>``).
+UNEXPECTED_KEY = "unexpected_publishers"
+#: The node name rmw gives an endpoint until its participant's ROS node information is discovered
+#: (for good, on a DDS participant that is no ROS node at all).
+UNKNOWN_NODE_NAME = "_NODE_NAME_UNKNOWN_"
+#: The record topics of one source: what the env node (or a real-time agent) publishes.
+RECORD_TOPICS = (topics.OBSERVATION, topics.REWARD, topics.CATASTROPHE, topics.EPISODE_EVENT, topics.ENV_INFO)
+
+Gid = tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """One publisher of a topic, as the ROS graph shows it."""
+
+    node_name: str
+    node_namespace: str
+    gid: Gid
+
+    @classmethod
+    def from_info(cls, info: Any) -> Endpoint:
+        """From rclpy's ``TopicEndpointInfo``."""
+        return cls(info.node_name, info.node_namespace, tuple(info.endpoint_gid))
+
+    @property
+    def node(self) -> str:
+        """The fully qualified node name (``/robot1/env_node``)."""
+        return f"{self.node_namespace.rstrip('/')}/{self.node_name}"
+
+    @property
+    def identified(self) -> bool:
+        return self.node_name != UNKNOWN_NODE_NAME
+
+
+def trusted_entry(endpoint: Endpoint, trusted: Iterable[str]) -> str | None:
+    """The entry of ``trusted`` naming the endpoint's node: one with a ``/`` is a fully qualified name,
+    one without matches that node name in any namespace."""
+    for entry in trusted:
+        if entry == (endpoint.node if "/" in entry else endpoint.node_name):
+            return entry
+    return None
+
+
+def unexpected_publishers(
+    endpoints: Sequence[Endpoint], trusted: Sequence[str], incumbents: Mapping[str, Gid] | None = None
+) -> tuple[list[Endpoint], dict[str, Gid]]:
+    """The unexpected endpoints among one topic's publishers, and the endpoint that holds each trusted name.
+
+    Each trusted name may hold one endpoint: the one that held it at the previous check
+    (``incumbents``, as this function returned them) while it is still in the graph, else the first
+    in graph order. Unexpected are the rest: nodes of no trusted name (or not yet known by name), and
+    a second endpoint under a trusted name (a rogue using the name, or a restarted node whose killed
+    incarnation stays in the graph until its DDS lease runs out).
+    """
+    present = {endpoint.gid for endpoint in endpoints}
+    held = {name: gid for name, gid in (incumbents or {}).items() if name in trusted and gid in present}
+    unexpected = []
+    for endpoint in endpoints:
+        name = trusted_entry(endpoint, trusted)
+        if name is not None and held.setdefault(name, endpoint.gid) == endpoint.gid:
+            continue
+        unexpected.append(endpoint)
+    return unexpected, held
+
+
+def pipeline_topics(
+    sources: Iterable[str], record_publishers: Sequence[str], fear_publishers: Sequence[str]
+) -> dict[str, tuple[str, ...]]:
+    """The topics fear_node and agent_node guard, each with its trusted node names: every source's
+    record topics and danger score, and fear_model."""
+    guarded = {}
+    for source in sources:
+        for name in RECORD_TOPICS:
+            guarded[topics.in_source(source, name)] = tuple(record_publishers)
+        guarded[topics.in_source(source, topics.DANGER)] = tuple(fear_publishers)
+    guarded[topics.FEAR_MODEL] = tuple(fear_publishers)
+    return guarded
+
+
+@dataclass
+class TopicWatch:
+    """What the guard knows of one topic's publishers."""
+
+    resolved: str
+    trusted: tuple[str, ...]
+    publisher_count: int = -1  #: at the last check (-1: not checked yet)
+    unexpected: list[Endpoint] = field(default_factory=list)
+    incumbents: dict[str, Gid] = field(default_factory=dict)
+    reported: int = 0  #: unexpected endpoints at the last check that have been warned about
+    ever_reported: bool = False
+
+
+class PublisherGuard:
+    """Checks the guarded topics' publishers every ``period_s``; warns once per unexpected (topic, node).
+
+    With ``strict``, :meth:`admit` drops (and counts as ``untrusted``) every message on a topic while
+    that topic has an unexpected publisher.
+    """
+
+    def __init__(
+        self,
+        node: Node,
+        trusted_by_topic: Mapping[str, Sequence[str]],
+        rejections: RejectionCounter,
+        strict: bool = False,
+        period_s: float = 1.0,
+    ) -> None:
+        self.node = node
+        self.logger = node.get_logger()
+        self.rejections = rejections
+        self.strict = strict
+        self.period_s = period_s
+        self.watches = {
+            topic: TopicWatch(node.resolve_topic_name(topic), tuple(trusted))
+            for topic, trusted in trusted_by_topic.items()
+        }
+        self.warned: set[tuple[str, str]] = set()
+        self.unidentified_since: dict[Gid, float] = {}
+        node.create_timer(period_s, self.check)
+
+    @classmethod
+    def for_pipeline(
+        cls, node: Node, sources: Iterable[str], options: PublisherTrustOptions, rejections: RejectionCounter
+    ) -> PublisherGuard:
+        """The guard of fear_node or agent_node, from their ``trusted_*_publishers`` and ``strict_publishers``."""
+        trusted = pipeline_topics(sources, options.trusted_record_publishers, options.trusted_fear_publishers)
+        return cls(node, trusted, rejections, options.strict_publishers)
+
+    def check(self) -> None:
+        """Look at every guarded topic's publishers now."""
+        for topic in self.watches:
+            self._check(topic)
+
+    def _check(self, topic: str) -> None:
+        watch = self.watches[topic]
+        endpoints = [Endpoint.from_info(info) for info in self.node.get_publishers_info_by_topic(watch.resolved)]
+        watch.unexpected, watch.incumbents = unexpected_publishers(endpoints, watch.trusted, watch.incumbents)
+        watch.publisher_count = len(endpoints)
+        watch.reported = sum(self._report(topic, watch, endpoint) for endpoint in watch.unexpected)
+        watch.ever_reported |= watch.reported > 0
+
+    def _report(self, topic: str, watch: TopicWatch, endpoint: Endpoint) -> bool:
+        """Warn of an unexpected endpoint (once per topic and node); False while it may still be getting its name."""
+        if (topic, endpoint.node) in self.warned:
+            return True
+        if not endpoint.identified:
+            # rmw learns an endpoint's node name from its participant a moment after the endpoint itself.
+            first_seen = self.unidentified_since.setdefault(endpoint.gid, time.monotonic())
+            if time.monotonic() - first_seen < self.period_s:
+                return False
+            who = "a publisher of no known ROS node"
+        elif trusted_entry(endpoint, watch.trusted) is None:
+            who = f"node '{endpoint.node}', not one of {list(watch.trusted)}"
+        else:
+            who = (
+                f"a second publisher of node '{endpoint.node}' (a rogue using the name, or a restarted node "
+                "whose old endpoint is still in the graph)"
+            )
+        effect = "its messages are ignored while it stays" if self.strict else "not enforced (strict_publishers off)"
+        self.logger.warning(f"unexpected publisher on '{topic}': {who}; {effect}")
+        self.warned.add((topic, endpoint.node))
+        return True
+
+    def allows(self, topic: str) -> bool:
+        """Whether a message on ``topic`` may be used: always without strict mode, else only while every
+        publisher of the topic is expected."""
+        if not self.strict:
+            return True
+        watch = self.watches[topic]
+        # A publisher that joined since the last check changes the count: look again before trusting the topic.
+        if self.node.count_publishers(watch.resolved) != watch.publisher_count:
+            self._check(topic)
+        return not watch.unexpected
+
+    def admit(self, topic: str) -> bool:
+        """:meth:`allows`, counting a refused message as an ``untrusted`` rejection."""
+        if self.allows(topic):
+            return True
+        self.rejections.reject(topic, UNTRUSTED, "the topic has an unexpected publisher (strict_publishers)")
+        return False
+
+    def as_values(self) -> dict[str, int]:
+        """Diagnostics: unexpected publishers now, in total and per topic that has ever had one."""
+        values = {UNEXPECTED_KEY: sum(watch.reported for watch in self.watches.values())}
+        for topic, watch in self.watches.items():
+            if watch.ever_reported:
+                values[f"{UNEXPECTED_KEY}/{topic}"] = watch.reported
+        return values

@@ -1,0 +1,358 @@
+"""Who may speak (issue 7, item 4): publishers beyond the expected ones are detected, and in strict mode ignored.
+
+The pure rule first (names and the one-endpoint-per-name count), then the guard over a hand-built
+graph, then real nodes in one process: a rogue node publishing fake catastrophes, danger scores and a
+fake fear snapshot, and a second node under env_node's own name.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from std_msgs.msg import Bool, Float32, Float32MultiArray
+
+from fear_ros.core.stepping import StepEvent
+from fear_ros.nodes import topics
+from fear_ros.nodes.diagnostics import RejectionCounter
+from fear_ros.nodes.publisher_guard import (
+    UNKNOWN_NODE_NAME,
+    UNTRUSTED,
+    Endpoint,
+    PublisherGuard,
+    pipeline_topics,
+    unexpected_publishers,
+)
+from fear_ros.nodes.qos import DANGER_QOS, LATCHED_QOS, STEP_QOS
+from fear_ros.nodes.record_publisher import RecordPublisher
+from fear_ros.nodes.record_subscriber import EnvInfo
+from msg_adapters.arrays import flat_parameters_to_msg
+
+ENV = Endpoint("env_node", "/", (1,))
+AGENT = Endpoint("agent_node", "/", (2,))
+ROGUE = Endpoint("rogue", "/", (3,))
+IMPOSTER = Endpoint("env_node", "/", (4,))
+TRUSTED = ("env_node", "agent_node")
+INFO = EnvInfo("test/Vector-v0", (4,), "float32", 2)
+
+
+# --- the pure rule ------------------------------------------------------------------------------
+
+
+def test_only_nodes_of_trusted_names_are_expected():
+    unexpected, held = unexpected_publishers([ENV, ROGUE, AGENT], TRUSTED)
+    assert unexpected == [ROGUE]
+    assert held == {"env_node": (1,), "agent_node": (2,)}
+    assert unexpected_publishers([], TRUSTED) == ([], {})
+
+
+def test_a_second_endpoint_under_a_trusted_name_is_unexpected_until_the_first_leaves():
+    unexpected, held = unexpected_publishers([ENV], TRUSTED)
+    assert unexpected == []
+    # The imposter comes first in graph order, but the name is held by the endpoint that had it before.
+    unexpected, held = unexpected_publishers([IMPOSTER, ENV], TRUSTED, held)
+    assert unexpected == [IMPOSTER] and held == {"env_node": (1,)}
+    # Without history the first in graph order holds the name.
+    assert unexpected_publishers([IMPOSTER, ENV], TRUSTED)[0] == [ENV]
+    # The first one gone (a killed env node's lease ran out), its successor holds the name.
+    unexpected, held = unexpected_publishers([IMPOSTER], TRUSTED, held)
+    assert unexpected == [] and held == {"env_node": (4,)}
+
+
+def test_fully_qualified_entries_match_one_namespace_and_unknown_nodes_are_unexpected():
+    robot1 = Endpoint("env_node", "/robot1", (5,))
+    robot2 = Endpoint("env_node", "/robot2", (6,))
+    unknown = Endpoint(UNKNOWN_NODE_NAME, "_NODE_NAMESPACE_UNKNOWN_", (7,))
+    assert robot1.node == "/robot1/env_node" and ENV.node == "/env_node"
+    assert unexpected_publishers([robot2, robot1], ("/robot1/env_node",))[0] == [robot2]
+    assert unexpected_publishers([robot2], ("env_node",))[0] == []
+    assert unexpected_publishers([unknown, ENV], TRUSTED)[0] == [unknown]
+    assert not unknown.identified and ENV.identified
+
+
+def test_pipeline_topics_are_each_sources_records_and_danger_and_the_fear_model():
+    guarded = pipeline_topics(["", "robot2"], ["env_node"], ["fear_node"])
+    records = {"observation", "reward", "catastrophe", "episode_event", "env_info"}
+    assert set(guarded) == (
+        records | {f"robot2/{name}" for name in records} | {"danger", "robot2/danger", "fear_model"}
+    )
+    assert guarded["robot2/catastrophe"] == ("env_node",)
+    assert guarded["danger"] == guarded["fear_model"] == ("fear_node",)
+
+
+# --- the guard over a hand-built graph ----------------------------------------------------------
+
+
+class LogRecorder:
+    """Stands in for a logger: keeps the warnings."""
+
+    def __init__(self) -> None:
+        self.warnings: list[str] = []
+
+    def warning(self, message: str) -> None:
+        self.warnings.append(message)
+
+
+@dataclass
+class Info:
+    """What rclpy's TopicEndpointInfo offers the guard."""
+
+    node_name: str
+    node_namespace: str
+    endpoint_gid: list[int]
+
+
+class FakeGraph:
+    """The few Node methods the guard calls, over a dict of publishers per topic."""
+
+    def __init__(self) -> None:
+        self.publishers: dict[str, list[Endpoint]] = {}
+        self.logger = LogRecorder()
+        self.queries = 0
+
+    def get_logger(self) -> LogRecorder:
+        return self.logger
+
+    def resolve_topic_name(self, topic: str) -> str:
+        return f"/{topic}"
+
+    def create_timer(self, period: float, callback: Callable) -> None:
+        pass
+
+    def get_publishers_info_by_topic(self, topic: str) -> list[Info]:
+        self.queries += 1
+        return [Info(e.node_name, e.node_namespace, list(e.gid)) for e in self.publishers.get(topic, [])]
+
+    def count_publishers(self, topic: str) -> int:
+        return len(self.publishers.get(topic, []))
+
+
+def guard_on(graph: FakeGraph, strict: bool, period_s: float = 1.0) -> PublisherGuard:
+    rejections = RejectionCounter(graph)
+    rejections.logger = LogRecorder()  # the graph's logger keeps the guard's warnings only
+    return PublisherGuard(graph, {"catastrophe": TRUSTED}, rejections, strict, period_s)
+
+
+def test_strict_guard_quarantines_a_topic_while_a_rogue_publishes_there():
+    graph = FakeGraph()
+    graph.publishers["/catastrophe"] = [ENV]
+    guard = guard_on(graph, strict=True)
+    assert guard.admit("catastrophe")
+    graph.publishers["/catastrophe"].append(ROGUE)
+    # No timer tick in between: the changed publisher count makes the guard look again at once.
+    assert not guard.admit("catastrophe") and not guard.admit("catastrophe")
+    assert guard.rejections.counts[("catastrophe", UNTRUSTED)] == 2
+    queries = graph.queries
+    guard.admit("catastrophe")
+    assert graph.queries == queries, "an unchanged count needs no graph query"
+    guard.check()
+    guard.check()
+    assert len(graph.logger.warnings) == 1 and "'/rogue'" in graph.logger.warnings[0]
+    assert "ignored" in graph.logger.warnings[0]
+    assert guard.as_values() == {"unexpected_publishers": 1, "unexpected_publishers/catastrophe": 1}
+    graph.publishers["/catastrophe"].remove(ROGUE)
+    assert guard.admit("catastrophe")
+    assert guard.as_values() == {"unexpected_publishers": 0, "unexpected_publishers/catastrophe": 0}
+
+
+def test_without_strict_mode_a_rogue_is_only_reported():
+    graph = FakeGraph()
+    graph.publishers["/catastrophe"] = [ENV, ROGUE, IMPOSTER]
+    guard = guard_on(graph, strict=False)
+    assert guard.as_values() == {"unexpected_publishers": 0}
+    assert guard.admit("catastrophe")
+    guard.check()
+    assert guard.admit("catastrophe") and not guard.rejections.counts
+    assert guard.as_values() == {"unexpected_publishers": 2, "unexpected_publishers/catastrophe": 2}
+    rogue, imposter = graph.logger.warnings
+    assert "'/rogue', not one of ['env_node', 'agent_node']" in rogue and "not enforced" in rogue
+    assert "second publisher of node '/env_node'" in imposter
+
+
+def test_a_publisher_of_no_known_node_is_quarantined_at_once_and_reported_after_a_period():
+    graph = FakeGraph()
+    graph.publishers["/catastrophe"] = [ENV, Endpoint(UNKNOWN_NODE_NAME, "_NODE_NAMESPACE_UNKNOWN_", (9,))]
+    guard = guard_on(graph, strict=True, period_s=0.05)
+    assert not guard.allows("catastrophe")
+    guard.check()
+    assert graph.logger.warnings == [] and guard.as_values() == {"unexpected_publishers": 0}
+    time.sleep(0.06)
+    guard.check()
+    assert len(graph.logger.warnings) == 1 and "no known ROS node" in graph.logger.warnings[0]
+    assert guard.as_values()["unexpected_publishers/catastrophe"] == 1
+
+
+# --- real nodes in one process ------------------------------------------------------------------
+
+
+@pytest.fixture(params=[True, False], ids=["strict", "lenient"])
+def strict(request) -> bool:
+    return request.param
+
+
+@pytest.fixture
+def ros(tmp_path, strict):
+    args = ["test", "--ros-args", "-p", f"strict_publishers:={str(strict).lower()}"]
+    for name, value in [
+        ("fear_radius", 3),
+        ("fear_factor", 0.0),
+        ("learning_starts", 1_000_000),
+        ("holdout_fraction", 0.0),
+        ("output_dir", tmp_path),
+    ]:
+        args += ["-p", f"{name}:={value}"]
+    rclpy.init(args=args)
+    executor = SingleThreadedExecutor()
+    yield executor
+    for node in executor.get_nodes():
+        executor.remove_node(node)
+        node.destroy_node()
+    executor.shutdown(timeout_sec=1.0)
+    rclpy.try_shutdown()
+
+
+def spin_until(executor: SingleThreadedExecutor, condition: Callable[[], bool], timeout: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, "timed out"
+        executor.spin_once(timeout_sec=0.01)
+
+
+def spin_for(executor: SingleThreadedExecutor, seconds: float) -> None:
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.01)
+
+
+def add_node(executor: SingleThreadedExecutor, name: str):
+    node = rclpy.create_node(name)
+    executor.add_node(node)
+    return node
+
+
+def publish_steps(records: RecordPublisher, count: int, first_event: StepEvent = StepEvent.STEP) -> None:
+    """Harmless records: no catastrophe."""
+    for i in range(count):
+        event = first_event if i == 0 else StepEvent.STEP
+        records.publish(np.full(4, records.count, np.float32), 0.0, False, event)
+
+
+def diagnostics_of(node) -> dict:
+    published = []
+    node.diagnostics.publish = lambda values, *args, **kwargs: published.append(values)
+    node._publish_diagnostics()
+    return published[-1]
+
+
+def test_rogue_catastrophes_and_danger_scores_are_detected_and_in_strict_mode_never_reach_the_fear_buffers(ros, strict):
+    from fear_ros.nodes.fear_node import FearNode
+
+    records = RecordPublisher(add_node(ros, "env_node"), INFO)
+    fear = FearNode()
+    ros.add_node(fear)
+    log = fear.publisher_guard.logger = LogRecorder()
+    spin_until(ros, lambda: fear.learner is not None and records.min_subscribers() >= 1)
+    publish_steps(records, 5, StepEvent.RESET)
+    spin_until(ros, lambda: fear.steps == 4)  # the expected publisher alone: its records are learnt from
+
+    rogue = add_node(ros, "rogue")
+    fake_catastrophe = rogue.create_publisher(Bool, topics.CATASTROPHE, STEP_QOS)
+    fake_danger = rogue.create_publisher(Float32, topics.DANGER, DANGER_QOS)
+    spin_until(ros, lambda: fake_catastrophe.get_subscription_count() >= 1)
+    for _ in range(20):  # numbered 1..20: 6..20 would complete the env's next records as catastrophes
+        fake_catastrophe.publish(Bool(data=True))
+        fake_danger.publish(Float32(data=1.0))
+    assembler = fear.sources[0].assembler
+    untrusted = ("catastrophe", UNTRUSTED)
+    spin_until(ros, lambda: fear.rejections.counts[untrusted] == 20 if strict else len(assembler.pending) == 15)
+    publish_steps(records, 15)
+    spin_until(ros, lambda: fear.rejections.counts[untrusted] == 35 if strict else fear.steps == 19)
+    buffers = fear.learner.buffers
+    if strict:
+        # Quarantined: the rogue's catastrophes and the env's own are dropped alike; nothing is labelled.
+        assert fear.steps == 4 and buffers.counts.catastrophes == 0 and len(buffers.danger) == 0
+    else:
+        assert buffers.counts.catastrophes == 15 and len(buffers.danger) > 0  # what the rogue would do
+
+    spin_until(ros, lambda: fear.publisher_guard.as_values().get("unexpected_publishers/catastrophe") == 1)
+    spin_for(ros, 1.1)  # more checks: still one warning per (topic, node)
+    values = diagnostics_of(fear)
+    assert values["unexpected_publishers/catastrophe"] == values["unexpected_publishers/danger"] == 1
+    assert values["unexpected_publishers"] == 2 and "unexpected_publishers/observation" not in values
+    assert sorted(line.split("'")[1] for line in log.warnings) == ["catastrophe", "danger"]
+    assert all("node '/rogue'" in line for line in log.warnings)
+
+    # The rogue gone, the quarantine is lifted: the env's records are learnt from again.
+    steps = fear.steps
+    ros.remove_node(rogue)
+    rogue.destroy_node()
+    spin_until(ros, lambda: fear.publisher_guard.as_values()["unexpected_publishers"] == 0)
+    publish_steps(records, 3)
+    spin_until(ros, lambda: fear.steps == steps + 3)
+    if strict:
+        assert len(buffers.danger) == 0 and values[f"rejected/catastrophe/{UNTRUSTED}"] == 35
+
+
+def test_a_rogue_fear_snapshot_is_detected_and_in_strict_mode_never_loads_into_the_agents_replica(ros, strict):
+    from fear_ros.nodes.agent_node import AgentNode
+
+    records = RecordPublisher(add_node(ros, "env_node"), INFO)
+    agent = AgentNode()
+    ros.add_node(agent)
+    log = agent.publisher_guard.logger = LogRecorder()
+    spin_until(ros, lambda: agent.replica is not None and records.min_subscribers() >= 1)
+    original = agent.replica.flat_parameters().copy()
+
+    rogue = add_node(ros, "rogue")
+    fake_snapshot = rogue.create_publisher(Float32MultiArray, topics.FEAR_MODEL, LATCHED_QOS)
+    fake_catastrophe = rogue.create_publisher(Bool, topics.CATASTROPHE, STEP_QOS)
+    spin_until(ros, lambda: min(fake_snapshot.get_subscription_count(), fake_catastrophe.get_subscription_count()) > 0)
+    fake = np.full(original.size, 0.5, np.float32)
+    fake_snapshot.publish(flat_parameters_to_msg(fake, 1_000_000, agent.replica.fingerprint))
+    fake_catastrophe.publish(Bool(data=True))
+    if strict:
+        spin_until(ros, lambda: len(agent.rejections.counts) == 2)
+        assert agent.rejections.counts == {("fear_model", UNTRUSTED): 1, ("catastrophe", UNTRUSTED): 1}
+        assert agent.replica_step == 0 and np.array_equal(agent.replica.flat_parameters(), original)
+    else:
+        spin_until(ros, lambda: agent.replica_step == 1_000_000)  # what the rogue would do
+        assert np.array_equal(agent.replica.flat_parameters(), fake)
+
+    spin_until(ros, lambda: agent.publisher_guard.as_values()["unexpected_publishers"] == 2)
+    values = diagnostics_of(agent)
+    assert values["unexpected_publishers/fear_model"] == values["unexpected_publishers/catastrophe"] == 1
+    assert sorted(line.split("'")[1] for line in log.warnings) == ["catastrophe", "fear_model"]
+
+
+def test_a_second_node_under_the_env_nodes_name_is_detected_by_the_count_rule(ros, strict):
+    from fear_ros.nodes.fear_node import FearNode
+
+    records = RecordPublisher(add_node(ros, "env_node"), INFO)
+    fear = FearNode()
+    ros.add_node(fear)
+    guard = fear.publisher_guard
+    log = guard.logger = LogRecorder()
+    spin_until(ros, lambda: fear.learner is not None and records.min_subscribers() >= 1)
+    guard.check()
+    assert guard.as_values() == {"unexpected_publishers": 0}
+    genuine = guard.watches["catastrophe"].incumbents
+    assert list(genuine) == ["env_node"]
+
+    imposter = add_node(ros, "env_node")
+    fake_catastrophe = imposter.create_publisher(Bool, topics.CATASTROPHE, STEP_QOS)
+    spin_until(ros, lambda: fake_catastrophe.get_subscription_count() >= 1)
+    fake_catastrophe.publish(Bool(data=True))
+    spin_until(ros, lambda: guard.as_values().get("unexpected_publishers/catastrophe") == 1)
+    assert guard.watches["catastrophe"].incumbents == genuine, "the node that had the name keeps it"
+    assert guard.as_values()["unexpected_publishers"] == 1
+    assert len(log.warnings) == 1 and "second publisher of node '/env_node'" in log.warnings[0]
+    if strict:
+        spin_until(ros, lambda: fear.rejections.counts[("catastrophe", UNTRUSTED)] == 1)
+        assert len(fear.sources[0].assembler.pending) == 0
+    else:
+        spin_until(ros, lambda: len(fear.sources[0].assembler.pending) == 1)  # taken for record 1's flag
