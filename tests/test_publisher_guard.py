@@ -20,10 +20,9 @@ from std_msgs.msg import Bool, Float32, Float32MultiArray
 from fear_ros.core.stepping import StepEvent
 from fear_ros.nodes import topics
 from fear_ros.nodes.diagnostics import RejectionCounter
+from fear_ros.nodes.graph import UNKNOWN_NODE_NAME, Endpoint
 from fear_ros.nodes.publisher_guard import (
-    UNKNOWN_NODE_NAME,
     UNTRUSTED,
-    Endpoint,
     PublisherGuard,
     pipeline_topics,
     unexpected_publishers,

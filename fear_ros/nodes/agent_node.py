@@ -44,7 +44,7 @@ from fear_ros.core.fear import FearModel, build_fear_model
 from fear_ros.core.metrics import RunRecorder, StepTimer
 from fear_ros.core.schedules import is_due
 from fear_ros.core.stepping import StepEvent, StepRecord
-from fear_ros.nodes import topics
+from fear_ros.nodes import graph, topics
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
 from fear_ros.nodes.parameters import declare_config
@@ -98,7 +98,7 @@ class AgentNode(FearRosNode):
         self.blocked_since: float | None = None
         self.stale_syncs = 0
         self.fear_resyncs = 0
-        self.known_fear_publishers: set[tuple[int, ...]] = set()
+        self.known_fear_publishers: set[graph.Gid] = set()
         self.last_snapshot_time: float | None = None
         # In real time the agent itself publishes the records fear_node learns from (under tick_record_source).
         realtime = self.options.stepping == "realtime"
@@ -178,7 +178,7 @@ class AgentNode(FearRosNode):
         except MessageRejected as err:
             self.rejections.reject(topics.FEAR_MODEL, err.kind, str(err))
             return
-        publishers = self._fear_model_publishers()
+        publishers = graph.publisher_gids(self, topics.FEAR_MODEL)
         if step < self.replica_step:
             # Snapshots of one fear node only grow. An older step from a new publisher is a restarted
             # fear node (resumed from its checkpoint): take its model; lockstep exactness is over.
@@ -331,11 +331,6 @@ class AgentNode(FearRosNode):
                 **self._realtime_counts(),
             }
         )
-
-    def _fear_model_publishers(self) -> set[tuple[int, ...]]:
-        """GIDs of the publishers on fear_model (one per fear_node incarnation)."""
-        infos = self.get_publishers_info_by_topic(self.resolve_topic_name(topics.FEAR_MODEL))
-        return {tuple(info.endpoint_gid) for info in infos}
 
     def _seconds_since_snapshot(self) -> str:
         if self.last_snapshot_time is None:

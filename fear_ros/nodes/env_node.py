@@ -19,7 +19,7 @@ from fear_ros.config import CommonConfig, EnvConfig, EnvNodeOptions
 from fear_ros.core.seeding import derive_seed
 from fear_ros.core.stepping import StepEvent
 from fear_ros.envs.factory import describe_env, make_env
-from fear_ros.nodes import topics
+from fear_ros.nodes import graph, topics
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
 from fear_ros.nodes.parameters import declare_config
@@ -54,8 +54,8 @@ class EnvNode(FearRosNode):
         self.records = 0
         self.steps = 0
         self.episodes = 0
-        self.agent_publishers: set[tuple[int, ...]] = set()
-        self.record_subscribers: set[tuple[int, ...]] = set()
+        self.agent_publishers: set[graph.Gid] = set()
+        self.record_subscribers: set[graph.Gid] = set()
         self.agent_restarts = 0
         self.last_observation: np.ndarray | None = None
         self.start_timer = self.create_timer(0.05, self._start_when_subscribed)
@@ -72,15 +72,10 @@ class EnvNode(FearRosNode):
             return
         self.start_timer.cancel()
         self.started = True
-        self.agent_publishers = set(self._endpoints(self.get_publishers_info_by_topic, topics.ACTION))
-        self.record_subscribers = set(self._endpoints(self.get_subscriptions_info_by_topic, topics.OBSERVATION))
+        self.agent_publishers = graph.publisher_gids(self, topics.ACTION)
+        self.record_subscribers = {e.gid for e in graph.subscriptions(self, topics.OBSERVATION)}
         observation, _ = self.env.reset()
         self._publish_record(observation, 0.0, False, StepEvent.RESET)
-
-    def _endpoints(self, graph_query, topic: str) -> dict[tuple[int, ...], tuple[str, str]]:
-        """Endpoint GID -> (namespace, node name) of the publishers or subscriptions on ``topic``."""
-        infos = graph_query(self.resolve_topic_name(topic))
-        return {tuple(info.endpoint_gid): (info.node_namespace, info.node_name) for info in infos}
 
     def _watch_for_new_agent(self) -> None:
         """A new action publisher after the first one is a restarted agent: start it a fresh episode.
@@ -91,19 +86,18 @@ class EnvNode(FearRosNode):
         """
         if not self.started:
             return
-        publishers = self._endpoints(self.get_publishers_info_by_topic, topics.ACTION)
-        new = publishers.keys() - self.agent_publishers
+        new = [e for e in graph.publishers(self, topics.ACTION) if e.gid not in self.agent_publishers]
         if not new:
             return
         if not self.agent_publishers:
-            self.agent_publishers |= new  # discovered late: the agent the run started with
+            self.agent_publishers |= {e.gid for e in new}  # discovered late: the agent the run started with
             return
-        new_nodes = {publishers[gid] for gid in new}
-        subscribers = self._endpoints(self.get_subscriptions_info_by_topic, topics.OBSERVATION)
-        if not any(node in new_nodes for gid, node in subscribers.items() if gid not in self.record_subscribers):
+        new_nodes = {e.node for e in new}
+        subscribers = graph.subscriptions(self, topics.OBSERVATION)
+        if not any(e.node in new_nodes for e in subscribers if e.gid not in self.record_subscribers):
             return  # its record subscriptions are not matched yet
-        self.agent_publishers |= new
-        self.record_subscribers |= subscribers.keys()
+        self.agent_publishers |= {e.gid for e in new}
+        self.record_subscribers |= {e.gid for e in subscribers}
         self.agent_restarts += 1
         self.last_action_sequence = 0  # the new agent numbers its actions from 1
         self.get_logger().warning("a new agent appeared on 'action': truncating the episode, starting a new one")

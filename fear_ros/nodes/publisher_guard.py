@@ -21,48 +21,20 @@ from __future__ import annotations
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
 
 from rclpy.node import Node
 
 from fear_ros.config import PublisherTrustOptions
 from fear_ros.nodes import topics
 from fear_ros.nodes.diagnostics import RejectionCounter
+from fear_ros.nodes.graph import Endpoint, Gid
 
 #: Rejection kind of a message dropped because its topic is quarantined (strict mode).
 UNTRUSTED = "untrusted"
 #: Diagnostics key of the unexpected publishers, in total and per topic (``unexpected_publishers/<topic>``).
 UNEXPECTED_KEY = "unexpected_publishers"
-#: The node name rmw gives an endpoint until its participant's ROS node information is discovered
-#: (for good, on a DDS participant that is no ROS node at all).
-UNKNOWN_NODE_NAME = "_NODE_NAME_UNKNOWN_"
 #: The record topics of one source: what the env node (or a real-time agent) publishes.
 RECORD_TOPICS = (topics.OBSERVATION, topics.REWARD, topics.CATASTROPHE, topics.EPISODE_EVENT, topics.ENV_INFO)
-
-Gid = tuple[int, ...]
-
-
-@dataclass(frozen=True)
-class Endpoint:
-    """One publisher of a topic, as the ROS graph shows it."""
-
-    node_name: str
-    node_namespace: str
-    gid: Gid
-
-    @classmethod
-    def from_info(cls, info: Any) -> Endpoint:
-        """From rclpy's ``TopicEndpointInfo``."""
-        return cls(info.node_name, info.node_namespace, tuple(info.endpoint_gid))
-
-    @property
-    def node(self) -> str:
-        """The fully qualified node name (``/robot1/env_node``)."""
-        return f"{self.node_namespace.rstrip('/')}/{self.node_name}"
-
-    @property
-    def identified(self) -> bool:
-        return self.node_name != UNKNOWN_NODE_NAME
 
 
 def trusted_entry(endpoint: Endpoint, trusted: Iterable[str]) -> str | None:

@@ -17,7 +17,7 @@ from std_msgs.msg import Bool, Float32, String, UInt8
 
 from fear_ros.core.networks import is_image_observation
 from fear_ros.core.stepping import StepAssembler, StepEvent, StepRecord
-from fear_ros.nodes import topics
+from fear_ros.nodes import graph, topics
 from fear_ros.nodes.diagnostics import RejectionCounter
 from fear_ros.nodes.qos import LATCHED_QOS, STEP_QOS
 from msg_adapters import MessageRejected
@@ -109,7 +109,7 @@ class RecordSubscriber:
         self.on_record = on_record
         self.assembler = StepAssembler()
         self.env_info: EnvInfo | None = None
-        self.known_env_publishers: set[tuple[int, ...]] = set()
+        self.known_env_publishers: set[graph.Gid] = set()
         self._subscriptions: list[Any] = []
         self.decoders: dict[str, tuple[str, type, Callable[[Any], Any]]] = {}
         node.create_subscription(String, topics.in_source(source, topics.ENV_INFO), self.receive_env_info, LATCHED_QOS)
@@ -131,14 +131,14 @@ class RecordSubscriber:
                 return
             # env_info is latched and published once per env node: the same one from a new publisher is a
             # restarted env node, whose records are numbered from 1 again. From a known publisher: a repeat.
-            publishers = self._env_info_publishers()
+            publishers = graph.publisher_gids(self.node, topics.in_source(self.source, topics.ENV_INFO))
             if publishers - self.known_env_publishers:
                 self.known_env_publishers |= publishers
                 self.node.get_logger().warning(f"env node '{self.source or '/'}' restarted: its records start anew")
                 for record in self.assembler.restart():
                     self.on_record(self.source, record)
             return
-        self.known_env_publishers = self._env_info_publishers()
+        self.known_env_publishers = graph.publisher_gids(self.node, topics.in_source(self.source, topics.ENV_INFO))
         self.env_info = info
         self.on_env_info(info)
         obs_type = observation_message_type(info.observation_shape, info.observation_dtype)
@@ -159,11 +159,6 @@ class RecordSubscriber:
             self._subscriptions.append(
                 self.node.create_subscription(msg_type, topic, self._part_callback(part), STEP_QOS)
             )
-
-    def _env_info_publishers(self) -> set[tuple[int, ...]]:
-        """GIDs of the publishers on this source's env_info topic (one per env node incarnation)."""
-        topic = self.node.resolve_topic_name(topics.in_source(self.source, topics.ENV_INFO))
-        return {tuple(info.endpoint_gid) for info in self.node.get_publishers_info_by_topic(topic)}
 
     def _part_callback(self, part: str) -> Callable[[Any, dict], None]:
         def callback(msg: Any, info: dict) -> None:
