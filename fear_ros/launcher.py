@@ -43,8 +43,9 @@ RECORDER_MODULE = "fear_ros.nodes.recorder_node"
 #: The simulated robot stack a real-time experiment file may configure (a ``robot_sim_node`` section).
 ROBOT_SIM_MODULE = "fear_ros.nodes.robot_sim_node"
 
-#: How long nodes get to write their checkpoints after SIGINT before they are killed.
-STOP_GRACE_S = 5.0
+#: How long nodes get after SIGINT before they are killed. Their checkpoints take well under a second;
+#: the rest is Python tearing torch down, ~2-4 s per process when 10 of them share 2 cores.
+STOP_GRACE_S = 20.0
 
 #: Parameter file (in the run's output dir) that a respawned node gets on top of params.yaml.
 RESUME_PARAMS = "params_resume.yaml"

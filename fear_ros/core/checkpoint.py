@@ -17,8 +17,6 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import torch
-
 #: First bytes of every fear_ros checkpoint; the last byte is the container version.
 MAGIC = b"FEARROS\x01"
 _DIGEST_SIZE = hashlib.sha256().digest_size
@@ -57,6 +55,8 @@ def fsync_directory(directory: Path) -> None:
 
 def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
     """Write ``payload`` to ``path`` atomically: a crash mid-write never destroys the previous checkpoint."""
+    import torch  # here, not at the top: env_node imports CheckpointError and needs no torch
+
     body = io.BytesIO()
     torch.save(payload, body)
     data = body.getvalue()
@@ -83,6 +83,8 @@ def load_checkpoint(path: str | Path, expected_format: str | None = None) -> dic
     body = data[header_size:]
     if len(data) < header_size or hashlib.sha256(body).digest() != data[len(MAGIC) : header_size]:
         raise CheckpointError(f"checkpoint {path} is unreadable (checksum mismatch: truncated or corrupt)")
+    import torch
+
     try:
         payload = torch.load(io.BytesIO(body), map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises many types for foreign content

@@ -12,6 +12,8 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from fear_ros.core.spaces import is_image_observation
+
 
 class NatureCNN(nn.Module):
     """Mnih et al. (2015) torso: three conv layers and a 512-unit layer; pixels scaled from uint8."""
@@ -44,11 +46,6 @@ def build_mlp(input_size: int, hidden_sizes: Sequence[int], num_outputs: int) ->
         previous = width
     layers.append(nn.Linear(previous, num_outputs))
     return nn.Sequential(*layers)
-
-
-def is_image_observation(observation_shape: Sequence[int], observation_dtype: str) -> bool:
-    """Image stacks are uint8 arrays of shape (C, H, W)."""
-    return len(observation_shape) == 3 and observation_dtype == "uint8"
 
 
 def build_network(

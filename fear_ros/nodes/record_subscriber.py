@@ -15,7 +15,7 @@ from typing import Any
 from rclpy.node import Node
 from std_msgs.msg import Bool, Float32, String, UInt8
 
-from fear_ros.core.networks import is_image_observation
+from fear_ros.core.spaces import is_image_observation
 from fear_ros.core.stepping import StepAssembler, StepEvent, StepRecord
 from fear_ros.nodes import graph, topics
 from fear_ros.nodes.diagnostics import RejectionCounter

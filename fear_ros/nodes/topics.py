@@ -8,7 +8,7 @@ ENV_INFO = "env_info"  #: std_msgs/String (JSON), latched, env -> fear, agent
 ACTION = "action"  #: std_msgs/Int32, agent -> env
 DANGER = "danger"  #: std_msgs/Float32, one per observation, fear -> anyone
 FEAR_MODEL = "fear_model"  #: std_msgs/Float32MultiArray snapshot, latched, fear -> agent
-DIAGNOSTICS = "diagnostics"  #: diagnostic_msgs/DiagnosticArray, every node -> anyone
+DIAGNOSTICS = "/diagnostics"  #: diagnostic_msgs/DiagnosticArray, every node -> anyone (absolute: ROS convention)
 
 
 def in_source(source: str, name: str) -> str:
