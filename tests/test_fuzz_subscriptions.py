@@ -573,7 +573,11 @@ def test_env_node_actions_survive_fuzzing(ros):
 def realtime_params(tmp_path: Path) -> Path:
     document = yaml.safe_load(CONFIG.read_text())
     document["/**/agent_node"]["ros__parameters"].update(
-        reset_service="", output_dir=str(tmp_path), replay_capacity=5000, checkpoint_interval=0
+        reset_service="",
+        output_dir=str(tmp_path),
+        replay_capacity=5000,
+        checkpoint_interval=0,
+        stamp_source="receive",  # messages are fed straight to the callbacks, no clock runs: age by arrival
     )
     path = tmp_path / "params.yaml"
     path.write_text(yaml.safe_dump(document))

@@ -37,7 +37,11 @@ class RealtimeDriver:
         self.node = node
         try:
             self.robot = RobotInterface.from_json(
-                options.state_topics, options.catastrophe_rule, options.reward_rule, options.twist_table
+                options.state_topics,
+                options.catastrophe_rule,
+                options.reward_rule,
+                options.twist_table,
+                options.stamp_source,
             )
         except ValueError as err:
             raise ConfigError(f"real-time robot interface: {err}") from None
