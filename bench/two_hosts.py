@@ -185,17 +185,9 @@ def ros_environment(domain_id: int, peer: str, transport: str) -> dict[str, str]
 
 def stop(processes: dict[str, subprocess.Popen], grace_s: float = STOP_GRACE_S) -> dict[str, int]:
     """SIGINT every live process (nodes checkpoint on the way out), SIGKILL what outlives the grace."""
-    for process in processes.values():
-        if process.poll() is None:
-            process.send_signal(signal.SIGINT)
-    deadline = time.monotonic() + grace_s
-    for process in processes.values():
-        try:
-            process.wait(timeout=max(deadline - time.monotonic(), 0.01))
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
-    return {name: process.returncode for name, process in processes.items()}
+    from fear_ros.launcher import stop_processes
+
+    return stop_processes(processes, grace_s)
 
 
 def run(args: argparse.Namespace, network: Network) -> dict[str, Any]:

@@ -299,12 +299,12 @@ def _agent_done(agent: subprocess.Popen) -> bool:
     return agent.poll() == 0
 
 
-def stop_processes(processes: dict[str, subprocess.Popen]) -> dict[str, int]:
+def stop_processes(processes: dict[str, subprocess.Popen], grace_s: float = STOP_GRACE_S) -> dict[str, int]:
     """SIGINT every live node (they checkpoint on the way out), then kill whatever outlives the grace."""
     for process in processes.values():
         if process.poll() is None:
             process.send_signal(signal.SIGINT)
-    deadline = time.monotonic() + STOP_GRACE_S
+    deadline = time.monotonic() + grace_s
     for process in processes.values():
         try:
             process.wait(timeout=max(deadline - time.monotonic(), 0.01))
