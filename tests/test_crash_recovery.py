@@ -109,6 +109,7 @@ def test_sigkilled_fear_node_loses_no_danger_state(tmp_path, processes):
     rclpy.init()
     rng = np.random.default_rng(7)
     logged_sizes = []
+    env = None
     try:
         env = SyntheticEnv()
         for _ in range(KILLS):
@@ -129,6 +130,8 @@ def test_sigkilled_fear_node_loses_no_danger_state(tmp_path, processes):
         fear_node.send_signal(signal.SIGINT)
         assert fear_node.wait(timeout=20) == 0
     finally:
+        if env is not None:
+            env.node.destroy_node()  # its publishers must not outlive the test (later tests share the domain)
         rclpy.try_shutdown()
     logged = np.concatenate(DangerLog(tmp_path / DANGER_LOG, (2,), "float32").read())
     assert logged_sizes[-1] >= KILLS, "catastrophes reached the fear node in most incarnations"

@@ -81,6 +81,7 @@ def test_respawn_survives_each_node_being_killed(tmp_path, processes):
     launcher = processes(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=dict(os.environ))
     tree = psutil.Process(launcher.pid)
     rclpy.init()
+    watcher = None
     try:
         watcher = Watcher()
         watcher.wait_until(lambda: watcher.agent_step() > 800, 120, "the agent to pass step 800")
@@ -105,6 +106,8 @@ def test_respawn_survives_each_node_being_killed(tmp_path, processes):
             "the env node to greet the respawned agent",
         )
     finally:
+        if watcher is not None:
+            watcher.node.destroy_node()
         rclpy.try_shutdown()
     _, stderr = launcher.communicate(timeout=240)
     assert launcher.returncode == 0, stderr.decode()[-3000:]
