@@ -392,6 +392,38 @@ def accounting(
     }
 
 
+def pipeline_accounting(
+    env_steps: int,
+    agent_summary: dict[str, Any],
+    fear_steps: int,
+    fear_values: dict[str, str],
+    robots: int,
+    fear_backlog_max: int,
+    exact: bool,
+) -> dict[str, dict[str, Any]]:
+    """:func:`accounting` for both consumers: the agent (its summary) and fear_node (its diagnostics)."""
+    return {
+        "agent_node": accounting(
+            env_steps,
+            int(agent_summary.get("steps", 0)),
+            int(agent_summary.get("lost_records", 0)),
+            int(agent_summary.get("duplicates", 0)),
+            robots,
+            "agent_node",
+            exact,
+        ),
+        "fear_node": accounting(
+            env_steps,
+            fear_steps,
+            int(fear_values.get("lost_records", 0)),
+            int(fear_values.get("duplicates", 0)),
+            robots + max(fear_backlog_max, 0),
+            "fear_node",
+            exact,
+        ),
+    }
+
+
 def markdown(results: dict[str, Any]) -> str:
     def fmt(value: Any, digits: int = 1) -> str:
         return "n/a" if value is None else f"{value:.{digits}f}" if isinstance(value, float) else str(value)
@@ -651,26 +683,15 @@ def analyse(
             }
             for source in observer.records
         },
-        "accounting": {
-            "agent_node": accounting(
-                env_steps,
-                int(summary.get("steps", 0)),
-                int(summary.get("lost_records", 0)),
-                int(summary.get("duplicates", 0)),
-                args.robots,
-                "agent_node",
-                exact,
-            ),
-            "fear_node": accounting(
-                env_steps,
-                fear_steps if fear_steps is not None else int(fear_values.get("steps", 0)),
-                int(fear_values.get("lost_records", 0)),
-                int(fear_values.get("duplicates", 0)),
-                args.robots + max(int(fear_backlog.get("last_third_max") or 0), 0),
-                "fear_node",
-                exact,
-            ),
-        },
+        "accounting": pipeline_accounting(
+            env_steps,
+            summary,
+            fear_steps if fear_steps is not None else int(fear_values.get("steps", 0)),
+            fear_values,
+            args.robots,
+            int(fear_backlog.get("last_third_max") or 0),
+            exact,
+        ),
         "fear_node_behind_agent": fear_backlog,
         "agent_summary": summary,
         "fear_last_diagnostics": fear_values,

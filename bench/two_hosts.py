@@ -43,10 +43,10 @@ _common.use_checkout()
 from load import (  # noqa: E402  (after use_checkout)
     PipelineObserver,
     ProcessMonitor,
-    accounting,
     fear_behind_agent,
     final_fear_steps,
     memory_report,
+    pipeline_accounting,
 )
 
 #: Exit status of a run that could not be attempted here (the automake/pytest convention for "skipped").
@@ -303,26 +303,15 @@ def report(
         "stop_s": stopped - agent_done,
         "steps_per_second": summary.get("steps", 0) / (agent_done - start) if agent_done > start else None,
         "agent_summary": summary,
-        "accounting": {
-            "agent_node": accounting(
-                observer.env_steps(),
-                int(summary.get("steps", 0)),
-                int(summary.get("lost_records", 0)),
-                int(summary.get("duplicates", 0)),
-                args.robots,
-                "agent_node",
-                exact,
-            ),
-            "fear_node": accounting(
-                observer.env_steps(),
-                final_fear_steps(run_dir) or 0,
-                int(fear_values.get("lost_records", 0)),
-                int(fear_values.get("duplicates", 0)),
-                args.robots + max(int(behind.get("last_third_max") or 0), 0),
-                "fear_node",
-                exact,
-            ),
-        },
+        "accounting": pipeline_accounting(
+            observer.env_steps(),
+            summary,
+            final_fear_steps(run_dir) or 0,
+            fear_values,
+            args.robots,
+            int(behind.get("last_third_max") or 0),
+            exact,
+        ),
         "fear_node_behind_agent": behind,
         "fear_last_diagnostics": fear_values,
         "env": {
