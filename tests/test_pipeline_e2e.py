@@ -77,6 +77,18 @@ def test_atari_pipeline_short_run(tmp_path):
     assert fear["fear"]["buffers"]["safe"]["states"].shape[1:] == (4, 84, 84)
 
 
+def wait_for_episode_ending_after(metrics_path: Path, step: int, timeout_s: float) -> bool:
+    """Poll metrics.csv until an episode ending beyond env step ``step`` is recorded."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if metrics_path.exists():
+            rows = metrics_path.read_text().splitlines()[1:]
+            if any(int(row.split(",")[0]) > step for row in rows if row.count(",") >= 1):
+                return True
+        time.sleep(0.2)
+    return False
+
+
 @pytest.mark.parametrize("stop_signal", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_signal_stops_every_node_quickly_and_leaves_loadable_checkpoints(tmp_path, processes, stop_signal):
     out = tmp_path / "out"
@@ -98,13 +110,11 @@ def test_signal_stops_every_node_quickly_and_leaves_loadable_checkpoints(tmp_pat
         env=dict(os.environ),
     )
     tree = psutil.Process(launcher.pid)
-    deadline = time.monotonic() + 60
-    children = []
-    while time.monotonic() < deadline and not (out / "metrics.csv").exists():
-        time.sleep(0.2)
+    # Stop only once it has trained a while (there is a danger buffer worth keeping): a fixed sleep
+    # was too short on a loaded CI machine, where the agent had not taken a step after 3 s.
+    assert wait_for_episode_ending_after(out / "metrics.csv", step=300, timeout_s=120), "no episode ended in time"
     children = tree.children(recursive=True)
     assert len([c for c in children if "fear_ros.nodes" in " ".join(c.cmdline())]) == 3
-    time.sleep(3)  # let it train a while: there is a danger buffer worth keeping
     started = time.monotonic()
     launcher.send_signal(stop_signal)
     launcher.wait(timeout=15)
