@@ -135,7 +135,10 @@ class EnvNodeOptions:
     """Parameters of env_node beyond the experiment's EnvConfig."""
 
     wait_for_subscribers: int = param(
-        2, "Start the first episode once this many nodes subscribe to every per-step topic.", 0, 1000
+        2,
+        "Start the first episode once this many nodes take the records (step_record, or all four plain topics).",
+        0,
+        1000,
     )
     step_log_path: str = param("", "If set, append every published record as a JSON line here (tests, audits).")
     robot_index: int = param(
@@ -149,8 +152,9 @@ class PublisherTrustOptions:
 
     trusted_record_publishers: list[str] = param(
         ["env_node", "agent_node", "bag_env_node"],
-        "Nodes that may publish the record topics (observation, reward, catastrophe, episode_event, env_info), "
-        "one publisher each per topic ('/ns/name' for one namespace only); any other publisher is warned about.",
+        "Nodes that may publish the record topics (step_record, observation, reward, catastrophe, episode_event, "
+        "env_info), one publisher each per topic ('/ns/name' for one namespace only); any other publisher is "
+        "warned about.",
     )
     trusted_fear_publishers: list[str] = param(
         ["fear_node"], "Nodes that may publish danger and fear_model, one publisher each per topic."

@@ -30,13 +30,13 @@ class StepEvent(IntEnum):
 
 def reward_to_msg(reward: float) -> Float32:
     """Reward as Float32; rejects NaN/inf (``"nan"``) and values beyond float32 (``"range"``)."""
-    return Float32(data=_finite_reward(reward))
+    return Float32(data=finite_reward(reward))
 
 
 def reward_from_msg(msg: Float32) -> float:
     """The reward in ``msg``; rejects NaN/inf (``"nan"``)."""
     require_type(msg, Float32)
-    return _finite_reward(msg.data)
+    return finite_reward(msg.data)
 
 
 def flag_to_msg(flag: bool) -> Bool:
@@ -66,16 +66,17 @@ def action_from_msg(msg: Int32 | Int64, num_actions: int) -> int:
 
 def event_to_msg(event: StepEvent | int) -> UInt8:
     """Episode event as UInt8; rejects values that are not a :class:`StepEvent` (``"range"``)."""
-    return UInt8(data=int(_step_event(event)))
+    return UInt8(data=int(step_event(event)))
 
 
 def event_from_msg(msg: UInt8) -> StepEvent:
     """The :class:`StepEvent` in ``msg``; rejects unknown values (``"range"``)."""
     require_type(msg, UInt8)
-    return _step_event(msg.data)
+    return step_event(msg.data)
 
 
-def _finite_reward(reward: object) -> float:
+def finite_reward(reward: object) -> float:
+    """``reward`` as a float; refuses non-numbers (``"dtype"``), NaN/inf (``"nan"``), float32 overflow (``"range"``)."""
     if isinstance(reward, (bool, np.bool_)) or not isinstance(reward, Real):
         raise MessageRejected("dtype", f"a reward is a real number, got {type(reward).__name__}")
     value = float(reward)
@@ -103,7 +104,8 @@ def _action_index(action: object, num_actions: int) -> int:
     return int(action)
 
 
-def _step_event(event: object) -> StepEvent:
+def step_event(event: object) -> StepEvent:
+    """``event`` as a :class:`StepEvent`; rejects non-integers (``"dtype"``) and unknown values (``"range"``)."""
     if isinstance(event, (bool, np.bool_)) or not isinstance(event, Integral):
         raise MessageRejected("dtype", f"an event is an integer, got {type(event).__name__}")
     try:

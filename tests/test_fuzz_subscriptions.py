@@ -30,27 +30,27 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
-from sensor_msgs.msg import Image, LaserScan
+from sensor_msgs.msg import LaserScan
 from std_msgs.msg import (
     Bool,
     Float32,
     Float32MultiArray,
-    Float64,
     Float64MultiArray,
     Int32,
     MultiArrayDimension,
     String,
     UInt8,
+    UInt8MultiArray,
 )
 
 from fear_ros.core.stepping import StepEvent, StepRecord
 from fear_ros.nodes.diagnostics import rejection_counts, status_values
 from fear_ros.nodes.record_subscriber import EnvInfo
-from msg_adapters import KINDS, MessageRejected, arrays, image, laser
+from msg_adapters import KINDS, MessageRejected, arrays, laser
 from msg_adapters.composite import RobotInterface
 from msg_adapters.observation import observation_to_msg
 from msg_adapters.odometry import OdometryAdapter, quaternion_from_yaw
-from msg_adapters.scalars import event_to_msg, flag_to_msg, reward_to_msg
+from msg_adapters.step_record import HEADER_BYTES, LABEL, record_to_msg
 
 SEED = 20240607
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "robot_sim.yaml"
@@ -106,23 +106,6 @@ def message_info(sequence_number: int) -> dict[str, int]:
         "source_timestamp": 0,
         "received_timestamp": 0,
     }
-
-
-def float_array(values: Any, sizes: tuple[int, ...] | None = None, strides=None, offset: int = 0) -> Float32MultiArray:
-    msg = Float32MultiArray()
-    msg.data = array.array("f", np.asarray(values, dtype=np.float32).tobytes())
-    if sizes is not None:
-        strides = strides or [math.prod(sizes[axis:]) for axis in range(len(sizes))]
-        msg.layout.dim = [MultiArrayDimension(size=s, stride=t) for s, t in zip(sizes, strides, strict=True)]
-    msg.layout.data_offset = offset
-    return msg
-
-
-def raw_image(height: int, width: int, encoding: str, channels: int, step: int | None = None, length=None) -> Image:
-    step = width * channels if step is None else step
-    msg = Image(height=height, width=width, encoding=encoding, step=step)
-    msg.data = array.array("B", bytes(step * height if length is None else length))
-    return msg
 
 
 def finite_and_shaped(values: np.ndarray, shape: tuple[int, ...]) -> bool:
@@ -184,62 +167,63 @@ def test_rejection_counter_values_and_one_log_line_per_kind(ros):
 # --- record topics: fear_node and agent_node through RecordSubscriber ----------------------------
 
 
-@cache
-def huge_vector() -> Float32MultiArray:
-    return float_array(np.ones(2**20))
+def with_bytes(msg: UInt8MultiArray, offset: int, value: bytes) -> UInt8MultiArray:
+    """A copy of a packed record with ``value`` written over its data at ``offset``."""
+    data = bytearray(msg.data)
+    data[offset : offset + len(value)] = value
+    return resized(msg, bytes(data))
+
+
+def resized(msg: UInt8MultiArray, data: bytes, dim_size: int | None = None) -> UInt8MultiArray:
+    """A copy of a packed record with other data; the layout follows it unless ``dim_size`` is given."""
+    size = len(data) if dim_size is None else dim_size
+    label = msg.layout.dim[0].label
+    copy = UInt8MultiArray()
+    copy.layout.dim = [MultiArrayDimension(label=label, size=size, stride=size)]
+    copy.data = array.array("B", data)
+    return copy
+
+
+def relabelled(msg: UInt8MultiArray, label: str | None = None, offset: int = 0) -> UInt8MultiArray:
+    copy = resized(msg, bytes(msg.data))
+    copy.layout.dim = (
+        [] if label is None else [MultiArrayDimension(label=label, size=len(msg.data), stride=len(msg.data))]
+    )
+    copy.layout.data_offset = offset
+    return copy
 
 
 @cache
-def huge_image() -> Image:
-    return raw_image(1024, 2048, "8UC2", 2)
+def huge_record() -> UInt8MultiArray:
+    return resized(record_to_msg(1, np.zeros(4, np.float32), 0.0, False, 0, "float32"), bytes(2**22))
 
 
-def observation_messages(info: EnvInfo, observation: np.ndarray, rng: np.random.Generator) -> list[Fuzzed]:
-    """Valid encodings of ``observation`` and bad observation messages of every kind (one fault each)."""
-    if info is VECTOR_INFO:
-        nan_at = rng.integers(4)
-        poisoned = observation.copy()
-        poisoned[nan_at] = rng.choice([np.nan, np.inf, -np.inf])
-        return [
-            (observation_to_msg(observation), None),
-            (float_array(observation), None),  # no layout: reshaped to the expected shape
-            (float_array(np.r_[np.nan, observation], sizes=(4,), offset=1), None),  # NaN before data_offset
-            (float_array(observation[: rng.integers(0, 4)]), "size"),
-            (float_array(np.r_[observation, observation]), "size"),
-            (huge_vector(), "size"),
-            (float_array(observation, sizes=(2, 2)), "size"),
-            (float_array(observation, sizes=(5,)), "layout"),
-            (float_array(observation, sizes=(4,), strides=[3]), "layout"),
-            (float_array(observation, offset=10), "layout"),
-            (float_array(poisoned, sizes=(4,)), "nan"),
-            (image.from_array(np.zeros((2, 4, 4), np.uint8)), "type"),
-        ]
-    valid = image.from_array(observation)
-    big_endian = image.from_array(observation)
-    big_endian.is_bigendian = 1  # meaningless for bytes
-    wrong_encoding = image.from_array(observation)
-    wrong_encoding.encoding = str(rng.choice(["bayer_rggb8", "yuv422", "16UC2", "32FC2", "8SC2", "64FC1", "jpeg", ""]))
-    return [
-        (valid, None),
-        (big_endian, None),
-        (wrong_encoding, "encoding"),
-        (raw_image(40, 40, "mono16", 1, step=80), "encoding"),
-        (raw_image(40, 40, str(rng.choice(["mono8", "rgb8", "bgra8", "8UC3"])), 3), "size"),  # channel count
-        (raw_image(40, 41, "8UC2", 2), "size"),
-        (raw_image(40, 40, "8UC2", 2, step=84), "size"),  # padded rows
-        (raw_image(40, 40, "8UC2", 2, length=40 * 80 - 1), "size"),  # truncated
-        (huge_image(), "size"),
-        (float_array(observation.reshape(-1).astype(np.float32)), "type"),
+def record_messages(info: EnvInfo, record: SentRecord, rng: np.random.Generator) -> list[Fuzzed]:
+    """The valid packed message of ``record`` and bad ones of every kind, one fault each."""
+    valid = record_to_msg(
+        record.index, record.observation, record.reward, record.catastrophe, record.event, info.observation_dtype
+    )
+    observation = np.asarray(record.observation)
+    payload = bytes(valid.data)
+    bad: list[Fuzzed] = [
+        (observation_to_msg(observation), "type"),  # a plain observation on the record topic
+        (UInt8(data=1), "type"),
+        (relabelled(valid, "fear_ros/step_record/2"), "layout"),
+        (relabelled(valid, None), "layout"),  # no dimension
+        (relabelled(valid, LABEL, offset=1), "layout"),
+        (resized(valid, payload, dim_size=len(payload) + 1), "layout"),
+        (resized(valid, payload[: rng.integers(0, len(payload))]), "size"),  # truncated, even inside the header
+        (resized(valid, payload + bytes(int(rng.integers(1, 64)))), "size"),
+        (huge_record(), "size"),
+        (with_bytes(valid, 8, np.float32(rng.choice([np.nan, np.inf, -np.inf])).tobytes()), "nan"),  # reward
+        (with_bytes(valid, 0, bytes(8)), "range"),  # index 0
+        (with_bytes(valid, 12, bytes([int(rng.integers(2, 256))])), "range"),  # catastrophe flag byte
+        (with_bytes(valid, 13, bytes([int(rng.integers(4, 256))])), "range"),  # unknown event
     ]
-
-
-def part_messages(part: str, valid: Any, rng: np.random.Generator) -> list[Fuzzed]:
-    """A valid message of ``part`` and its bad variants (the observation has its own)."""
-    if part == "reward":  # a Float32 cannot hold more than float32, so beyond NaN/inf only the class can be wrong
-        return [(valid, None), (Float32(data=float(rng.choice([np.nan, np.inf, -np.inf]))), "nan"), (Float64(), "type")]
-    if part == "catastrophe":
-        return [(valid, None), (UInt8(data=1), "type")]
-    return [(valid, None), (UInt8(data=int(rng.integers(4, 256))), "range"), (Int32(data=0), "type")]
+    if info is VECTOR_INFO:  # float observations: a NaN/inf inside the observation
+        poisoned = np.float32(rng.choice([np.nan, np.inf, -np.inf])).tobytes()
+        bad.append((with_bytes(valid, HEADER_BYTES + 4 * int(rng.integers(4)), poisoned), "nan"))
+    return [(valid, None), *bad]
 
 
 @dataclass
@@ -253,11 +237,11 @@ class SentRecord:
 
 
 def record_stream(info: EnvInfo, count: int, rng: np.random.Generator, bad_fraction: float = 0.06):
-    """Records as an env node makes them, each part replaced by a bad message with ``bad_fraction``.
+    """Records as an env node makes them, each replaced by a bad message with ``bad_fraction``.
 
-    Returns the records and, per part, the list of ``(index, message, kind)`` in publication order.
+    Returns the records and the list of ``(index, message, kind)`` in publication order.
     """
-    records, per_part = [], {"observation": [], "reward": [], "catastrophe": [], "event": []}
+    records, published = [], []
     event = StepEvent.RESET
     for index in range(1, count + 1):
         if info is VECTOR_INFO:
@@ -267,58 +251,41 @@ def record_stream(info: EnvInfo, count: int, rng: np.random.Generator, bad_fract
         else:
             observation = rng.integers(0, 256, size=info.observation_shape, dtype=np.uint8)
         reward = 0.0 if event == StepEvent.RESET else float(rng.choice([rng.normal(), 1.0, FLOAT32_MAX, -1e-40]))
-        reward = float(np.float32(reward))  # what a Float32 carries
+        reward = float(np.float32(reward))  # what the record's float32 carries
         catastrophe = event == StepEvent.TERMINATED and bool(rng.random() < 0.7)
         record = SentRecord(index, observation, reward, catastrophe, event)
-        valid = {
-            "reward": reward_to_msg(reward),
-            "catastrophe": flag_to_msg(catastrophe),
-            "event": event_to_msg(int(event)),
-        }
-        for part in per_part:
-            if part == "observation":
-                options = observation_messages(info, observation, rng)
-            else:
-                options = part_messages(part, valid[part], rng)
-            good = [o for o in options if o[1] is None]
-            bad = [o for o in options if o[1] is not None]
-            message, kind = (
-                bad[rng.integers(len(bad))] if rng.random() < bad_fraction else good[rng.integers(len(good))]
-            )
-            record.valid &= kind is None
-            per_part[part].append((index, message, kind))
+        options = record_messages(info, record, rng)
+        bad = options[1:]
+        message, kind = bad[rng.integers(len(bad))] if rng.random() < bad_fraction else options[0]
+        record.valid = kind is None
+        published.append((index, message, kind))
         records.append(record)
         if event.ends_episode:
             event = StepEvent.RESET
         else:
             roll = rng.random()
             event = StepEvent.TERMINATED if roll < 0.08 else StepEvent.TRUNCATED if roll < 0.1 else StepEvent.STEP
-    return records, per_part
+    return records, published
 
 
-def deliveries(per_part: dict[str, list], rng: np.random.Generator, keep_topic_order: bool):
-    """``(part, index, message, kind, duplicate)`` in arrival order: interleaved topics, duplicates.
+def deliveries(published: list, rng: np.random.Generator, keep_order: bool):
+    """``(index, message, kind, duplicate)`` in arrival order, with duplicates.
 
-    With ``keep_topic_order`` each topic stays in publication order (as reliable DDS delivers it);
-    otherwise neighbours within a topic swap places now and then, so sequence numbers arrive out of
-    order (as from a best-effort or restarted publisher).
+    With ``keep_order`` the records arrive in publication order (as reliable DDS delivers them);
+    otherwise neighbours swap places now and then (as from a best-effort or restarted publisher).
     """
-    queues = {part: list(items) for part, items in per_part.items()}
-    if not keep_topic_order:
-        for queue in queues.values():
-            for i in np.flatnonzero(rng.random(len(queue) - 1) < 0.1):
-                queue[i], queue[i + 1] = queue[i + 1], queue[i]
+    queue = list(published)
+    if not keep_order:
+        for i in np.flatnonzero(rng.random(len(queue) - 1) < 0.1):
+            queue[i], queue[i + 1] = queue[i + 1], queue[i]
     arrivals = []
-    while any(queues.values()):
-        part = str(rng.choice([p for p, q in queues.items() if q]))
-        arrival = (part, *queues[part].pop(0), False)
-        arrivals.append(arrival)
+    for item in queue:
+        arrivals.append((*item, False))
         if rng.random() < 0.05:
-            arrivals.append((*arrival[:4], True))  # the same message again, right away
+            arrivals.append((*item, True))  # the same message again, right away
     return arrivals
 
 
-TOPIC_OF = {"observation": "observation", "reward": "reward", "catastrophe": "catastrophe", "event": "episode_event"}
 BAD_ENV_INFO: list[Fuzzed] = [
     (String(data="{not json"), "layout"),
     (String(data="[1, 2, 3]"), "layout"),
@@ -337,12 +304,12 @@ def build(node_name: str, info: EnvInfo):
     return node, subscriber
 
 
-@pytest.mark.parametrize("keep_topic_order", [True, False], ids=["topic_order", "reordered"])
-@pytest.mark.parametrize("info", [VECTOR_INFO, IMAGE_INFO], ids=["Float32MultiArray", "Image"])
+@pytest.mark.parametrize("keep_order", [True, False], ids=["in_order", "reordered"])
+@pytest.mark.parametrize("info", [VECTOR_INFO, IMAGE_INFO], ids=["vector", "image"])
 @pytest.mark.parametrize("node_name", ["fear_node", "agent_node"])
-def test_record_topics_survive_fuzzing(ros, node_name, info, keep_topic_order):
+def test_record_topics_survive_fuzzing(ros, node_name, info, keep_order):
     ros()
-    rng = np.random.default_rng([SEED, len(node_name), len(info.observation_shape), int(keep_topic_order)])
+    rng = np.random.default_rng([SEED, len(node_name), len(info.observation_shape), int(keep_order)])
     node, subscriber = build(node_name, info)
     log = watch_rejections(node)
     expected = Counter()
@@ -353,25 +320,24 @@ def test_record_topics_survive_fuzzing(ros, node_name, info, keep_topic_order):
     initial = {"/env_info"} | ({"/fear_model"} if node_name == "agent_node" else set())
     assert set(callbacks(node)) == initial
     callbacks(node)["/env_info"](String(data=info.to_json()))
-    topics = {f"/{topic}" for topic in TOPIC_OF.values()}
-    assert set(callbacks(node)) == initial | topics, "every subscription is fuzzed below"
+    assert set(callbacks(node)) == initial | {"/step_record"}, "every subscription is fuzzed below"
     receive = callbacks(node)
 
-    records, per_part = record_stream(info, 240, rng)
-    arrivals = deliveries(per_part, rng, keep_topic_order)
+    records, published = record_stream(info, 240, rng)
+    arrivals = deliveries(published, rng, keep_order)
     env_info_at = set(rng.choice(len(arrivals), size=12, replace=False).tolist())
     other_info = json.dumps({**json.loads(info.to_json()), "num_actions": info.num_actions + 1})
     env_infos = [*BAD_ENV_INFO, (String(data=other_info), "changed"), (String(data=info.to_json()), None)]
     valid_duplicates = 0
-    for position, (part, index, message, kind, duplicate) in enumerate(arrivals):
+    for position, (_, message, kind, duplicate) in enumerate(arrivals):
         if position in env_info_at:  # env_info again, among the records: bad, changed, or the same (fine)
             extra, extra_kind = env_infos[rng.integers(len(env_infos))]
             receive["/env_info"](extra)
             if extra_kind is not None:
                 expected[("env_info", extra_kind)] += 1
-        receive[f"/{TOPIC_OF[part]}"](message, message_info(index))
+        receive["/step_record"](message)
         if kind is not None:
-            expected[(TOPIC_OF[part], kind)] += 1
+            expected[("step_record", kind)] += 1
         valid_duplicates += duplicate and kind is None
 
     assert_counted(node, expected, log)
@@ -384,7 +350,7 @@ def test_record_topics_survive_fuzzing(ros, node_name, info, keep_topic_order):
         assert np.array_equal(record.observation, truth.observation) and record.reward == truth.reward
         assert (record.catastrophe, record.event) == (truth.catastrophe, truth.event)
     stats = subscriber.assembler.stats
-    if keep_topic_order:  # reliable DDS order: every valid record is released, every duplicate caught
+    if keep_order:  # reliable DDS order: every valid record is released, every duplicate caught
         assert indices == valid_indices
         assert stats.duplicates == valid_duplicates > 0
     assert len(released) > 100, "enough valid records got through for the buffers to mean something"

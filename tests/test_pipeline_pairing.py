@@ -1,23 +1,22 @@
-"""Injected reordering, duplicates, loss and a late join: agent and fear node see exactly the env's records."""
+"""Injected duplicates, losses and a late join: agent and fear node see exactly the env's records."""
 
 import random
 
 import numpy as np
 import pytest
 import rclpy
-from std_msgs.msg import String
+from std_msgs.msg import String, UInt8MultiArray
 
 from fear_ros.config import EnvConfig
 from fear_ros.core.buffers import FearBuffers
-from fear_ros.core.stepping import RECORD_PARTS, StepEvent
+from fear_ros.core.stepping import StepEvent
 from fear_ros.envs.factory import describe_env, make_env
 from fear_ros.nodes.record_subscriber import EnvInfo
-from msg_adapters.observation import observation_to_msg
-from msg_adapters.scalars import event_to_msg, flag_to_msg, reward_to_msg
+from msg_adapters.step_record import record_to_msg
 
 FEAR_RADIUS = 5
-LOST = {40: "reward", 77: "observation"}  # record index -> the one message of it that is lost
-LATE_JOIN = 3  # the subscribers join while record 3 is being published
+LOST = (40, 77)  # records that never arrive
+LATE_JOIN = 3  # the subscribers join after record 3 was published
 
 
 def env_log(count: int = 150) -> tuple[EnvInfo, list[dict]]:
@@ -40,25 +39,18 @@ def env_log(count: int = 150) -> tuple[EnvInfo, list[dict]]:
     return info, log
 
 
-def injected_stream(log: list[dict], seed: int = 0) -> list[tuple[str, object, int]]:
-    """(part, message, sequence number) with cross-topic reordering, duplicates, losses and a late join."""
-    per_topic: dict[str, list] = {part: [] for part in RECORD_PARTS}
-    for index, record in enumerate(log, start=1):
-        messages = {
-            "observation": observation_to_msg(record["observation"]),
-            "reward": reward_to_msg(record["reward"]),
-            "catastrophe": flag_to_msg(record["catastrophe"]),
-            "event": event_to_msg(int(record["event"])),
-        }
-        for position, part in enumerate(RECORD_PARTS):
-            if index < LATE_JOIN or (index == LATE_JOIN and position < 2) or LOST.get(index) == part:
-                continue
-            per_topic[part].append((part, messages[part], index))
+def injected_stream(log: list[dict], seed: int = 0) -> list[UInt8MultiArray]:
+    """Packed records as a subscriber receives them: duplicates, losses and a late join."""
     rng = random.Random(seed)
     stream = []
-    while any(per_topic.values()):
-        part = rng.choice([p for p, queue in per_topic.items() if queue])
-        stream.append(per_topic[part].pop(0))  # each topic stays in order, as reliable DDS delivers it
+    for index, record in enumerate(log, start=1):
+        if index <= LATE_JOIN or index in LOST:
+            continue
+        stream.append(
+            record_to_msg(
+                index, record["observation"], record["reward"], record["catastrophe"], record["event"], "float32"
+            )
+        )
         if rng.random() < 0.05:
             stream.append(stream[-1])  # a duplicated message
     return stream
@@ -92,8 +84,8 @@ def ros(tmp_path):
 def feed(node, info: EnvInfo, messages) -> None:
     records = node.streams[""].records if hasattr(node, "streams") else node.sources[0]
     records.receive_env_info(String(data=info.to_json()))
-    for part, message, index in messages:
-        records.receive(part, message, index)
+    for message in messages:
+        records.receive_record(message)
 
 
 def test_agent_assembles_exactly_the_env_transitions(ros):
@@ -159,7 +151,7 @@ def test_fear_node_labels_exactly_the_env_states(ros):
 
 
 def test_malformed_messages_are_rejected_and_counted_not_crashing(ros):
-    from std_msgs.msg import Float32, Float32MultiArray
+    from std_msgs.msg import Float32MultiArray
 
     from fear_ros.nodes.fear_node import FearNode
 
@@ -167,11 +159,10 @@ def test_malformed_messages_are_rejected_and_counted_not_crashing(ros):
     node = FearNode()
     records = node.sources[0]
     records.receive_env_info(String(data=info.to_json()))
-    records.receive("observation", Float32MultiArray(data=[1.0, 2.0]), 1)  # wrong size
-    nan = Float32()
-    nan.data = float("nan")
-    records.receive("reward", nan, 1)
+    records.receive_record(Float32MultiArray(data=[1.0, 2.0]))  # not a packed record
+    short = record_to_msg(1, np.zeros(2, np.float32), 0.0, False, StepEvent.RESET, "float32")  # CartPole has 4
+    records.receive_record(short)
     records.receive_env_info(String(data="{not json"))
-    assert node.rejections.total == 3
+    assert node.rejections.counts == {("step_record", "type"): 1, ("step_record", "size"): 1, ("env_info", "layout"): 1}
     assert len(node.learner.buffers.safe) == 0 and len(node.learner.buffers.danger) == 0
     node.destroy_node()

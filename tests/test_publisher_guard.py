@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
-from std_msgs.msg import Bool, Float32, Float32MultiArray
+from std_msgs.msg import Float32, Float32MultiArray, UInt8MultiArray
 
 from fear_ros.core.stepping import StepEvent
 from fear_ros.nodes import topics
@@ -31,6 +31,7 @@ from fear_ros.nodes.qos import DANGER_QOS, LATCHED_QOS, STEP_QOS
 from fear_ros.nodes.record_publisher import RecordPublisher
 from fear_ros.nodes.record_subscriber import EnvInfo
 from msg_adapters.arrays import flat_parameters_to_msg
+from msg_adapters.step_record import record_to_msg
 
 ENV = Endpoint("env_node", "/", (1,))
 AGENT = Endpoint("agent_node", "/", (2,))
@@ -76,11 +77,11 @@ def test_fully_qualified_entries_match_one_namespace_and_unknown_nodes_are_unexp
 
 def test_pipeline_topics_are_each_sources_records_and_danger_and_the_fear_model():
     guarded = pipeline_topics(["", "robot2"], ["env_node"], ["fear_node"])
-    records = {"observation", "reward", "catastrophe", "episode_event", "env_info"}
+    records = {"step_record", "observation", "reward", "catastrophe", "episode_event", "env_info"}
     assert set(guarded) == (
         records | {f"robot2/{name}" for name in records} | {"danger", "robot2/danger", "fear_model"}
     )
-    assert guarded["robot2/catastrophe"] == ("env_node",)
+    assert guarded["robot2/step_record"] == ("env_node",)
     assert guarded["danger"] == guarded["fear_model"] == ("fear_node",)
 
 
@@ -241,6 +242,11 @@ def publish_steps(records: RecordPublisher, count: int, first_event: StepEvent =
         records.publish(np.full(4, records.count, np.float32), 0.0, False, event)
 
 
+def fake_catastrophe(index: int) -> UInt8MultiArray:
+    """A well-formed packed record saying record ``index`` was a catastrophe."""
+    return record_to_msg(index, np.zeros(4, np.float32), 0.0, True, StepEvent.STEP, "float32")
+
+
 def diagnostics_of(node) -> dict:
     published = []
     node.diagnostics.publish = lambda values, *args, **kwargs: published.append(values)
@@ -255,22 +261,22 @@ def test_rogue_catastrophes_and_danger_scores_are_detected_and_in_strict_mode_ne
     fear = FearNode()
     ros.add_node(fear)
     log = fear.publisher_guard.logger = LogRecorder()
-    spin_until(ros, lambda: fear.learner is not None and records.min_subscribers() >= 1)
+    spin_until(ros, lambda: fear.learner is not None and records.subscriber_count() >= 1)
     publish_steps(records, 5, StepEvent.RESET)
     spin_until(ros, lambda: fear.steps == 4)  # the expected publisher alone: its records are learnt from
 
     rogue = add_node(ros, "rogue")
-    fake_catastrophe = rogue.create_publisher(Bool, topics.CATASTROPHE, STEP_QOS)
+    fake_records = rogue.create_publisher(UInt8MultiArray, topics.STEP_RECORD, STEP_QOS)
     fake_danger = rogue.create_publisher(Float32, topics.DANGER, DANGER_QOS)
-    spin_until(ros, lambda: fake_catastrophe.get_subscription_count() >= 1)
-    for _ in range(20):  # numbered 1..20: 6..20 would complete the env's next records as catastrophes
-        fake_catastrophe.publish(Bool(data=True))
+    spin_until(ros, lambda: fake_records.get_subscription_count() >= 1)
+    for index in range(1, 21):  # 6..20 come before the env's own records 6..20, as catastrophes
+        fake_records.publish(fake_catastrophe(index))
         fake_danger.publish(Float32(data=1.0))
     assembler = fear.sources[0].assembler
-    untrusted = ("catastrophe", UNTRUSTED)
-    spin_until(ros, lambda: fear.rejections.counts[untrusted] == 20 if strict else len(assembler.pending) == 15)
+    untrusted = ("step_record", UNTRUSTED)
+    spin_until(ros, lambda: fear.rejections.counts[untrusted] == 20 if strict else fear.steps == 19)
     publish_steps(records, 15)
-    spin_until(ros, lambda: fear.rejections.counts[untrusted] == 35 if strict else fear.steps == 19)
+    spin_until(ros, lambda: fear.rejections.counts[untrusted] == 35 if strict else assembler.stats.duplicates == 20)
     buffers = fear.learner.buffers
     if strict:
         # Quarantined: the rogue's catastrophes and the env's own are dropped alike; nothing is labelled.
@@ -278,12 +284,12 @@ def test_rogue_catastrophes_and_danger_scores_are_detected_and_in_strict_mode_ne
     else:
         assert buffers.counts.catastrophes == 15 and len(buffers.danger) > 0  # what the rogue would do
 
-    spin_until(ros, lambda: fear.publisher_guard.as_values().get("unexpected_publishers/catastrophe") == 1)
+    spin_until(ros, lambda: fear.publisher_guard.as_values().get("unexpected_publishers/step_record") == 1)
     spin_for(ros, 1.1)  # more checks: still one warning per (topic, node)
     values = diagnostics_of(fear)
-    assert values["unexpected_publishers/catastrophe"] == values["unexpected_publishers/danger"] == 1
+    assert values["unexpected_publishers/step_record"] == values["unexpected_publishers/danger"] == 1
     assert values["unexpected_publishers"] == 2 and "unexpected_publishers/observation" not in values
-    assert sorted(line.split("'")[1] for line in log.warnings) == ["catastrophe", "danger"]
+    assert sorted(line.split("'")[1] for line in log.warnings) == ["danger", "step_record"]
     assert all("node '/rogue'" in line for line in log.warnings)
 
     # The rogue gone, the quarantine is lifted: the env's records are learnt from again.
@@ -294,7 +300,7 @@ def test_rogue_catastrophes_and_danger_scores_are_detected_and_in_strict_mode_ne
     publish_steps(records, 3)
     spin_until(ros, lambda: fear.steps == steps + 3)
     if strict:
-        assert len(buffers.danger) == 0 and values[f"rejected/catastrophe/{UNTRUSTED}"] == 35
+        assert len(buffers.danger) == 0 and values[f"rejected/step_record/{UNTRUSTED}"] == 35
 
 
 def test_a_rogue_fear_snapshot_is_detected_and_in_strict_mode_never_loads_into_the_agents_replica(ros, strict):
@@ -304,19 +310,19 @@ def test_a_rogue_fear_snapshot_is_detected_and_in_strict_mode_never_loads_into_t
     agent = AgentNode()
     ros.add_node(agent)
     log = agent.publisher_guard.logger = LogRecorder()
-    spin_until(ros, lambda: agent.replica is not None and records.min_subscribers() >= 1)
+    spin_until(ros, lambda: agent.replica is not None and records.subscriber_count() >= 1)
     original = agent.replica.flat_parameters().copy()
 
     rogue = add_node(ros, "rogue")
     fake_snapshot = rogue.create_publisher(Float32MultiArray, topics.FEAR_MODEL, LATCHED_QOS)
-    fake_catastrophe = rogue.create_publisher(Bool, topics.CATASTROPHE, STEP_QOS)
-    spin_until(ros, lambda: min(fake_snapshot.get_subscription_count(), fake_catastrophe.get_subscription_count()) > 0)
+    fake_records = rogue.create_publisher(UInt8MultiArray, topics.STEP_RECORD, STEP_QOS)
+    spin_until(ros, lambda: min(fake_snapshot.get_subscription_count(), fake_records.get_subscription_count()) > 0)
     fake = np.full(original.size, 0.5, np.float32)
     fake_snapshot.publish(flat_parameters_to_msg(fake, 1_000_000, agent.replica.fingerprint))
-    fake_catastrophe.publish(Bool(data=True))
+    fake_records.publish(fake_catastrophe(1))
     if strict:
         spin_until(ros, lambda: len(agent.rejections.counts) == 2)
-        assert agent.rejections.counts == {("fear_model", UNTRUSTED): 1, ("catastrophe", UNTRUSTED): 1}
+        assert agent.rejections.counts == {("fear_model", UNTRUSTED): 1, ("step_record", UNTRUSTED): 1}
         assert agent.replica_step == 0 and np.array_equal(agent.replica.flat_parameters(), original)
     else:
         spin_until(ros, lambda: agent.replica_step == 1_000_000)  # what the rogue would do
@@ -324,8 +330,8 @@ def test_a_rogue_fear_snapshot_is_detected_and_in_strict_mode_never_loads_into_t
 
     spin_until(ros, lambda: agent.publisher_guard.as_values()["unexpected_publishers"] == 2)
     values = diagnostics_of(agent)
-    assert values["unexpected_publishers/fear_model"] == values["unexpected_publishers/catastrophe"] == 1
-    assert sorted(line.split("'")[1] for line in log.warnings) == ["catastrophe", "fear_model"]
+    assert values["unexpected_publishers/fear_model"] == values["unexpected_publishers/step_record"] == 1
+    assert sorted(line.split("'")[1] for line in log.warnings) == ["fear_model", "step_record"]
 
 
 def test_a_second_node_under_the_env_nodes_name_is_detected_by_the_count_rule(ros, strict):
@@ -336,22 +342,23 @@ def test_a_second_node_under_the_env_nodes_name_is_detected_by_the_count_rule(ro
     ros.add_node(fear)
     guard = fear.publisher_guard
     log = guard.logger = LogRecorder()
-    spin_until(ros, lambda: fear.learner is not None and records.min_subscribers() >= 1)
+    spin_until(ros, lambda: fear.learner is not None and records.subscriber_count() >= 1)
     guard.check()
     assert guard.as_values() == {"unexpected_publishers": 0}
-    genuine = guard.watches["catastrophe"].incumbents
+    genuine = guard.watches["step_record"].incumbents
     assert list(genuine) == ["env_node"]
 
     imposter = add_node(ros, "env_node")
-    fake_catastrophe = imposter.create_publisher(Bool, topics.CATASTROPHE, STEP_QOS)
-    spin_until(ros, lambda: fake_catastrophe.get_subscription_count() >= 1)
-    fake_catastrophe.publish(Bool(data=True))
-    spin_until(ros, lambda: guard.as_values().get("unexpected_publishers/catastrophe") == 1)
-    assert guard.watches["catastrophe"].incumbents == genuine, "the node that had the name keeps it"
+    fake_records = imposter.create_publisher(UInt8MultiArray, topics.STEP_RECORD, STEP_QOS)
+    spin_until(ros, lambda: fake_records.get_subscription_count() >= 1)
+    fake_records.publish(fake_catastrophe(1))
+    spin_until(ros, lambda: guard.as_values().get("unexpected_publishers/step_record") == 1)
+    assert guard.watches["step_record"].incumbents == genuine, "the node that had the name keeps it"
     assert guard.as_values()["unexpected_publishers"] == 1
     assert len(log.warnings) == 1 and "second publisher of node '/env_node'" in log.warnings[0]
+    released = fear.sources[0].assembler.stats
     if strict:
-        spin_until(ros, lambda: fear.rejections.counts[("catastrophe", UNTRUSTED)] == 1)
-        assert len(fear.sources[0].assembler.pending) == 0
+        spin_until(ros, lambda: fear.rejections.counts[("step_record", UNTRUSTED)] == 1)
+        assert released.released == 0
     else:
-        spin_until(ros, lambda: len(fear.sources[0].assembler.pending) == 1)  # taken for record 1's flag
+        spin_until(ros, lambda: released.released == 1)  # taken as record 1

@@ -69,3 +69,37 @@ def test_pending_parts_are_bounded():
     for i in range(1, 100):
         assembler.add("observation", i, "x")
     assert len(assembler.pending) <= 10
+
+
+def whole(index: int) -> dict:
+    return {part: value for part, _, value in parts_of(index)}
+
+
+def test_packed_records_release_at_once_and_a_repeat_counts_one_duplicate():
+    assembler = StepAssembler()
+    released = [r for i in (1, 2, 2, 4, 3) for r in assembler.add_record(i, whole(i))]
+    assert [r.index for r in released] == [1, 2, 4]
+    assert released[2].gap_before and assembler.stats.duplicates == 2 and assembler.stats.lost == 1
+
+
+def test_a_packed_record_must_have_every_part():
+    assembler = StepAssembler()
+    incomplete = whole(1)
+    del incomplete["reward"]
+    try:
+        assembler.add_record(1, incomplete)
+    except ValueError as error:
+        assert "reward" in str(error)
+    else:
+        raise AssertionError("an incomplete packed record was accepted")
+
+
+def test_after_a_restart_the_new_publishers_early_packed_records_are_replayed():
+    assembler = StepAssembler()
+    for i in range(1, 11):
+        assembler.add_record(i, whole(i))
+    # the restarted publisher's records 1 and 2 arrive before the news of the restart: dropped...
+    assert assembler.add_record(1, whole(1)) == [] and assembler.add_record(2, whole(2)) == []
+    replayed = assembler.restart()  # ...and replayed once it is known
+    assert [r.index for r in replayed] == [1, 2] and replayed[0].gap_before and not replayed[1].gap_before
+    assert assembler.stats.duplicates == 0 and assembler.stats.restarts == 1

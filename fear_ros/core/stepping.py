@@ -1,17 +1,20 @@
-"""Exact lockstep pairing of the per-step messages the env node publishes on separate topics.
+"""Exact lockstep pairing of a record's parts, keyed by record index.
 
-Every record (one observation with its reward, catastrophe flag and episode event) is published as
-one message on each of several topics. Standard ``std_msgs`` types carry no header, so the key
-that ties the parts together is the DDS publication sequence number rclpy hands to a subscription
-callback: the env node publishes exactly one message per topic per record, so the n-th message of
-every topic belongs to record n. This module is the pure part: it assembles records from parts
-arriving in any cross-topic order, drops duplicates, and detects lost records. Reliable DDS keeps
-each topic in order, so once a later record is complete, any earlier incomplete one is lost.
+A record is one observation with its reward, catastrophe flag and episode event. Live, fear_node
+and agent_node take it packed in one ``step_record`` message that carries its index, so all parts
+arrive at once; in a bag (and for any consumer of the four plain topics) the parts are separate
+messages, and since standard ``std_msgs`` types carry no header the key that ties them together
+is the DDS publication sequence number: the env node publishes exactly one message per topic per
+record, so the n-th message of every topic belongs to record n. This module is the pure part: it
+assembles records from parts arriving in any cross-topic order, drops duplicates, and detects lost
+records. Reliable DDS keeps each topic in order, so once a later record is complete, any earlier
+incomplete one is lost.
 """
 
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Any
@@ -67,22 +70,31 @@ class StepAssembler:
     last_released: int | None = None
     stats: AssemblerStats = field(default_factory=AssemblerStats)
     #: parts dropped as already released, kept briefly: after a restart they may be the new publisher's
-    recent_drops: deque[tuple[str, int, Any]] = field(default_factory=lambda: deque(maxlen=64))
+    recent_drops: deque[tuple[int, dict[str, Any]]] = field(default_factory=lambda: deque(maxlen=64))
     _restarted: bool = False
 
     def add(self, part: str, index: int, value: Any) -> list[StepRecord]:
         """Add one part; return the records this completes, oldest first."""
         if part not in self.parts:
             raise ValueError(f"unknown record part {part!r}")
+        return self._add(index, {part: value})
+
+    def add_record(self, index: int, parts: Mapping[str, Any]) -> list[StepRecord]:
+        """Add every part of one record at once (a packed record); a repeated one counts as one duplicate."""
+        if set(parts) != set(self.parts):
+            raise ValueError(f"a whole record has the parts {self.parts}, got {sorted(parts)}")
+        return self._add(index, dict(parts))
+
+    def _add(self, index: int, parts: dict[str, Any]) -> list[StepRecord]:
         if self.last_released is not None and index <= self.last_released:
             self.stats.duplicates += 1
-            self.recent_drops.append((part, index, value))
+            self.recent_drops.append((index, parts))
             return []
         slot = self.pending.setdefault(index, {})
-        if part in slot:
+        if slot.keys() & parts.keys():
             self.stats.duplicates += 1
             return []
-        slot[part] = value
+        slot.update(parts)
         if len(slot) < len(self.parts):
             self._bound_pending()
             return []
@@ -95,7 +107,7 @@ class StepAssembler:
         small indices are replayed. The next record released is marked ``gap_before``, so no
         transition or fear segment spans the two incarnations.
         """
-        replay = [(part, index, value) for part, index, value in self.recent_drops if index <= self.recent_drops.maxlen]
+        replay = [(index, parts) for index, parts in self.recent_drops if index <= self.recent_drops.maxlen]
         self.recent_drops.clear()
         self.pending.clear()
         self.last_released = None
@@ -103,8 +115,8 @@ class StepAssembler:
         self.stats.duplicates -= len(replay)
         self._restarted = True
         released = []
-        for part, index, value in replay:
-            released.extend(self.add(part, index, value))
+        for index, parts in replay:
+            released.extend(self._add(index, parts))
         return released
 
     def _release_through(self, index: int) -> list[StepRecord]:

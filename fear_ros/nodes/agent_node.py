@@ -179,12 +179,14 @@ class AgentNode(FearRosNode):
             self.rejections.reject(topics.FEAR_MODEL, err.kind, str(err))
             return
         publishers = graph.publisher_gids(self, topics.FEAR_MODEL)
-        if step < self.replica_step:
-            # Snapshots of one fear node only grow. An older step from a new publisher is a restarted
-            # fear node (resumed from its checkpoint): take its model; lockstep exactness is over.
-            # From a known publisher it is stale: ignored.
-            if not publishers - self.known_fear_publishers:
-                return
+        # A snapshot publisher the graph did not show before is a restarted fear node (resumed from its
+        # checkpoint, so its steps may be older): take its model; lockstep exactness is over. Otherwise
+        # snapshots of one fear node only grow, and an older step is stale. Deciding by GID rather than
+        # by step also counts a restart whose first snapshot came before discovery showed its publisher.
+        restarted = bool(self.known_fear_publishers) and bool(publishers - self.known_fear_publishers)
+        if step < self.replica_step and not restarted:
+            return
+        if restarted:
             self.fear_resyncs += 1
             self.exact_sync = False
             self.get_logger().warning(f"fear_node restarted (snapshot of step {step}): replica resynchronised")

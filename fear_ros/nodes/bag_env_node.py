@@ -65,7 +65,9 @@ class BagEnvNodeOptions:
         choices=("lockstep", "realtime"),
     )
     rate: float = param(1.0, "Realtime: replay speed relative to the recording.", 1e-3, 1e6)
-    wait_for_subscribers: int = param(1, "Start once this many nodes subscribe to every per-step topic.", 0, 1000)
+    wait_for_subscribers: int = param(
+        1, "Start once this many nodes take the records (step_record, or all four plain topics).", 0, 1000
+    )
     danger_log_path: str = param("", "If set, write one CSV row per record with its danger score here.")
 
 
@@ -124,7 +126,7 @@ class BagEnvNode(FearRosNode):
 
     def _start_when_subscribed(self) -> None:
         needed = self.options.wait_for_subscribers
-        if self.record_publisher.min_subscribers() < needed:
+        if self.record_publisher.subscriber_count() < needed:
             return
         if self.options.mode == "lockstep" and self.danger_subscription.get_publisher_count() < 1:
             return  # lockstep is paced by danger scores: their publisher must be matched first

@@ -68,12 +68,12 @@ class EnvNode(FearRosNode):
 
     def _start_when_subscribed(self) -> None:
         needed = self.options.wait_for_subscribers
-        if self.record_publisher.min_subscribers() < needed:
+        if self.record_publisher.subscriber_count() < needed:
             return
         self.start_timer.cancel()
         self.started = True
         self.agent_publishers = graph.publisher_gids(self, topics.ACTION)
-        self.record_subscribers = {e.gid for e in graph.subscriptions(self, topics.OBSERVATION)}
+        self.record_subscribers = {e.gid for e in graph.subscriptions(self, topics.STEP_RECORD)}
         observation, _ = self.env.reset()
         self._publish_record(observation, 0.0, False, StepEvent.RESET)
 
@@ -93,7 +93,7 @@ class EnvNode(FearRosNode):
             self.agent_publishers |= {e.gid for e in new}  # discovered late: the agent the run started with
             return
         new_nodes = {e.node for e in new}
-        subscribers = graph.subscriptions(self, topics.OBSERVATION)
+        subscribers = graph.subscriptions(self, topics.STEP_RECORD)
         if not any(e.node in new_nodes for e in subscribers if e.gid not in self.record_subscribers):
             return  # its record subscriptions are not matched yet
         self.agent_publishers |= {e.gid for e in new}

@@ -34,7 +34,14 @@ UNTRUSTED = "untrusted"
 #: Diagnostics key of the unexpected publishers, in total and per topic (``unexpected_publishers/<topic>``).
 UNEXPECTED_KEY = "unexpected_publishers"
 #: The record topics of one source: what the env node (or a real-time agent) publishes.
-RECORD_TOPICS = (topics.OBSERVATION, topics.REWARD, topics.CATASTROPHE, topics.EPISODE_EVENT, topics.ENV_INFO)
+RECORD_TOPICS = (
+    topics.STEP_RECORD,
+    topics.OBSERVATION,
+    topics.REWARD,
+    topics.CATASTROPHE,
+    topics.EPISODE_EVENT,
+    topics.ENV_INFO,
+)
 
 
 def trusted_entry(endpoint: Endpoint, trusted: Iterable[str]) -> str | None:

@@ -1,16 +1,19 @@
 """Publishes records (observation, reward, catastrophe, episode event) and the latched env_info.
 
-The counterpart of :mod:`fear_ros.nodes.record_subscriber`: exactly one message per topic per record,
-always all four, so publication sequence numbers pair them. env_node publishes the records of a
-gymnasium env; in real-time mode agent_node publishes the records of its control ticks, so an
-unchanged fear_node labels robot data too.
+The counterpart of :mod:`fear_ros.nodes.record_subscriber`. Each record goes out twice: packed into
+one ``step_record`` message (what fear_node and agent_node take: one executor wake-up per record
+instead of four) and as one message on each of the four plain topics, for ``ros2 topic echo``,
+bags and any other consumer; those are published exactly once per record, so their publication
+sequence numbers pair them in a bag as the packed record's index does live. env_node publishes the
+records of a gymnasium env; in real-time mode agent_node publishes the records of its control
+ticks, so an unchanged fear_node labels robot data too.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from rclpy.node import Node
-from std_msgs.msg import Bool, Float32, String, UInt8
+from std_msgs.msg import Bool, Float32, String, UInt8, UInt8MultiArray
 
 from fear_ros.core.stepping import StepEvent
 from fear_ros.nodes import topics
@@ -18,6 +21,7 @@ from fear_ros.nodes.qos import LATCHED_QOS, STEP_QOS
 from fear_ros.nodes.record_subscriber import EnvInfo
 from msg_adapters.observation import observation_message_type, observation_to_msg
 from msg_adapters.scalars import event_to_msg, flag_to_msg, reward_to_msg
+from msg_adapters.step_record import record_to_msg
 
 
 class RecordPublisher:
@@ -25,6 +29,10 @@ class RecordPublisher:
 
     def __init__(self, node: Node, info: EnvInfo, source: str = "") -> None:
         obs_type = observation_message_type(info.observation_shape, info.observation_dtype)
+        self.observation_dtype = info.observation_dtype
+        self.step_record_publisher = node.create_publisher(
+            UInt8MultiArray, topics.in_source(source, topics.STEP_RECORD), STEP_QOS
+        )
         self.publishers = [
             node.create_publisher(msg_type, topics.in_source(source, name), STEP_QOS)
             for msg_type, name in (
@@ -40,17 +48,21 @@ class RecordPublisher:
 
     def publish(self, observation: np.ndarray, reward: float, catastrophe: bool, event: StepEvent) -> int:
         """Publish one record; returns its index (the publication sequence number its parts carry)."""
+        packed = record_to_msg(self.count + 1, observation, reward, catastrophe, event, self.observation_dtype)
         messages = (
             observation_to_msg(observation),
             reward_to_msg(reward),
             flag_to_msg(catastrophe),
             event_to_msg(int(event)),
         )
+        self.step_record_publisher.publish(packed)
         for publisher, message in zip(self.publishers, messages, strict=True):
             publisher.publish(message)
         self.count += 1
         return self.count
 
-    def min_subscribers(self) -> int:
-        """The fewest subscribers any of the record topics has."""
-        return min(p.get_subscription_count() for p in self.publishers)
+    def subscriber_count(self) -> int:
+        """How many subscribers take whole records: those of ``step_record`` (fear_node, agent_node) plus
+        those subscribed to all four plain topics (a recorder)."""
+        plain = min(publisher.get_subscription_count() for publisher in self.publishers)
+        return self.step_record_publisher.get_subscription_count() + plain

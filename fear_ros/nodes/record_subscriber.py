@@ -1,7 +1,8 @@
-"""Subscribes to the env node's per-step topics and hands complete, ordered records to a node.
+"""Subscribes to the env node's packed ``step_record`` topic and hands complete, ordered records to a node.
 
-Used by fear_node and agent_node alike; the pairing itself is the pure
-:class:`fear_ros.core.stepping.StepAssembler`, keyed by DDS publication sequence numbers.
+Used by fear_node and agent_node alike. Ordering, duplicates, lost records and publisher restarts
+are the pure :class:`fear_ros.core.stepping.StepAssembler`'s business, keyed by the record index
+each packed record carries (:mod:`msg_adapters.step_record`).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from rclpy.node import Node
-from std_msgs.msg import Bool, Float32, String, UInt8
+from std_msgs.msg import String, UInt8MultiArray
 
 from fear_ros.core.spaces import is_image_observation
 from fear_ros.core.stepping import StepAssembler, StepEvent, StepRecord
@@ -21,8 +22,7 @@ from fear_ros.nodes import graph, topics
 from fear_ros.nodes.diagnostics import RejectionCounter
 from fear_ros.nodes.qos import LATCHED_QOS, STEP_QOS
 from msg_adapters import MessageRejected
-from msg_adapters.observation import msg_to_observation, observation_message_type
-from msg_adapters.scalars import event_from_msg, flag_from_msg, reward_from_msg
+from msg_adapters.step_record import msg_to_record
 
 ENV_INFO_KEYS_ORDER = ("env_id", "observation_shape", "observation_dtype", "num_actions")
 ENV_INFO_KEYS = frozenset(ENV_INFO_KEYS_ORDER)
@@ -84,7 +84,7 @@ class EnvInfo:
 
 
 class RecordSubscriber:
-    """Waits for ``env_info``, then assembles records from the four per-step topics of one source.
+    """Waits for ``env_info``, then takes the packed records of one source.
 
     ``on_record(source, record)`` receives them in publication order; ``source`` is the topic prefix
     (a robot's namespace, ``''`` for a single env node in this namespace). ``admit(topic)``, if given
@@ -111,7 +111,6 @@ class RecordSubscriber:
         self.env_info: EnvInfo | None = None
         self.known_env_publishers: set[graph.Gid] = set()
         self._subscriptions: list[Any] = []
-        self.decoders: dict[str, tuple[str, type, Callable[[Any], Any]]] = {}
         node.create_subscription(String, topics.in_source(source, topics.ENV_INFO), self.receive_env_info, LATCHED_QOS)
 
     def receive_env_info(self, msg: String) -> None:
@@ -141,40 +140,27 @@ class RecordSubscriber:
         self.known_env_publishers = graph.publisher_gids(self.node, topics.in_source(self.source, topics.ENV_INFO))
         self.env_info = info
         self.on_env_info(info)
-        obs_type = observation_message_type(info.observation_shape, info.observation_dtype)
+        self.record_topic = topics.in_source(self.source, topics.STEP_RECORD)
+        self._subscriptions.append(
+            self.node.create_subscription(UInt8MultiArray, self.record_topic, self.receive_record, STEP_QOS)
+        )
 
-        def decode_observation(msg: Any) -> Any:
-            return msg_to_observation(msg, info.observation_shape, info.observation_dtype)
-
-        def decode_event(msg: UInt8) -> StepEvent:
-            return StepEvent(int(event_from_msg(msg)))
-
-        self.decoders = {
-            "observation": (topics.in_source(self.source, topics.OBSERVATION), obs_type, decode_observation),
-            "reward": (topics.in_source(self.source, topics.REWARD), Float32, reward_from_msg),
-            "catastrophe": (topics.in_source(self.source, topics.CATASTROPHE), Bool, flag_from_msg),
-            "event": (topics.in_source(self.source, topics.EPISODE_EVENT), UInt8, decode_event),
-        }
-        for part, (topic, msg_type, _) in self.decoders.items():
-            self._subscriptions.append(
-                self.node.create_subscription(msg_type, topic, self._part_callback(part), STEP_QOS)
-            )
-
-    def _part_callback(self, part: str) -> Callable[[Any, dict], None]:
-        def callback(msg: Any, info: dict) -> None:
-            self.receive(part, msg, info["publication_sequence_number"])
-
-        return callback
-
-    def receive(self, part: str, msg: Any, sequence_number: int) -> None:
-        """Decode one message (rejecting bad ones, counted) and hand on whatever records it completes."""
-        topic, _, decode = self.decoders[part]
-        if not self.admit(topic):
+    def receive_record(self, msg: UInt8MultiArray) -> None:
+        """Decode one packed record (rejecting bad ones, counted) and hand on whatever it completes."""
+        if not self.admit(self.record_topic):
             return
+        assert self.env_info is not None  # subscribed only once env_info is known
         try:
-            value = decode(msg)
+            step = msg_to_record(msg, self.env_info.observation_shape, self.env_info.observation_dtype)
         except MessageRejected as err:
-            self.rejections.reject(topic, err.kind, str(err))
+            self.rejections.reject(self.record_topic, err.kind, str(err))
             return
-        for record in self.assembler.add(part, sequence_number, value):
+        parts = {
+            "observation": step.observation,
+            "reward": step.reward,
+            "catastrophe": step.catastrophe,
+            "event": StepEvent(int(step.event)),
+        }
+        # The assembler keeps the books (duplicates, lost records, restarts) as for separate parts.
+        for record in self.assembler.add_record(step.index, parts):
             self.on_record(self.source, record)

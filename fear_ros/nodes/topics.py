@@ -4,6 +4,7 @@ OBSERVATION = "observation"  #: std_msgs/Float32MultiArray or sensor_msgs/Image,
 REWARD = "reward"  #: std_msgs/Float32, env -> fear, agent
 CATASTROPHE = "catastrophe"  #: std_msgs/Bool, env -> fear, agent
 EPISODE_EVENT = "episode_event"  #: std_msgs/UInt8 (StepEvent), env -> fear, agent
+STEP_RECORD = "step_record"  #: std_msgs/UInt8MultiArray, the four above packed in one (msg_adapters.step_record)
 ENV_INFO = "env_info"  #: std_msgs/String (JSON), latched, env -> fear, agent
 ACTION = "action"  #: std_msgs/Int32, agent -> env
 DANGER = "danger"  #: std_msgs/Float32, one per observation, fear -> anyone
