@@ -528,6 +528,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from fear_ros.config import experiment_to_dict, load_experiment, validate
     from fear_ros.envs.factory import describe_env, make_env
+    from fear_ros.ros_domain import isolate_this_process
     from msg_adapters.observation import observation_message_type
 
     start = time.perf_counter()
@@ -554,6 +555,9 @@ def main(argv: list[str] | None = None) -> int:
         if sb3_python is None:
             modes.remove("sb3")
             print(f"SB3 skipped: {sb3_note}", flush=True)
+    # The probe and every worker must share one domain, and no other run may be on it: claim a private
+    # one here, before both (the children inherit it; the workers' own default, 73, is only a default).
+    isolate_this_process()
     probe = LatencyProbe(observation_type) if any(m in PROBED_MODES for m in modes) else None
     load_before = os.getloadavg()
     all_rows: dict[str, list[dict[str, Any]]] = {m: [] for m in modes}

@@ -146,7 +146,7 @@ def launch(request: LaunchRequest) -> dict[str, Any]:
 
 
 def _run_composed(config: ExperimentConfig, ros_args: list[str], progress: bool, record: bool = False) -> None:
-    """All three nodes (and the recorder) in this process on one SingleThreadedExecutor."""
+    """All three nodes (and the recorder) in this process on one executor (``node_main.make_executor``)."""
     from fear_ros.core.progress import TrainingProgress
     from fear_ros.nodes.agent_node import AgentNode
     from fear_ros.nodes.env_node import EnvNode

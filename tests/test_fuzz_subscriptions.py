@@ -99,15 +99,6 @@ def callbacks(node: Any) -> dict[str, Callable]:
     return {s.topic_name: s.callback for s in node.subscriptions if s.topic_name not in RCLPY_TOPICS}
 
 
-def message_info(sequence_number: int) -> dict[str, int]:
-    return {
-        "publication_sequence_number": sequence_number,
-        "reception_sequence_number": sequence_number,
-        "source_timestamp": 0,
-        "received_timestamp": 0,
-    }
-
-
 def finite_and_shaped(values: np.ndarray, shape: tuple[int, ...]) -> bool:
     values = np.asarray(values)
     return values.shape == shape and bool(np.isfinite(values.astype(np.float64)).all())
@@ -500,31 +491,23 @@ def test_env_node_actions_survive_fuzzing(ros):
     receive = callbacks(node)["/action"]
     expected = Counter()
     num_actions = node.info.num_actions
-    for sequence in (1, 2, 3):  # before the first record: nothing awaits an action
-        receive(Int32(data=0), message_info(sequence))
+    for _ in range(3):  # before the first record: nothing awaits an action
+        receive(Int32(data=0))
     expected[("action", "unexpected")] = 3
     node._start_when_subscribed()
     assert node.started
-    sequences = np.arange(4, 1500, dtype=np.int64)
-    swaps = np.flatnonzero(rng.random(sequences.size - 1) < 0.05)
-    for i in swaps:  # reordered: a later action overtakes an earlier one, which is then stale
-        sequences[i], sequences[i + 1] = sequences[i + 1], sequences[i]
-    last_applied = applied = 0
-    for sequence in sequences.tolist():
-        if rng.random() < 0.05:
-            sequence = int(rng.integers(1, last_applied + 1)) if last_applied else sequence  # a repeat
+    applied = 0
+    for _ in range(1500):
         roll = rng.random()
         if roll < 0.1:
             message, kind = Int32(data=int(rng.choice([-1, num_actions, 2**31 - 1, -(2**31), 1000, -77]))), "range"
         elif roll < 0.13:
-            message, kind = Float32(data=1.0), "type"
+            message, kind = [Float32(data=1.0), Bool(data=True), String(data="1")][rng.integers(3)], "type"
         else:
             message, kind = Int32(data=int(rng.integers(num_actions))), None
-        if sequence <= last_applied:
-            kind = "duplicate"  # checked before the payload
-        receive(message, message_info(sequence))
+        receive(message)
         if kind is None:
-            last_applied, applied = sequence, applied + 1
+            applied += 1
         else:
             expected[("action", kind)] += 1
     assert_counted(node, expected, log)

@@ -50,7 +50,6 @@ class EnvNode(FearRosNode):
         self.step_log = open(self.options.step_log_path, "a") if self.options.step_log_path else None  # noqa: SIM115
         self.started = False
         self.awaiting_action = False
-        self.last_action_sequence = 0
         self.records = 0
         self.steps = 0
         self.episodes = 0
@@ -99,7 +98,6 @@ class EnvNode(FearRosNode):
         self.agent_publishers |= {e.gid for e in new}
         self.record_subscribers |= {e.gid for e in subscribers}
         self.agent_restarts += 1
-        self.last_action_sequence = 0  # the new agent numbers its actions from 1
         self.get_logger().warning("a new agent appeared on 'action': truncating the episode, starting a new one")
         if self.awaiting_action and self.last_observation is not None:
             self._publish_record(self.last_observation, 0.0, False, StepEvent.TRUNCATED)
@@ -125,11 +123,10 @@ class EnvNode(FearRosNode):
                 + "\n"
             )
 
-    def _on_action(self, msg: Int32, info: dict) -> None:
-        sequence = info["publication_sequence_number"]
-        if sequence <= self.last_action_sequence:
-            self.rejections.reject(topics.ACTION, "duplicate", f"action sequence {sequence} already applied")
-            return
+    def _on_action(self, msg: Int32) -> None:
+        # Exactly one action per record that awaits one: reliable DDS neither loses nor repeats the
+        # agent's messages, and the agent answers each record once. (No MessageInfo here: rclpy's
+        # EventsExecutor, several times faster, cannot call callbacks that take it.)
         try:
             action = action_from_msg(msg, self.info.num_actions)
         except MessageRejected as err:
@@ -138,7 +135,6 @@ class EnvNode(FearRosNode):
         if not self.awaiting_action:
             self.rejections.reject(topics.ACTION, "unexpected", "an action arrived while no record awaits one")
             return
-        self.last_action_sequence = sequence
         observation, reward, terminated, truncated, step_info = self.env.step(action)
         self.steps += 1
         event = StepEvent.TERMINATED if terminated else StepEvent.TRUNCATED if truncated else StepEvent.STEP

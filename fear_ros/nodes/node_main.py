@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 from collections.abc import Callable, Sequence
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
@@ -15,11 +16,16 @@ from fear_ros.config import ConfigError
 from fear_ros.core.checkpoint import CheckpointError
 from fear_ros.ros_domain import apply_training_defaults
 
+#: Environment variable choosing the executor: ``events`` (default) or ``single``.
+EXECUTOR_ENV = "FEAR_ROS_EXECUTOR"
+
 
 class FearRosNode(Node):
     """Base for fear_ros nodes: ``finished`` ends the spin loop; ``close`` saves what must survive."""
 
     finished: bool = False
+    #: True if a subscription callback takes MessageInfo (the EventsExecutor cannot call those).
+    needs_message_info: bool = False
 
     def close(self) -> None:
         """Called once on the way out (end of run, Ctrl-C, SIGTERM): write checkpoints and results."""
@@ -35,11 +41,27 @@ class StopRequest:
         cls.requested = True
 
 
+def make_executor(nodes: Sequence[FearRosNode]) -> Executor:
+    """rclpy's EventsExecutor unless ``FEAR_ROS_EXECUTOR=single`` or a node's callbacks take MessageInfo.
+
+    The EventsExecutor runs a callback per event without rebuilding a wait set each time; that
+    rebuild was most of the pipeline's per-step cost with the SingleThreadedExecutor (BENCHMARKS.md
+    §2). It is still ``rclpy.experimental`` and raises SystemError on callbacks that take
+    MessageInfo (the recorder's, for publication sequence numbers), hence the fallback.
+    """
+    choice = os.environ.get(EXECUTOR_ENV, "events")
+    if choice not in ("events", "single"):
+        raise ConfigError(f"{EXECUTOR_ENV} must be 'events' or 'single', got {choice!r}")
+    if choice == "single" or any(node.needs_message_info for node in nodes):
+        return SingleThreadedExecutor()
+    from rclpy.experimental import EventsExecutor
+
+    return EventsExecutor()
+
+
 def spin_nodes(nodes: Sequence[FearRosNode], stop_when: Callable[[], bool] | None = None) -> None:
-    """Spin ``nodes`` on one SingleThreadedExecutor until a node finishes, a stop is requested or ROS shuts down."""
-    # rclpy's EventsExecutor is faster but fails (SystemError) on callbacks that take MessageInfo,
-    # which the lockstep pairing needs.
-    executor = SingleThreadedExecutor()
+    """Spin ``nodes`` on one executor until a node finishes, a stop is requested or ROS shuts down."""
+    executor = make_executor(nodes)
     for node in nodes:
         executor.add_node(node)
     try:

@@ -100,6 +100,8 @@ def matching_qos(publishers: list[Any]) -> QoSProfile:
 class RecorderNode(FearRosNode):
     """Subscribes raw to the chosen topics and writes every message to one bag."""
 
+    needs_message_info = True  # publication sequence numbers keep the pairing in the bag
+
     def __init__(self) -> None:
         super().__init__("recorder_node")
         self.options = declare_config(self, RecorderOptions)
