@@ -2,8 +2,8 @@
 
 The env node also publishes each step on four plain topics (``observation``, ``reward``,
 ``catastrophe``, ``episode_event``) for people and bags; fear_node and agent_node take this packed
-copy instead, because four messages per step cost four executor wake-ups in every subscriber, and
-those wake-ups, not the learning, were where the pipeline's time went (BENCHMARKS.md §2).
+copy instead: the parts of a step cannot be mis-paired, a step costs one executor wake-up per
+subscriber instead of four, and no MessageInfo is needed (BENCHMARKS.md §2).
 
 Format (version 1)
     ``layout.dim`` is exactly one dimension whose ``label`` is ``"fear_ros/step_record/1"`` and whose

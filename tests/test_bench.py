@@ -182,3 +182,28 @@ def test_atari_gpu_mode_quick_on_cpu(tmp_path: Path) -> None:
         assert (summary["trainer"], summary["num_envs"], summary["device"]) == ("VectorTrainer", 2, "cpu")
         assert summary["vector_env"] == "sync" and summary["q_updates_per_vector_step"] == 0.5
         assert summary["q_updates"] == (120 - 100) // 4 + 1  # learning starts 100, one update per 4 env steps
+
+
+def test_throughput_ab_summary_takes_medians_and_per_round_ratios(monkeypatch) -> None:
+    """The before/after summary (no runs here: synthetic results.json contents)."""
+    import importlib
+
+    monkeypatch.syspath_prepend(str(BENCH))
+    throughput_ab = importlib.import_module("throughput_ab")
+
+    def result(in_process: float, composed: float, multi: float) -> dict:
+        def row(speed: float, cpu: float) -> dict:
+            return {"steps_per_second_after_learning_starts": speed, "processes": [{"process": "p", "cpu_s": cpu}]}
+
+        composed_row = {**row(composed, 2.0), "latency": {"probe_all": {"p50_ms": composed / 100, "p99_ms": 9.0}}}
+        modes = {"in-process": row(in_process, 1.0), "composed": composed_row, "multi-process": row(multi, 3.0)}
+        return {"modes": modes}
+
+    runs = {"base": [result(100, 20, 40), result(200, 60, 80), result(400, 100, 120)]}
+    summary = throughput_ab.summarise(runs)["base"]
+    assert summary["composed"]["median_steps_per_second"] == 60
+    assert summary["composed"]["median_ratio_to_in_process"] == 0.25  # 0.2, 0.3, 0.25: per round, not of medians
+    assert summary["multi-process"]["median_cpu_s"] == {"p": 3.0}
+    assert summary["composed"]["median_probe_p50_ms"] == 0.6 and "median_probe_p50_ms" not in summary["multi-process"]
+    table = throughput_ab.markdown({"base": summary}, "abc1234")
+    assert "| base abc1234 | composed | 60 (20, 60, 100) | 0.25 |" in table

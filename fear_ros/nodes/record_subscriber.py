@@ -110,11 +110,12 @@ class RecordSubscriber:
         self.assembler = StepAssembler()
         self.env_info: EnvInfo | None = None
         self.known_env_publishers: set[graph.Gid] = set()
-        self._subscriptions: list[Any] = []
+        self.record_topic = topics.in_source(source, topics.STEP_RECORD)
+        self._record_subscription: Any = None
         node.create_subscription(String, topics.in_source(source, topics.ENV_INFO), self.receive_env_info, LATCHED_QOS)
 
     def receive_env_info(self, msg: String) -> None:
-        """Handle the env description; the per-step subscriptions are made once it is known."""
+        """Handle the env description; the record subscription is made once it is known."""
         if not self.admit(topics.in_source(self.source, topics.ENV_INFO)):
             return
         try:
@@ -140,9 +141,8 @@ class RecordSubscriber:
         self.known_env_publishers = graph.publisher_gids(self.node, topics.in_source(self.source, topics.ENV_INFO))
         self.env_info = info
         self.on_env_info(info)
-        self.record_topic = topics.in_source(self.source, topics.STEP_RECORD)
-        self._subscriptions.append(
-            self.node.create_subscription(UInt8MultiArray, self.record_topic, self.receive_record, STEP_QOS)
+        self._record_subscription = self.node.create_subscription(
+            UInt8MultiArray, self.record_topic, self.receive_record, STEP_QOS
         )
 
     def receive_record(self, msg: UInt8MultiArray) -> None:

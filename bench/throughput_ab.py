@@ -1,0 +1,129 @@
+"""Before/after throughput: an older commit against this checkout, interleaved round by round.
+
+One ``bench/throughput.py`` run per variant and round, the variants alternating, so slow drifts of a
+shared machine hit all of them alike (separate blocks of rounds once showed a 2x difference that was
+only load). Variants: ``base`` (the given commit, in a temporary git worktree), and this checkout
+with each executor (``FEAR_ROS_EXECUTOR=single`` and ``events``). Writes ``throughput_ab.json`` and
+``throughput_ab.md`` (median steps/s and ratio to the same round's in-process trainer, CPU seconds
+per process, danger latency) to ``--out``.
+
+    python bench/throughput_ab.py --base 2da29a9 --rounds 4 --steps 4000
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import _common  # bench/ is sys.path[0] when this file runs as a script
+
+MODES = ("in-process", "composed", "multi-process")
+#: this checkout's variants: name -> FEAR_ROS_EXECUTOR
+HEAD_VARIANTS = {"head-single": "single", "head-events": "events"}
+
+
+def run_variant(checkout: Path, executor: str | None, steps: int, out: Path) -> dict[str, Any]:
+    """One throughput.py run of ``checkout``; its results.json."""
+    env = dict(os.environ, PYTHONPATH=str(checkout))
+    env.pop("FEAR_ROS_EXECUTOR", None)
+    if executor is not None:
+        env["FEAR_ROS_EXECUTOR"] = executor
+    # Older throughput.py versions do not claim a domain of their own: give probe and workers one.
+    env.setdefault("ROS_DOMAIN_ID", "88")
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    command = [sys.executable, str(checkout / "bench" / "throughput.py"), "--steps", str(steps)]
+    command += ["--repeats", "1", "--modes", *MODES, "--no-figures", "--out", str(out)]
+    subprocess.run(command, cwd=checkout, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return json.loads((out / "results.json").read_text())
+
+
+def summarise(runs: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
+    """Per variant and pipeline mode: medians over rounds of steps/s, ratio, CPU s per process, latency."""
+    summary: dict[str, Any] = {}
+    for variant, results in runs.items():
+        summary[variant] = {}
+        for mode in MODES:
+            rows = [r["modes"][mode] for r in results]
+            inproc = [r["modes"]["in-process"]["steps_per_second_after_learning_starts"] for r in results]
+            speeds = [row["steps_per_second_after_learning_starts"] for row in rows]
+            entry = {
+                "steps_per_second": speeds,
+                "median_steps_per_second": statistics.median(speeds),
+                "median_ratio_to_in_process": statistics.median(s / i for s, i in zip(speeds, inproc, strict=True)),
+                "median_cpu_s": {
+                    p["process"]: statistics.median(
+                        q["cpu_s"] for row in rows for q in row["processes"] if q["process"] == p["process"]
+                    )
+                    for p in rows[0]["processes"]
+                },
+            }
+            probes = [row.get("latency", {}).get("probe_all") for row in rows]
+            if all(probes):
+                entry["median_probe_p50_ms"] = statistics.median(p["p50_ms"] for p in probes)
+                entry["median_probe_p99_ms"] = statistics.median(p["p99_ms"] for p in probes)
+            summary[variant][mode] = entry
+    return summary
+
+
+def markdown(summary: dict[str, Any], base: str) -> str:
+    lines = [
+        "| variant | mode | env steps/s after learning starts (median) | × in-process (median of rounds) "
+        "| CPU s per process (median) | danger latency p50 / p99 ms (probe) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for variant, modes in summary.items():
+        label = f"base {base}" if variant == "base" else variant
+        for mode in ("composed", "multi-process"):
+            e = modes[mode]
+            cpu = ", ".join(f"{name} {seconds:.1f}" for name, seconds in e["median_cpu_s"].items())
+            latency = "–"
+            if "median_probe_p50_ms" in e:
+                latency = f"{e['median_probe_p50_ms']:.2f} / {e['median_probe_p99_ms']:.1f}"
+            speeds = ", ".join(f"{s:.0f}" for s in e["steps_per_second"])
+            lines.append(
+                f"| {label} | {mode} | {e['median_steps_per_second']:.0f} ({speeds}) "
+                f"| {e['median_ratio_to_in_process']:.2f} | {cpu} | {latency} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--base", required=True, help="the commit to compare against (any git revision)")
+    parser.add_argument("--rounds", type=int, default=4)
+    parser.add_argument("--steps", type=int, default=4000)
+    parser.add_argument("--out", type=Path, default=_common.REPO_ROOT / "bench" / "results" / "throughput_ab")
+    args = parser.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    head = _common.REPO_ROOT
+    with tempfile.TemporaryDirectory(prefix="fear_ros_base_") as tmp:
+        base = Path(tmp) / "base"
+        subprocess.run(["git", "worktree", "add", "--detach", str(base), args.base], cwd=head, check=True)
+        try:
+            runs: dict[str, list[dict[str, Any]]] = {"base": [], **{name: [] for name in HEAD_VARIANTS}}
+            for round_index in range(1, args.rounds + 1):
+                runs["base"].append(run_variant(base, None, args.steps, args.out / f"base-{round_index}"))
+                for name, executor in HEAD_VARIANTS.items():
+                    runs[name].append(run_variant(head, executor, args.steps, args.out / f"{name}-{round_index}"))
+                print(f"round {round_index}/{args.rounds} done", flush=True)
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(base)], cwd=head, check=False)
+    summary = summarise(runs)
+    document = {"base": args.base, "rounds": args.rounds, "steps": args.steps, "summary": summary}
+    document["machine"] = _common.machine_info()
+    (args.out / "throughput_ab.json").write_text(json.dumps(document, indent=2))
+    table = markdown(summary, args.base)
+    (args.out / "throughput_ab.md").write_text(table)
+    print(table)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
