@@ -126,7 +126,7 @@ class EnvNode(FearRosNode):
     def _on_action(self, msg: Int32) -> None:
         # Exactly one action per record that awaits one: reliable DDS neither loses nor repeats the
         # agent's messages, and the agent answers each record once. (No MessageInfo here: rclpy's
-        # EventsExecutor, several times faster, cannot call callbacks that take it.)
+        # faster EventsExecutor cannot call callbacks that take it.)
         try:
             action = action_from_msg(msg, self.info.num_actions)
         except MessageRejected as err:

@@ -44,10 +44,10 @@ class StopRequest:
 def make_executor(nodes: Sequence[FearRosNode]) -> Executor:
     """rclpy's EventsExecutor unless ``FEAR_ROS_EXECUTOR=single`` or a node's callbacks take MessageInfo.
 
-    The EventsExecutor runs a callback per event without rebuilding a wait set each time; that
-    rebuild was most of the pipeline's per-step cost with the SingleThreadedExecutor (BENCHMARKS.md
-    §2). It is still ``rclpy.experimental`` and raises SystemError on callbacks that take
-    MessageInfo (the recorder's, for publication sequence numbers), hence the fallback.
+    The EventsExecutor runs a callback per event without rebuilding a wait set each time, which
+    made the pipeline 1.3-1.4x faster than with the SingleThreadedExecutor (BENCHMARKS.md §2). It
+    is still ``rclpy.experimental`` and raises SystemError on callbacks that take MessageInfo (the
+    recorder's, for publication sequence numbers), hence the fallback.
     """
     choice = os.environ.get(EXECUTOR_ENV, "events")
     if choice not in ("events", "single"):
