@@ -222,7 +222,7 @@ class AgentNodeOptions(PublisherTrustOptions):
     max_episode_ticks: int = param(0, "Real-time: time limit of an episode in ticks (0 = none).", 0, 10**9)
     tick_record_source: str = param(
         "ticks",
-        "Real-time: the agent publishes its ticks as records under this prefix (ticks/observation, ...) "
+        "Real-time: the agent publishes its ticks as records under this prefix (ticks/step_record, ...) "
         "for fear_node (record_sources: [ticks]); a prefix keeps them apart from the robot's own topics.",
     )
     stamp_source: str = param(
