@@ -1,7 +1,7 @@
 """Hostile input (issue 7, item 2): seeded fuzzing of every subscription callback of every node.
 
 Valid and bad messages are mixed (wrong lengths and shapes, NaN/inf, wrong image encodings, huge
-arrays, out-of-range actions and events, duplicates, reordered sequence numbers) and handed to the
+arrays, out-of-range actions and events, duplicated and reordered records) and handed to the
 callbacks of nodes built in this process, taken from ``node.subscriptions`` as the executor takes
 them. Every test checks three claims: no exception escapes a callback; no buffer (replay, danger /
 safe, the robot's state readings) holds anything of a bad message; the per-(topic, kind) rejection
@@ -30,7 +30,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
-from sensor_msgs.msg import LaserScan
+from sensor_msgs.msg import Image, LaserScan
 from std_msgs.msg import (
     Bool,
     Float32,
@@ -46,8 +46,8 @@ from std_msgs.msg import (
 from fear_ros.core.stepping import StepEvent, StepRecord
 from fear_ros.nodes.diagnostics import rejection_counts, status_values
 from fear_ros.nodes.record_subscriber import EnvInfo
-from msg_adapters import KINDS, MessageRejected, arrays, laser
-from msg_adapters.composite import RobotInterface
+from msg_adapters import KINDS, MessageRejected, arrays, image, laser
+from msg_adapters.composite import RobotInterface, StatePart
 from msg_adapters.observation import observation_to_msg
 from msg_adapters.odometry import OdometryAdapter, quaternion_from_yaw
 from msg_adapters.step_record import HEADER_BYTES, LABEL, record_to_msg
@@ -519,15 +519,18 @@ def test_env_node_actions_survive_fuzzing(ros):
 # --- agent_node in real-time mode: the robot's sensors (config/robot_sim.yaml) --------------------
 
 
-def realtime_params(tmp_path: Path) -> Path:
+def realtime_params(tmp_path: Path, extra_state_topics: list[dict] | None = None) -> Path:
     document = yaml.safe_load(CONFIG.read_text())
-    document["/**/agent_node"]["ros__parameters"].update(
+    section = document["/**/agent_node"]["ros__parameters"]
+    section.update(
         reset_service="",
         output_dir=str(tmp_path),
         replay_capacity=5000,
         checkpoint_interval=0,
         stamp_source="receive",  # messages are fed straight to the callbacks, no clock runs: age by arrival
     )
+    if extra_state_topics:
+        section["state_topics"] = json.dumps([*json.loads(section["state_topics"]), *extra_state_topics])
     path = tmp_path / "params.yaml"
     path.write_text(yaml.safe_dump(document))
     return path
@@ -652,6 +655,77 @@ def test_realtime_robot_sensors_survive_fuzzing(tmp_path):
             assert finite_and_shaped(state, (30,))
             assert state[:24].tobytes() in valid_scans and state[24:].tobytes() in valid_odoms
         assert np.isfinite(replay.rewards[:n]).all()
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+
+
+CAMERA = {"topic": "camera", "type": "sensor_msgs/msg/Image", "size": [6, 8], "channels": 3}
+
+
+def raw_image(height: int, width: int, encoding: str, channels: int, step: int | None = None, length=None) -> Image:
+    step = width * channels if step is None else step
+    msg = Image(height=height, width=width, encoding=encoding, step=step)
+    msg.data = array.array("B", bytes(step * height if length is None else length))
+    return msg
+
+
+def camera_messages(rng: np.random.Generator) -> list[Fuzzed]:
+    """Valid 3-channel camera frames and bad ones of every kind, one fault each."""
+    frame = rng.integers(0, 256, (12, 16, 3), dtype=np.uint8)
+    poisoned = rng.random((12, 16, 3)).astype(np.float32)
+    poisoned[rng.integers(12), rng.integers(16), rng.integers(3)] = np.float32(rng.choice([np.nan, np.inf]))
+    wrong_encoding = image.from_array(frame, channels_first=False, encoding="rgb8")
+    wrong_encoding.encoding = str(rng.choice(["bayer_rggb8", "yuv422", "jpeg", "", "8UC"]))
+    return [
+        (image.from_array(frame, channels_first=False, encoding="rgb8"), None),
+        (image.from_array(frame, channels_first=False, encoding="bgr8"), None),
+        (image.from_array(frame.astype(np.uint16) * 257, channels_first=False, encoding="rgb16"), None),
+        (image.from_array(rng.integers(0, 256, (240, 320, 3), dtype=np.uint8), channels_first=False), None),
+        (wrong_encoding, "encoding"),
+        (image.from_array(frame[..., 0], channels_first=False, encoding="mono8"), "size"),  # 1 channel, not 3
+        (raw_image(12, 16, "rgba8", 4), "size"),
+        (raw_image(12, 16, "rgb8", 3, step=50), "size"),  # padded rows
+        (raw_image(12, 16, "rgb8", 3, length=12 * 48 - 1), "size"),  # truncated
+        (image.from_array(poisoned, channels_first=False), "nan"),
+        (LaserScan(), "type"),
+    ]
+
+
+def test_realtime_camera_survives_fuzzing(tmp_path):
+    """A robot stack with a camera in its state (Image: encodings, sizes, NaN), the rest fed validly."""
+    from fear_ros.nodes.agent_node import AgentNode
+
+    params = realtime_params(tmp_path, [CAMERA])
+    rclpy.init(args=["fuzz", "--ros-args", "--params-file", str(params)])
+    try:
+        node = AgentNode()
+        rng = np.random.default_rng([SEED, 5])
+        log = watch_rejections(node)
+        receive = callbacks(node)
+        assert set(receive) == {"/fear_model", "/scan", "/odom", "/bumper", "/reward", "/camera"}
+        camera_reading = StatePart.from_config(CAMERA).adapter
+        valid_frames, expected = set(), Counter()
+        for _ in range(400):
+            receive["/scan"](scan_messages(rng)[0][0])
+            receive["/odom"](odom_messages(rng)[0][0])
+            receive["/bumper"](Bool(data=bool(rng.random() < 0.1)))
+            options = camera_messages(rng)
+            message, kind = options[0] if rng.random() < 0.4 else options[rng.integers(len(options))]
+            receive["/camera"](message)
+            if kind is None:
+                valid_frames.add(camera_reading.to_array(message).tobytes())
+            else:
+                expected[("camera", kind)] += 1
+            if rng.random() < 0.5:
+                node.realtime.tick()
+        assert_counted(node, expected, log)
+        replay = node.agent.replay
+        n = len(replay)
+        assert n == node.step > 50
+        for state in [*replay.observations[:n], *replay.next_observations[:n]]:
+            assert finite_and_shaped(state, (24 + 6 + 144,))
+            assert state[30:].tobytes() in valid_frames, "a frame of a rejected message reached the replay"
         node.destroy_node()
     finally:
         rclpy.try_shutdown()
