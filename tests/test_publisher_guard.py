@@ -10,6 +10,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pytest
@@ -247,6 +248,17 @@ def fake_catastrophe(index: int) -> UInt8MultiArray:
     return record_to_msg(index, np.zeros(4, np.float32), 0.0, True, StepEvent.STEP, "float32")
 
 
+def start_guarded(ros: SingleThreadedExecutor, node_class: type, learner_ready: Callable[[Any], bool]):
+    """An env-side record publisher and a guarded node, spun until the node has built its learner
+    (``learner_ready``) and subscribes to the records; the guard's warnings go to a LogRecorder."""
+    records = RecordPublisher(add_node(ros, "env_node"), INFO)
+    node = node_class()
+    ros.add_node(node)
+    log = node.publisher_guard.logger = LogRecorder()
+    spin_until(ros, lambda: learner_ready(node) and records.subscriber_count() >= 1)
+    return records, node, log
+
+
 def diagnostics_of(node) -> dict:
     published = []
     node.diagnostics.publish = lambda values, *args, **kwargs: published.append(values)
@@ -257,11 +269,7 @@ def diagnostics_of(node) -> dict:
 def test_rogue_catastrophes_and_danger_scores_are_detected_and_in_strict_mode_never_reach_the_fear_buffers(ros, strict):
     from fear_ros.nodes.fear_node import FearNode
 
-    records = RecordPublisher(add_node(ros, "env_node"), INFO)
-    fear = FearNode()
-    ros.add_node(fear)
-    log = fear.publisher_guard.logger = LogRecorder()
-    spin_until(ros, lambda: fear.learner is not None and records.subscriber_count() >= 1)
+    records, fear, log = start_guarded(ros, FearNode, lambda node: node.learner is not None)
     publish_steps(records, 5, StepEvent.RESET)
     spin_until(ros, lambda: fear.steps == 4)  # the expected publisher alone: its records are learnt from
 
@@ -306,11 +314,7 @@ def test_rogue_catastrophes_and_danger_scores_are_detected_and_in_strict_mode_ne
 def test_a_rogue_fear_snapshot_is_detected_and_in_strict_mode_never_loads_into_the_agents_replica(ros, strict):
     from fear_ros.nodes.agent_node import AgentNode
 
-    records = RecordPublisher(add_node(ros, "env_node"), INFO)
-    agent = AgentNode()
-    ros.add_node(agent)
-    log = agent.publisher_guard.logger = LogRecorder()
-    spin_until(ros, lambda: agent.replica is not None and records.subscriber_count() >= 1)
+    _, agent, log = start_guarded(ros, AgentNode, lambda node: node.replica is not None)
     original = agent.replica.flat_parameters().copy()
 
     rogue = add_node(ros, "rogue")
@@ -337,12 +341,8 @@ def test_a_rogue_fear_snapshot_is_detected_and_in_strict_mode_never_loads_into_t
 def test_a_second_node_under_the_env_nodes_name_is_detected_by_the_count_rule(ros, strict):
     from fear_ros.nodes.fear_node import FearNode
 
-    records = RecordPublisher(add_node(ros, "env_node"), INFO)
-    fear = FearNode()
-    ros.add_node(fear)
+    _, fear, log = start_guarded(ros, FearNode, lambda node: node.learner is not None)
     guard = fear.publisher_guard
-    log = guard.logger = LogRecorder()
-    spin_until(ros, lambda: fear.learner is not None and records.subscriber_count() >= 1)
     guard.check()
     assert guard.as_values() == {"unexpected_publishers": 0}
     genuine = guard.watches["step_record"].incumbents
