@@ -163,11 +163,10 @@ class ProcessSampler(threading.Thread):
                     cpu = process.cpu_times()
                     entry = self.stats.get(process.pid)
                     if entry is None:
-                        entry = self.stats[process.pid] = {
-                            "name": _process_name(process.cmdline()),
-                            "created": process.create_time(),
-                            "peak_rss": 0,
-                        }
+                        entry = self.stats[process.pid] = {"created": process.create_time(), "peak_rss": 0}
+                    # Named on every sample: a child caught between fork and exec still shows its
+                    # parent's command line (a fear_node once stayed labelled "launcher").
+                    entry["name"] = _process_name(process.cmdline())
                     entry["peak_rss"] = max(entry["peak_rss"], rss)
                     entry["cpu_s"] = cpu.user + cpu.system
                     entry["last_seen"] = now
