@@ -147,7 +147,7 @@ def launch(request: LaunchRequest) -> dict[str, Any]:
 
 def _run_composed(config: ExperimentConfig, ros_args: list[str], progress: bool, record: bool = False) -> None:
     """All three nodes (and the recorder) in this process on one executor (``node_main.make_executor``)."""
-    from fear_ros.core.progress import TrainingProgress
+    from fear_ros.core.progress import PROGRESS_INTERVAL, TrainingProgress
     from fear_ros.nodes.agent_node import AgentNode
     from fear_ros.nodes.env_node import EnvNode
     from fear_ros.nodes.fear_node import FearNode
@@ -163,9 +163,14 @@ def _run_composed(config: ExperimentConfig, ros_args: list[str], progress: bool,
 
         return factory
 
-    def report() -> bool:
+    reported_step = 0
+
+    def report(final: bool = False) -> bool:
+        # stop_when runs between every two callbacks: refresh the bar only as often as the trainer does.
+        nonlocal reported_step
         agent = nodes.get("AgentNode")
-        if agent is not None and agent.agent is not None:
+        if agent is not None and agent.agent is not None and (final or agent.step - reported_step >= PROGRESS_INTERVAL):
+            reported_step = agent.step
             bar.update(
                 agent.step,
                 len(agent.recorder.catastrophe_steps),
@@ -182,6 +187,7 @@ def _run_composed(config: ExperimentConfig, ros_args: list[str], progress: bool,
             factories.insert(0, build(RecorderNode))  # closed last: run_nodes closes in reverse order
         code = run_nodes(factories, ["fear_ros", *ros_args], stop_when=report)
     finally:  # run_nodes turns SIGTERM and Ctrl-C into a clean stop
+        report(final=True)
         bar.close()
     if code:
         raise RuntimeError(f"composed pipeline failed with exit code {code}")

@@ -89,6 +89,8 @@ _UINT32_MAX = 2**32 - 1
 PARAMETERS_LABEL_PREFIX = "fear_parameters"
 _PARAMETERS_LABEL = re.compile(r"fear_parameters step=(?P<step>[0-9]+) fingerprint=(?P<fingerprint>[0-9a-f]+)")
 _FINGERPRINT = re.compile(r"[0-9a-f]+")
+#: Arrays up to this size are checked for NaN element by element in Python (no ufunc overhead).
+_SMALL = 64
 
 
 def from_array(
@@ -228,7 +230,14 @@ def cast_exactly(values: np.ndarray, dtype: np.dtype) -> np.ndarray:
 
 def require_finite(values: np.ndarray, what: str) -> None:
     """Reject float ``values`` holding NaN or infinity (``"nan"``); other dtypes always pass."""
-    if values.dtype.kind == "f" and not np.isfinite(values).all():
+    if values.dtype.kind != "f":
+        return
+    if values.size <= _SMALL and values.itemsize <= 8:
+        # A vector state is checked on every message: a Python loop is ~5x faster than a ufunc call here.
+        finite = all(map(math.isfinite, values.ravel().tolist()))
+    else:
+        finite = bool(np.isfinite(values).all())
+    if not finite:
         bad = np.flatnonzero(~np.isfinite(values))
         raise MessageRejected("nan", f"{what} has {bad.size} non-finite values (first at flat index {bad[0]})")
 

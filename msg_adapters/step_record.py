@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import array
 import math
+import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -41,8 +42,9 @@ from msg_adapters.errors import MessageRejected, require_type
 from msg_adapters.scalars import StepEvent, finite_reward, step_event
 
 LABEL = "fear_ros/step_record/1"
-HEADER = np.dtype([("index", "<u8"), ("reward", "<f4"), ("catastrophe", "u1"), ("event", "u1"), ("pad", "V2")])
-HEADER_BYTES = HEADER.itemsize
+#: The header of the table above (struct, not a numpy dtype: ~100x faster to pack and unpack).
+HEADER = struct.Struct("<QfBB2x")
+HEADER_BYTES = HEADER.size
 _EVENTS = frozenset(int(event) for event in StepEvent)
 _UINT32_MAX = 2**32 - 1
 
@@ -69,20 +71,12 @@ def record_to_msg(
     """Pack one step; the observation is cast exactly to ``observation_dtype`` (a lossy cast is refused)."""
     values = cast_exactly(numeric_array(observation), np.dtype(observation_dtype))
     require_finite(values, "observation")
-    header = np.zeros((), HEADER)
-    header["index"] = _index(index)
-    header["reward"] = finite_reward(reward)
-    header["catastrophe"] = bool(catastrophe)
-    header["event"] = int(step_event(event))
-    payload = header.tobytes() + np.ascontiguousarray(values).tobytes()
+    header = HEADER.pack(_index(index), finite_reward(reward), bool(catastrophe), int(step_event(event)))
+    payload = header + np.ascontiguousarray(values).tobytes()
     if len(payload) > _UINT32_MAX:
         raise MessageRejected("size", f"a {len(payload)}-byte record exceeds the uint32 sizes of MultiArrayLayout")
-    msg = UInt8MultiArray()
-    msg.layout = MultiArrayLayout(
-        dim=[MultiArrayDimension(label=LABEL, size=len(payload), stride=len(payload))], data_offset=0
-    )
-    msg.data = array.array("B", payload)
-    return msg
+    layout = MultiArrayLayout(dim=[MultiArrayDimension(label=LABEL, size=len(payload), stride=len(payload))])
+    return UInt8MultiArray(layout=layout, data=array.array("B", payload))
 
 
 def msg_to_record(msg: UInt8MultiArray, expected_shape: Sequence[int], expected_dtype: npt.DTypeLike) -> PackedStep:
@@ -105,22 +99,21 @@ def msg_to_record(msg: UInt8MultiArray, expected_shape: Sequence[int], expected_
         raise MessageRejected("layout", f"dim size/stride {dims[0].size}/{dims[0].stride} but {len(data)} bytes")
     if len(data) != expected_bytes:
         raise MessageRejected("size", f"expected {expected_bytes} bytes for shape {shape} {dtype}, got {len(data)}")
-    header = np.frombuffer(data, HEADER, count=1)[0]
-    index, reward = int(header["index"]), float(header["reward"])
+    index, reward, catastrophe, event = HEADER.unpack_from(data)
     if index < 1:
         raise MessageRejected("range", "record indices start at 1")
     if not math.isfinite(reward):
         raise MessageRejected("nan", f"reward must be finite, got {reward}")
-    if header["catastrophe"] > 1:
-        raise MessageRejected("range", f"catastrophe flag byte {header['catastrophe']} is not 0 or 1")
-    if int(header["event"]) not in _EVENTS:
-        raise MessageRejected("range", f"unknown step event {header['event']}; known: {sorted(_EVENTS)}")
+    if catastrophe > 1:
+        raise MessageRejected("range", f"catastrophe flag byte {catastrophe} is not 0 or 1")
+    if event not in _EVENTS:
+        raise MessageRejected("range", f"unknown step event {event}; known: {sorted(_EVENTS)}")
     if dtype == np.bool_ and np.frombuffer(data, np.uint8, offset=HEADER_BYTES).max(initial=0) > 1:
         raise MessageRejected("dtype", "a bool observation holds only 0 and 1")
     observation = np.frombuffer(data, dtype, offset=HEADER_BYTES).reshape(shape)
     observation.flags.writeable = False  # a view of the message: nobody mutates it by accident
     require_finite(observation, "observation")
-    return PackedStep(index, observation, reward, bool(header["catastrophe"]), StepEvent(int(header["event"])))
+    return PackedStep(index, observation, reward, bool(catastrophe), StepEvent(event))
 
 
 def _index(index: object) -> int:

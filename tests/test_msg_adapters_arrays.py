@@ -25,7 +25,7 @@ from std_msgs.msg import (
 )
 
 from msg_adapters import MessageRejected
-from msg_adapters.arrays import flat_parameters_to_msg, from_array, msg_to_flat_parameters, to_array
+from msg_adapters.arrays import flat_parameters_to_msg, from_array, msg_to_flat_parameters, require_finite, to_array
 
 
 def rejected_kind(call: Callable[..., object], *args: object, **kwargs: object) -> str:
@@ -152,6 +152,21 @@ def test_non_finite_values_are_refused_unless_allowed(bad: float) -> None:
     msg = from_array(np.array([0.0, bad, 1.0]))
     assert rejected_kind(to_array, msg) == "nan"
     assert np.isnan(to_array(msg, allow_nan=True)[1]) == np.isnan(bad)
+
+
+@pytest.mark.parametrize("size", [1, 4, 64, 65, 10_000])  # both sides of the small-array fast path
+@pytest.mark.parametrize("dtype", ["float16", "float32", "float64"])
+def test_require_finite_finds_one_bad_value_anywhere(size: int, dtype: str) -> None:
+    rng = np.random.default_rng(size)
+    values = rng.normal(size=size).astype(dtype)
+    require_finite(values, "state")
+    require_finite(values.reshape(1, size, 1), "state")
+    for bad in (np.nan, np.inf, -np.inf):
+        poisoned = values.copy()
+        poisoned[rng.integers(size)] = bad
+        assert rejected_kind(require_finite, poisoned, "state") == "nan"
+        assert rejected_kind(require_finite, poisoned.reshape(size, 1), "state") == "nan"
+    require_finite(np.array([2**62], np.int64), "state")  # integers are finite by construction
 
 
 def test_casts_that_change_values_are_refused() -> None:

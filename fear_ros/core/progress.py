@@ -6,6 +6,9 @@ import sys
 
 from tqdm import tqdm
 
+#: Env steps between two refreshes of the bar's numbers (the recent return is a mean over episodes).
+PROGRESS_INTERVAL = 200
+
 
 class TrainingProgress:
     """A tqdm bar over env steps; silent when disabled (tests, benchmarks)."""

@@ -35,13 +35,10 @@ from fear_ros.core.device import configure_torch, select_device
 from fear_ros.core.dqn import DQNAgent
 from fear_ros.core.fear import FearLearner, FearModel, build_fear_model
 from fear_ros.core.metrics import RunRecorder, StepTimer
-from fear_ros.core.progress import TrainingProgress
+from fear_ros.core.progress import PROGRESS_INTERVAL, TrainingProgress
 from fear_ros.core.schedules import is_due
 from fear_ros.core.seeding import derive_seed
 from fear_ros.envs.factory import describe_env, make_env
-
-#: The progress bar moves every this many env steps.
-PROGRESS_INTERVAL = 200
 
 
 @dataclass
