@@ -6,8 +6,10 @@ from fear_ros.core.checkpoint import (
     FEAR_FORMAT,
     MAGIC,
     CheckpointError,
+    checkpoint_counts,
     load_checkpoint,
     restoring_from,
+    save_agent_checkpoint,
     save_checkpoint,
 )
 
@@ -79,3 +81,18 @@ def test_checkpoint_of_another_configuration_is_a_clear_error(tmp_path):
     path = save_checkpoint(tmp_path / "c.pt", {"net": small.state_dict()})
     with pytest.raises(CheckpointError, match="does not fit this configuration"), restoring_from(path):
         large.load_state_dict(load_checkpoint(path)["net"])
+
+
+def test_agent_checkpoint_carries_the_run_counters(tmp_path):
+    counts = {"lost_records": 14, "stale_syncs": 1, "fear_resyncs": 1}
+    path = save_agent_checkpoint(tmp_path, 700, {}, {}, {}, {}, counts)
+    payload = load_checkpoint(path, AGENT_FORMAT)
+    assert checkpoint_counts(payload, path) == counts
+    del payload["counts"]  # a file written before counters were saved
+    assert checkpoint_counts(payload, path) == {}
+
+
+@pytest.mark.parametrize("counts", [[1, 2], {"lost_records": -1}, {"lost_records": 1.5}, {"stale": True}, {3: 1}])
+def test_malformed_run_counters_are_a_clear_error(tmp_path, counts):
+    with pytest.raises(CheckpointError, match="'counts' must map counter names to non-negative integers"):
+        checkpoint_counts({"counts": counts}, tmp_path / "agent.pt")

@@ -3,7 +3,7 @@
 fear_node dies first: the agent keeps training on its last replica (a stale sync, reported) and
 resynchronises when the respawned fear node publishes again. Then env_node dies: its successor
 starts a new episode and no transition spans the two. Then agent_node dies: its successor resumes
-from agent.pt, the env node notices the new agent and starts it a fresh episode. At the end every
+from agent.pt (counters included), the env node notices the new agent and starts it a fresh episode. At the end every
 danger state the fear nodes logged is in D_D and the agent reached ``total_steps``.
 """
 
@@ -116,6 +116,9 @@ def test_respawn_survives_each_node_being_killed(tmp_path, processes):
         assert f"{name} exited with -9: respawn 1/3" in log
     summary = json.loads((out / "summary.json").read_text())
     assert summary["steps"] == TOTAL_STEPS and not summary["interrupted"]
+    # The respawned agent continued the first one's counters (from agent.pt), so the summary still
+    # reports the fear node's death.
+    assert summary["stale_syncs"] >= 1 and summary["fear_resyncs"] >= 1, summary
     # Nothing the fear nodes logged before their deaths is missing from the final danger buffer.
     logged = DangerLog(out / DANGER_LOG, (1,), "float32").read()
     assert logged, "catastrophes were labelled"

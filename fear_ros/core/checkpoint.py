@@ -145,8 +145,13 @@ def save_agent_checkpoint(
     replica_network_state: dict,
     recorder_state: dict,
     config_document: dict,
+    counts: dict[str, int] | None = None,
 ) -> Path:
-    """``run_dir/agent.pt``: Q-networks, optimiser, replay, the fear replica and the episode metrics."""
+    """``run_dir/agent.pt``: Q-networks, optimiser, replay, the fear replica and the episode metrics.
+
+    ``counts`` are the run's counters so far (agent_node's lost records, rejections, stale syncs, …),
+    so that a resumed agent keeps counting from them.
+    """
     payload = {
         "format": AGENT_FORMAT,
         "step": step,
@@ -154,5 +159,16 @@ def save_agent_checkpoint(
         "fear_replica": replica_network_state,
         "recorder": recorder_state,
         "config": config_document,
+        "counts": dict(counts or {}),
     }
     return save_checkpoint(Path(run_dir) / AGENT_CHECKPOINT, payload)
+
+
+def checkpoint_counts(payload: dict[str, Any], path: str | Path) -> dict[str, int]:
+    """The ``counts`` of an agent checkpoint (``{}`` in files written before they were saved)."""
+    counts = payload.get("counts", {})
+    if not isinstance(counts, dict) or not all(
+        isinstance(k, str) and isinstance(v, int) and not isinstance(v, bool) and v >= 0 for k, v in counts.items()
+    ):
+        raise CheckpointError(f"{path}: 'counts' must map counter names to non-negative integers")
+    return dict(counts)

@@ -34,6 +34,7 @@ from fear_ros.config import (
 from fear_ros.core.checkpoint import (
     AGENT_CHECKPOINT,
     AGENT_FORMAT,
+    checkpoint_counts,
     load_checkpoint,
     restoring_from,
     save_agent_checkpoint,
@@ -98,6 +99,8 @@ class AgentNode(FearRosNode):
         self.blocked_since: float | None = None
         self.stale_syncs = 0
         self.fear_resyncs = 0
+        #: Counters of this run's earlier incarnations (from agent.pt on resume), added to this one's.
+        self.carried_counts: dict[str, int] = {}
         self.known_fear_publishers: set[graph.Gid] = set()
         self.last_snapshot_time: float | None = None
         # In real time the agent itself publishes the records fear_node learns from (under tick_record_source).
@@ -163,6 +166,7 @@ class AgentNode(FearRosNode):
             self.agent.load_state_dict(payload["agent"])
             self.replica.network.load_state_dict(payload["fear_replica"])
             self.recorder.load_state_dict(payload["recorder"])
+        self.carried_counts = checkpoint_counts(payload, path)
         self.step = int(payload["step"])
         self.get_logger().info(f"resumed from {path} at step {self.step}")
         return True
@@ -309,7 +313,6 @@ class AgentNode(FearRosNode):
         return sum(s.lost for s in stats), sum(s.duplicates for s in stats)
 
     def _publish_diagnostics(self) -> None:
-        lost, duplicates = self._pairing_counts()
         fear_factor = self.agent.fear_factor(self.step) if self.agent else 0.0
         epsilon = self.agent.epsilon(self.step) if self.agent else 1.0
         self.diagnostics.publish(
@@ -321,16 +324,11 @@ class AgentNode(FearRosNode):
                 "fear_factor": f"{fear_factor:.6g}",
                 "epsilon": f"{epsilon:.4f}",
                 "recent_return": self.recorder.recent_return(),
-                "lost_records": lost,
-                "duplicates": duplicates,
-                "rejected": self.rejections.total,
+                **self._run_counts(),
                 **self.rejections.as_values(),
                 **self.publisher_guard.as_values(),
-                "stale_syncs": self.stale_syncs,
-                "fear_resyncs": self.fear_resyncs,
                 "seconds_since_snapshot": self._seconds_since_snapshot(),
                 "finished": self.finished,
-                **self._realtime_counts(),
             }
         )
 
@@ -349,6 +347,7 @@ class AgentNode(FearRosNode):
             self.replica.state_dict()["network"],
             self.recorder.state_dict(),
             experiment_to_dict(ExperimentConfig(common=self.common, agent=self.config)),
+            self._run_counts(),
         )
 
     def close(self) -> None:
@@ -357,21 +356,28 @@ class AgentNode(FearRosNode):
             return
         self.save()
         rates = self.timer.rates(self.step)
-        lost, duplicates = self._pairing_counts()
         self.recorder.finish(
             rates["steps_per_second"],
             {
                 "steps_per_second_after_learning_starts": rates["steps_per_second_after_learning_starts"],
                 "interrupted": self.step < self.config.total_steps,
                 "q_updates": self.agent.updates,
-                "lost_records": lost,
-                "duplicates": duplicates,
-                "rejected": self.rejections.total,
-                "stale_syncs": self.stale_syncs,
-                "fear_resyncs": self.fear_resyncs,
-                **self._realtime_counts(),
+                **self._run_counts(),
             },
         )
+
+    def _run_counts(self) -> dict[str, int]:
+        """The run's counters: this process's plus those of the incarnations before a restart."""
+        lost, duplicates = self._pairing_counts()
+        counts = {
+            "lost_records": lost,
+            "duplicates": duplicates,
+            "rejected": self.rejections.total,
+            "stale_syncs": self.stale_syncs,
+            "fear_resyncs": self.fear_resyncs,
+            **self._realtime_counts(),
+        }
+        return {name: value + self.carried_counts.get(name, 0) for name, value in counts.items()}
 
     def _realtime_counts(self) -> dict[str, int]:
         """Tick counters of real-time mode (catastrophes counted even when no transition could be formed)."""
