@@ -2,7 +2,8 @@
 
 ``launch`` runs the pipeline (``--record DIR`` bags it), ``train`` the in-process trainer,
 ``record`` a standalone recorder, ``replay`` evaluates a fear model on a bag (offline, or through
-bag_env_node and fear_node), ``fear-from-bag`` teaches the fear model from recorded catastrophes.
+bag_env_node and fear_node), ``fear-from-bag`` teaches the fear model from recorded catastrophes,
+``bag-recover`` rebuilds a bag whose recording was cut short.
 """
 
 from __future__ import annotations
@@ -20,9 +21,23 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fear-ros", description="Intrinsic Fear as a ROS 2 safety layer.")
     commands = parser.add_subparsers(dest="command", required=True)
     launch = commands.add_parser("launch", help="start env_node, fear_node and agent_node and run to completion")
-    launch.add_argument("config", help="experiment parameter file, e.g. config/adventure_seeker.yaml")
+    launch.add_argument(
+        "config", nargs="?", help="experiment parameter file, e.g. config/adventure_seeker.yaml (not with --resume)"
+    )
     launch.add_argument("--steps", type=int, help="override total_steps")
-    launch.add_argument("--out", help="output directory (default: the config's output_dir)")
+    launch.add_argument(
+        "--out",
+        help="output directory (default: the config's output_dir, numbered _2, _3, ... when it holds a run); "
+        "a folder holding a run is refused unless --resume or --overwrite",
+    )
+    launch.add_argument(
+        "--resume",
+        metavar="DIR",
+        help="continue the interrupted run in DIR (fear_node and agent_node load their checkpoints; "
+        "the experiment is DIR/experiment.yaml unless a config is given)",
+    )
+    launch.add_argument("--overwrite", action="store_true", help="start a new run in an --out that holds one")
+    launch.add_argument("--namespace", default="", help="namespace of the whole pipeline, e.g. robot1")
     launch.add_argument("--fear-factor", type=float, help="override lambda; 0 is the DQN baseline")
     launch.add_argument("--seed", type=int, help="override the experiment seed")
     launch.add_argument("--composed", action="store_true", help="all nodes in one process, one executor")
@@ -76,6 +91,9 @@ def build_parser() -> argparse.ArgumentParser:
     offline.add_argument("--holdout", type=float, default=0.2, help="share of whole episodes held out")
     offline.add_argument("--seed", type=int, help="override the experiment seed (split, network, sampling)")
     _add_bag_input_options(offline)
+
+    recover = commands.add_parser("bag-recover", help="rebuild a bag whose recording was cut short (e.g. SIGKILL)")
+    recover.add_argument("bag", help="bag directory; its original files are kept in BAG/before_recovery/")
     return parser
 
 
@@ -100,28 +118,44 @@ def _bag_input(args: argparse.Namespace) -> Any:
 
 
 def _launch(args: argparse.Namespace) -> int:
-    from fear_ros.launcher import LaunchRequest, launch
+    from fear_ros.launcher import Interrupted, launch
+    from fear_ros.run_plan import RunRequest
 
-    request = LaunchRequest(
-        args.config,
-        args.out,
-        args.steps,
-        args.fear_factor,
-        args.seed,
-        args.composed,
-        not args.no_progress,
-        args.step_log,
-        args.record,
-        args.robots,
-        args.respawn,
+    if args.resume and args.out and Path(args.out).resolve() != Path(args.resume).resolve():
+        raise ConfigError("--resume DIR is the run's folder: leave out --out")
+    request = RunRequest(
+        config_path=args.config,
+        output_dir=args.resume or args.out,
+        steps=args.steps,
+        fear_factor=args.fear_factor,
+        seed=args.seed,
+        composed=args.composed,
+        step_log=args.step_log,
+        record=args.record,
+        robots=args.robots,
+        respawn=args.respawn,
+        resume=bool(args.resume),
+        overwrite=args.overwrite,
+        namespace=args.namespace,
     )
-    summary = launch(request)
+    try:
+        summary = launch(request, progress=not args.no_progress)
+    except Interrupted as stop:
+        print(f"[fear_ros] {stop}: the run is incomplete", file=sys.stderr)
+        if stop.summary is not None:
+            _print_results(stop.summary)
+            print(f"continue it with: fear-ros launch --resume {stop.summary['output_dir']}", file=sys.stderr)
+        return stop.exit_code
     print(json.dumps(summary, indent=2))
+    _print_results(summary)
+    return 0
+
+
+def _print_results(summary: dict[str, Any]) -> None:
     out = summary["output_dir"]
     print(f"results: {out}/summary.json, {out}/metrics.csv; plot: {out}/curves.png")
-    if args.record:
+    if summary.get("bag"):
         print(f"bag: {summary['bag']}")
-    return 0
 
 
 def _record(args: argparse.Namespace) -> int:
@@ -152,6 +186,13 @@ def _fear_from_bag(args: argparse.Namespace) -> int:
     print(json.dumps({"episodes": report["episodes"], "buffers": report["buffers"], "held_out": summary}, indent=2))
     print(f"checkpoint: {report['checkpoint']} (fear_node: -p initial_fear_checkpoint:={report['checkpoint']})")
     print(f"report: {Path(args.out) / 'report.json'}")
+    return 0
+
+
+def _bag_recover(args: argparse.Namespace) -> int:
+    from fear_ros.bag.recovery import describe, recover_bag
+
+    print("\n".join(describe(recover_bag(args.bag))))
     return 0
 
 
@@ -187,7 +228,13 @@ def main(argv: list[str] | None = None) -> int:
 
         return train_main(argv[1:])
     args = build_parser().parse_args(argv)
-    handlers = {"launch": _launch, "record": _record, "replay": _replay, "fear-from-bag": _fear_from_bag}
+    handlers = {
+        "launch": _launch,
+        "record": _record,
+        "replay": _replay,
+        "fear-from-bag": _fear_from_bag,
+        "bag-recover": _bag_recover,
+    }
     try:
         return handlers[args.command](args)
     except ConfigError as err:

@@ -58,6 +58,25 @@ def import_env_modules(modules: list[str]) -> None:
             raise ConfigError(f"parameter 'env_modules': cannot import {name!r}: {err}") from err
 
 
+def check_env_id(config: EnvConfig) -> None:
+    """Fail before any node starts when ``env_id`` names no registered environment (one clear line).
+
+    Imports ``env_modules`` first, as :func:`make_env` does, so third-party ids registered on import
+    are known; an unknown id gets the hint to name its module there.
+    """
+    import_env_modules(config.env_modules)
+    try:
+        gym.spec(config.env_id)
+    except gym.error.Error as err:
+        modules = [name for name in config.env_modules if name]
+        hint = (
+            f" (env_modules {modules} imported)"
+            if modules
+            else "; if a package registers it on import, name that module in env_node's 'env_modules'"
+        )
+        raise ConfigError(f"parameter 'env_id' = {config.env_id!r}: {err}{hint}") from None
+
+
 def add_catastrophe_labels(env: gym.Env, mode: str) -> gym.Env:
     """Wrap ``env`` with the catastrophe labeller named by ``mode`` (see ``EnvConfig.catastrophe``).
 

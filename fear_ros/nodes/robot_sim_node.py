@@ -21,8 +21,6 @@ as the executor allows.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
@@ -33,12 +31,12 @@ from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Bool, Float32, Header
 from std_srvs.srv import Empty
 
-from fear_ros.config import param
+from fear_ros.config import RobotSimNodeOptions, WorldConfig
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
 from fear_ros.nodes.parameters import declare_config
 from fear_ros.robot_sim.command import CommandHold
-from fear_ros.robot_sim.world import World, WorldConfig
+from fear_ros.robot_sim.world import World
 from msg_adapters import MessageRejected, laser, odometry, twist
 from msg_adapters.scalars import flag_to_msg, reward_to_msg
 
@@ -46,27 +44,6 @@ SCAN, ODOM, BUMPER, REWARD, CMD_VEL, RESET, CLOCK = "scan", "odom", "bumper", "r
 
 #: odom, bumper and reward: reliable, as robot stacks publish state (a best-effort subscriber matches too).
 STATE_QOS = QoSProfile(depth=10)
-
-
-@dataclass
-class RobotSimNodeOptions:
-    """How robot_sim_node runs the world (the world itself is :class:`WorldConfig`)."""
-
-    seed: int = param(0, "Seed of the reset poses and the laser noise.", 0, 2**31 - 1)
-    rate_hz: float = param(10.0, "Simulation steps per simulated second (dt = 1 / rate_hz).", 1.0, 10_000.0)
-    real_time_factor: float = param(
-        1.0, "Simulated seconds per wall-clock second; 0 steps as fast as possible.", 0.0, 10_000.0
-    )
-    cmd_timeout_s: float = param(
-        0.5, "Simulated seconds a cmd_vel is held; after that the robot gets zero velocity.", 0.0, 3600.0
-    )
-    auto_reset_after_s: float = param(
-        0.0, "After a collision, reset by itself after this many simulated seconds (0: only on 'reset').", 0.0, 1e6
-    )
-    publish_clock: bool = param(True, "Publish /clock (turn off for all but one simulator sharing a graph).")
-    odom_frame_id: str = param("odom", "frame_id of odom (the fixed frame the pose is in).")
-    base_frame_id: str = param("base_link", "child_frame_id of odom (the robot's body frame).")
-    scan_frame_id: str = param("base_scan", "frame_id of scan (the laser sits at the robot's centre).")
 
 
 class RobotSimNode(FearRosNode):

@@ -34,43 +34,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fear_ros.config import ConfigError, param, validate
+from fear_ros.config import ConfigError, WorldConfig, validate
 
 _TWO_PI = 2.0 * math.pi
-
-DEFAULT_OBSTACLES = json.dumps(
-    [
-        {"box": [-0.5, -0.5, 0.5, 0.5]},
-        {"circle": [1.25, 0.4, 0.2]},
-        {"circle": [-0.4, 1.25, 0.2]},
-        {"circle": [-1.25, -0.4, 0.2]},
-        {"circle": [0.4, -1.25, 0.2]},
-    ]
-)
-
-
-@dataclass
-class WorldConfig:
-    """The room, the robot and its laser (defaults: a 4 m room around a 1 m box, a TurtleBot-sized robot)."""
-
-    room_width: float = param(4.0, "Room extent along x in metres (walls at ±width/2).", 0.5, 1000.0)
-    room_height: float = param(4.0, "Room extent along y in metres (walls at ±height/2).", 0.5, 1000.0)
-    obstacles: str = param(
-        DEFAULT_OBSTACLES,
-        'JSON list of obstacles: {"circle": [x, y, radius]} or {"box": [x_min, y_min, x_max, y_max]} (metres).',
-    )
-    robot_radius: float = param(0.15, "Radius of the robot's disc in metres: the collision footprint.", 0.01, 10.0)
-    max_linear_speed: float = param(0.5, "Commands are clipped to ±this forward speed (m/s).", 0.0, 100.0)
-    max_angular_speed: float = param(2.0, "Commands are clipped to ±this turn rate (rad/s).", 0.0, 100.0)
-    num_beams: int = param(360, "Laser beams per scan.", 1, 100_000)
-    scan_fov: float = param(_TWO_PI, "Laser field of view in radians, centred on the robot's heading.", 1e-3, _TWO_PI)
-    range_min: float = param(0.12, "Laser minimum range in metres; closer objects read -inf (REP 117).", 0.0, 1000.0)
-    range_max: float = param(3.5, "Laser maximum range in metres; no return within it reads +inf.", 0.01, 1000.0)
-    scan_noise_std: float = param(0.0, "Standard deviation of Gaussian range noise in metres (seeded).", 0.0, 10.0)
-    reward_per_lap: float = param(10.0, "Task reward for one counter-clockwise lap around the room centre.", -1e6, 1e6)
-    reset_clearance: float = param(
-        0.2, "A reset pose keeps at least this much free space (metres) beyond the robot's radius.", 0.0, 100.0
-    )
 
 
 @dataclass(frozen=True)

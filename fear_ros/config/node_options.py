@@ -1,0 +1,171 @@
+"""Options of the nodes beyond the experiment: deployment, robot interface, trust, the simulated robot."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+
+from fear_ros.config.fields import param
+
+
+@dataclass
+class EnvNodeOptions:
+    """Parameters of env_node beyond the experiment's EnvConfig."""
+
+    wait_for_subscribers: int = param(
+        2,
+        "Start the first episode once this many nodes take the records (step_record, or all four plain topics).",
+        0,
+        1000,
+    )
+    step_log_path: str = param("", "If set, append every published record as a JSON line here (tests, audits).")
+    robot_index: int = param(
+        0, "Offsets the env seed, so several env nodes (robots) sharing one experiment seed differ.", 0, 10_000
+    )
+
+
+@dataclass
+class PublisherTrustOptions:
+    """Who may publish on the topics where a rogue would do harm (``fear_ros.nodes.publisher_guard``)."""
+
+    trusted_record_publishers: list[str] = param(
+        ["env_node", "agent_node", "bag_env_node"],
+        "Nodes that may publish the record topics (step_record, observation, reward, catastrophe, episode_event, "
+        "env_info), one publisher each per topic ('/ns/name' for one namespace only); any other publisher is "
+        "warned about.",
+    )
+    trusted_fear_publishers: list[str] = param(
+        ["fear_node"], "Nodes that may publish danger and fear_model, one publisher each per topic."
+    )
+    strict_publishers: bool = param(
+        False,
+        "Ignore every message on a guarded topic while it has an unexpected publisher (a quarantine: "
+        "graph introspection cannot tell one publisher's messages from another's; SROS2 authenticates them).",
+    )
+
+
+@dataclass
+class FearNodeOptions(PublisherTrustOptions):
+    """Parameters of fear_node beyond the experiment's FearConfig."""
+
+    output_dir: str = param("runs/latest", "Directory for fear.pt (the danger and safe buffers and the model).")
+    fear_checkpoint_interval: int = param(10_000, "Env steps between checkpoints (0 = only on exit).", 0, 10**12)
+    initial_fear_checkpoint: str = param("", "Start from this fear.pt (buffers and model), e.g. a previous run.")
+    resume: bool = param(
+        False,
+        "Continue from output_dir's fear.pt and danger log (after a crash; the launcher's --respawn sets it). "
+        "Off: a previous danger log there is moved aside to danger_log.bin.prev.",
+    )
+    record_sources: list[str] = param(
+        [""],
+        "Topic prefixes of the env nodes to learn from, e.g. [robot1, robot2] ('' = this namespace); "
+        "each keeps its own fear segments so danger labels never mix robots.",
+    )
+
+
+@dataclass
+class AgentNodeOptions(PublisherTrustOptions):
+    """Parameters of agent_node beyond the experiment's AgentConfig."""
+
+    snapshot_timeout_s: float = param(
+        10.0,
+        "Lockstep: seconds to wait for the fear snapshot due at a sync step before training on the "
+        "older replica (counted as a stale sync).",
+        0.0,
+        3600.0,
+    )
+    source: str = param("multi-process", "How this run is deployed, written into summary.json.")
+    resume: bool = param(False, "Continue from output_dir's agent.pt (after a crash; --respawn sets it).")
+    record_sources: list[str] = param(
+        [""],
+        "Topic prefixes of the env nodes this learner drives, e.g. [robot1, robot2] ('' = this namespace); "
+        "one shared replay, one episode and transition chain per source.",
+    )
+    stepping: str = param(
+        "lockstep",
+        "'lockstep': one env step per action (env_node); 'realtime': tick a robot stack at control_rate_hz.",
+        choices=("lockstep", "realtime"),
+    )
+    control_rate_hz: float = param(10.0, "Real-time: agent ticks per second of ROS time.", 0.01, 10_000.0)
+    max_state_age_s: float = param(
+        0.5, "Real-time: a state part older than this is stale; the safe command is sent instead.", 0.0, 3600.0
+    )
+    state_topics: str = param("[]", "Real-time: JSON list of state parts (see msg_adapters.composite).")
+    catastrophe_rule: str = param('{"kind": "bool_topic", "topic": "bumper"}', "Real-time: JSON catastrophe rule.")
+    reward_rule: str = param('{"kind": "float_topic", "topic": "reward"}', "Real-time: JSON reward rule.")
+    twist_table: str = param("[[0.0, 0.0]]", "Real-time: JSON list of [linear_x, angular_z] per action index.")
+    command_topic: str = param("cmd_vel", "Real-time: where geometry_msgs/Twist commands go.")
+    reset_service: str = param("reset", "Real-time: std_srvs/Empty service called after an episode ends ('' = none).")
+    reset_signal_topic: str = param("", "Real-time: without a service, wait for a std_msgs/Empty here ('' = none).")
+    max_episode_ticks: int = param(0, "Real-time: time limit of an episode in ticks (0 = none).", 0, 10**9)
+    tick_record_source: str = param(
+        "ticks",
+        "Real-time: the agent publishes its ticks as records under this prefix (ticks/step_record, ...) "
+        "for fear_node (record_sources: [ticks]); a prefix keeps them apart from the robot's own topics.",
+    )
+    stamp_source: str = param(
+        "header",
+        "Real-time: a reading's age counts from its header stamp ('header', headerless types use "
+        "receive time) or from when it arrived ('receive').",
+        choices=("header", "receive"),
+    )
+
+
+#: A full circle: the laser's default field of view.
+_TWO_PI = 2.0 * math.pi
+
+DEFAULT_OBSTACLES = json.dumps(
+    [
+        {"box": [-0.5, -0.5, 0.5, 0.5]},
+        {"circle": [1.25, 0.4, 0.2]},
+        {"circle": [-0.4, 1.25, 0.2]},
+        {"circle": [-1.25, -0.4, 0.2]},
+        {"circle": [0.4, -1.25, 0.2]},
+    ]
+)
+
+
+@dataclass
+class WorldConfig:
+    """The room, the robot and its laser (defaults: a 4 m room around a 1 m box, a TurtleBot-sized robot)."""
+
+    room_width: float = param(4.0, "Room extent along x in metres (walls at ±width/2).", 0.5, 1000.0)
+    room_height: float = param(4.0, "Room extent along y in metres (walls at ±height/2).", 0.5, 1000.0)
+    obstacles: str = param(
+        DEFAULT_OBSTACLES,
+        'JSON list of obstacles: {"circle": [x, y, radius]} or {"box": [x_min, y_min, x_max, y_max]} (metres).',
+    )
+    robot_radius: float = param(0.15, "Radius of the robot's disc in metres: the collision footprint.", 0.01, 10.0)
+    max_linear_speed: float = param(0.5, "Commands are clipped to ±this forward speed (m/s).", 0.0, 100.0)
+    max_angular_speed: float = param(2.0, "Commands are clipped to ±this turn rate (rad/s).", 0.0, 100.0)
+    num_beams: int = param(360, "Laser beams per scan.", 1, 100_000)
+    scan_fov: float = param(_TWO_PI, "Laser field of view in radians, centred on the robot's heading.", 1e-3, _TWO_PI)
+    range_min: float = param(0.12, "Laser minimum range in metres; closer objects read -inf (REP 117).", 0.0, 1000.0)
+    range_max: float = param(3.5, "Laser maximum range in metres; no return within it reads +inf.", 0.01, 1000.0)
+    scan_noise_std: float = param(0.0, "Standard deviation of Gaussian range noise in metres (seeded).", 0.0, 10.0)
+    reward_per_lap: float = param(10.0, "Task reward for one counter-clockwise lap around the room centre.", -1e6, 1e6)
+    reset_clearance: float = param(
+        0.2, "A reset pose keeps at least this much free space (metres) beyond the robot's radius.", 0.0, 100.0
+    )
+
+
+@dataclass
+class RobotSimNodeOptions:
+    """How robot_sim_node runs the world (the world itself is :class:`WorldConfig`)."""
+
+    seed: int = param(0, "Seed of the reset poses and the laser noise.", 0, 2**31 - 1)
+    rate_hz: float = param(10.0, "Simulation steps per simulated second (dt = 1 / rate_hz).", 1.0, 10_000.0)
+    real_time_factor: float = param(
+        1.0, "Simulated seconds per wall-clock second; 0 steps as fast as possible.", 0.0, 10_000.0
+    )
+    cmd_timeout_s: float = param(
+        0.5, "Simulated seconds a cmd_vel is held; after that the robot gets zero velocity.", 0.0, 3600.0
+    )
+    auto_reset_after_s: float = param(
+        0.0, "After a collision, reset by itself after this many simulated seconds (0: only on 'reset').", 0.0, 1e6
+    )
+    publish_clock: bool = param(True, "Publish /clock (turn off for all but one simulator sharing a graph).")
+    odom_frame_id: str = param("odom", "frame_id of odom (the fixed frame the pose is in).")
+    base_frame_id: str = param("base_link", "child_frame_id of odom (the robot's body frame).")
+    scan_frame_id: str = param("base_scan", "frame_id of scan (the laser sits at the robot's centre).")
