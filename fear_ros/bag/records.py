@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -41,8 +42,10 @@ from typing import Any
 import numpy as np
 import yaml
 from rosbags.rosbag2 import Reader
+from rosbags.rosbag2.errors import ReaderError
 
 from fear_ros.bag.adapters import deserialize, flag_decoder, observation_decoder
+from fear_ros.bag.recovery import bag_condition
 from fear_ros.bag.storage import SEQUENCE_KEY, BagError, SequenceRanges
 from fear_ros.config import ConfigError, _coerce, param, validate
 from fear_ros.core.stepping import StepAssembler, StepEvent, StepRecord
@@ -50,6 +53,8 @@ from fear_ros.nodes import topics
 from fear_ros.nodes.record_subscriber import EnvInfo
 from msg_adapters import MessageRejected
 from msg_adapters.scalars import event_from_msg, reward_from_msg
+
+_log = logging.getLogger(__name__)
 
 #: Section of a parameter file that describes the bag's topics (read by ``fear-ros fear-from-bag``).
 BAG_INPUT_SECTION = "bag_input"
@@ -195,8 +200,39 @@ def read_bag(path: str | Path, bag_input: BagInput | None = None) -> BagRecordin
     """Read one bag's records with the pairing rule of the module docstring."""
     bag_input = bag_input or BagInput()
     path = Path(path)
-    if not (path / "metadata.yaml").is_file():
-        raise BagError(f"{path} is not a rosbag2 bag (no metadata.yaml)")
+    check_readable(path)
+    try:
+        return _read_bag(path, bag_input)
+    except ReaderError as err:  # damage the summary does not show (a chunk that fails its checks)
+        raise BagError(f"{path} cannot be read ({err}); {recover_hint(path)}") from None
+
+
+def recover_hint(path: Path) -> str:
+    """The advice every bag command gives for a bag it cannot read."""
+    return f"if its recording was cut short, `fear-ros bag-recover {path}` rebuilds it from what it holds"
+
+
+def check_readable(path: str | Path) -> None:
+    """Raise :class:`BagError` (one line, naming ``fear-ros bag-recover``) unless rosbags can open the bag.
+
+    A bag whose completed splits are readable but whose last split never finished is read without
+    that split, with a warning: those files were complete when the recorder died.
+    """
+    path = Path(path)
+    condition = bag_condition(path)
+    if condition.readable and condition.problem:
+        _log.warning(
+            "%s: %s; reading its completed files only (`fear-ros bag-recover %s` adds it)",
+            path,
+            condition.problem,
+            path,
+        )
+    elif not condition.readable:
+        hint = f"; {recover_hint(path)}" if condition.recoverable else ""
+        raise BagError(f"{path} cannot be read: {condition.problem}{hint}")
+
+
+def _read_bag(path: Path, bag_input: BagInput) -> BagRecording:
     with Reader(path) as reader:
         types: dict[str, str] = {}
         for connection in reader.connections:

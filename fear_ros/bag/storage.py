@@ -8,13 +8,26 @@ Layout (what ``ros2 bag record`` writes, readable by ``ros2 bag info`` / ``ros2 
     <bag>/<bag>_1.mcap            the next one, when a split limit was reached
 
 Each storage file is written by ``rosbags.rosbag2.Writer`` into ``<bag>/<bag>_<k>/`` and moved up
-when it is complete; ``metadata.yaml`` is rewritten (atomically) after every completed file. So a
-process that is killed outright (SIGKILL, power loss) still leaves a readable bag holding every
-completed split; SIGINT and SIGTERM reach :meth:`BagWriter.close` and leave the whole recording.
-``rosbags`` has no split mechanism of its own; this is the same multi-file layout rosbag2 uses.
+when it is complete; ``metadata.yaml`` is rewritten (atomically) after every completed file. SIGINT
+and SIGTERM reach :meth:`BagWriter.close` and leave the whole recording. ``rosbags`` has no split
+mechanism of its own; this is the same multi-file layout rosbag2 uses.
 
-Memory is bounded: the MCAP writer holds at most one 1 MiB chunk plus a small index entry per
-chunk; the sqlite3 writer leaves caching to sqlite.
+Crash safety. A process killed outright (SIGKILL, an OOM kill) leaves every completed split readable
+and the current one unfinished: ``<bag>/<bag>_<k>/<bag>_<k>.mcap`` without its summary, or a
+``.db3`` with its write-ahead log. :meth:`BagWriter.flush` bounds what that costs: it closes the
+pending MCAP chunk (the sqlite3 writer: commits its transaction) and hands it to the OS, once
+``chunk_bytes`` of messages (default 512 KiB) are pending or ``flush_interval_s`` (default 1 s) has
+passed since the last flush. A SIGKILL therefore loses at most the pending chunk: at most
+``chunk_bytes`` of message data and ``flush_interval_s`` of recording. ``fear_ros.bag.recovery``
+(``fear-ros bag-recover``) rebuilds the bag from what was flushed. Nothing is fsync'ed: after a
+power loss the OS may have lost more. Before each flush the sequence runs so far are saved in
+``<bag>/<bag>_<k>/fear_ros_sequences.json`` (atomically), so a recovered bag keeps them.
+``rosbags`` offers no chunk size, flush or commit option (its MCAP writer closes a chunk above 1 MiB,
+its sqlite3 writer commits once, at close), so :func:`_persist` calls into its storage writers
+(``rosbags`` is pinned in requirements.txt; tests/test_bag_recovery.py checks the bound).
+
+Memory is bounded: the MCAP writer holds at most one chunk plus a small index entry per chunk; the
+sqlite3 writer leaves caching to sqlite.
 
 Sequence numbers. The bag keeps, per topic, the DDS publication sequence numbers of the messages
 it holds, as runs ``[first, count]`` under ``custom_data['fear_ros.sequence_ranges']`` (JSON). A
@@ -31,6 +44,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -43,6 +57,15 @@ from rosbags.typesys.store import Typestore
 
 #: ``custom_data`` key of the per-topic publication sequence runs.
 SEQUENCE_KEY = "fear_ros.sequence_ranges"
+#: Per-split file holding the sequence runs at the last flush (an unfinished split has no metadata yet).
+SEQUENCE_FILE = "fear_ros_sequences.json"
+#: Message bytes pending in the current chunk that trigger a flush (rosbags itself closes one above 1 MiB).
+CHUNK_BYTES = 512 * 1024
+#: Bytes an MCAP message record adds to the message (opcode, length, channel, sequence, two times):
+#: counted so that ``chunk_bytes`` of small messages is ``chunk_bytes`` of file.
+_MESSAGE_RECORD_OVERHEAD = 31
+#: Seconds after which pending messages are flushed, however few.
+FLUSH_INTERVAL_S = 1.0
 #: Storage plugins by the names users type.
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 _EXTENSIONS = {"mcap": "mcap", "sqlite3": "db3"}
@@ -122,6 +145,9 @@ class BagWriter:
         split_duration_ns: Start a new storage file once a message is this much later than the
             first one of the current file (0: never).
         typestore: Message definitions for the connections (default: ROS 2 Jazzy's).
+        chunk_bytes: Flush once this many bytes of messages are pending (at most what a SIGKILL loses).
+        flush_interval_s: Flush pending messages this long after the last flush (checked on every
+            write and by :meth:`flush_if_due`).
     """
 
     def __init__(
@@ -131,17 +157,23 @@ class BagWriter:
         split_bytes: int = 0,
         split_duration_ns: int = 0,
         typestore: Typestore | None = None,
+        chunk_bytes: int = CHUNK_BYTES,
+        flush_interval_s: float = FLUSH_INTERVAL_S,
     ) -> None:
         if storage not in STORAGES:
             raise BagError(f"unknown storage {storage!r}; use one of {sorted(STORAGES)}")
         if split_bytes < 0 or split_duration_ns < 0:
             raise BagError("split limits must be >= 0")
+        if chunk_bytes < 1 or flush_interval_s <= 0:
+            raise BagError("chunk_bytes must be >= 1 and flush_interval_s > 0")
         self.path = Path(path)
         if self.path.exists():
             raise BagError(f"{self.path} exists already; a bag is never overwritten")
         self.storage = storage
         self.split_bytes = int(split_bytes)
         self.split_duration_ns = int(split_duration_ns)
+        self.chunk_bytes = int(chunk_bytes)
+        self.flush_interval_s = float(flush_interval_s)
         self.typestore = typestore or jazzy_typestore()
         self.sequences = SequenceRanges()
         self.topics: dict[str, tuple[str, list[Qos]]] = {}
@@ -153,6 +185,8 @@ class BagWriter:
         self._last_stamp: dict[str, int] = {}
         self._split_bytes_written = 0
         self._split_first_stamp: int | None = None
+        self._unflushed_bytes = 0
+        self._flushed_at = time.monotonic()
         self._closed = False
         self.path.mkdir(parents=True)
         self._open_split()
@@ -188,7 +222,33 @@ class BagWriter:
         if sequence_number is not None:
             self.sequences.add(topic, sequence_number)
         self.message_count += 1
+        self._unflushed_bytes += len(data) + _MESSAGE_RECORD_OVERHEAD
+        self.flush_if_due()
         return stamp
+
+    def flush_if_due(self) -> None:
+        """:meth:`flush` once ``chunk_bytes`` are pending or ``flush_interval_s`` has passed (call it when idle)."""
+        if self._unflushed_bytes and (
+            self._unflushed_bytes >= self.chunk_bytes or time.monotonic() - self._flushed_at >= self.flush_interval_s
+        ):
+            self.flush()
+
+    def flush(self) -> None:
+        """Put every message written so far where a SIGKILL of this process cannot take it."""
+        if self._writer is None or not self._unflushed_bytes:
+            return
+        # Runs first: if the kill falls in between, they cover more messages than the file holds, which
+        # recovery handles (it numbers the messages it finds); fewer would leave messages unnumbered.
+        save_sequence_file(self._split_dir(), self.sequences)
+        _persist(self._writer, self.storage)
+        self._unflushed_bytes = 0
+        self._flushed_at = time.monotonic()
+
+    def split(self) -> None:
+        """Finish the current storage file and start the next one (no-op while it is empty)."""
+        if self._writer is not None and self._split_first_stamp is not None:
+            self._close_split()
+            self._open_split()
 
     def close(self) -> None:
         """Finish the current storage file and write the final ``metadata.yaml`` (idempotent)."""
@@ -218,12 +278,17 @@ class BagWriter:
     def _open_split(self) -> None:
         writer = Writer(self._split_dir(), version=9, storage_plugin=STORAGES[self.storage])
         writer.open()
+        if self.storage == "sqlite3":
+            # A write-ahead log: each flush commits cheaply, and a killed writer's commits survive in it.
+            writer.storage.conn.execute("PRAGMA journal_mode=WAL")
+            writer.storage.conn.execute("PRAGMA synchronous=NORMAL")
         self._writer = writer
         self._connections = {}
         for topic in self.topics:
             self._connect(topic)
         self._split_bytes_written = 0
         self._split_first_stamp = None
+        self._unflushed_bytes = 0
 
     def _connect(self, topic: str) -> None:
         msgtype, qos = self.topics[topic]
@@ -236,6 +301,9 @@ class BagWriter:
         if writer is None:
             return
         writer.set_custom_data(SEQUENCE_KEY, self.sequences.to_json())
+        if self.storage == "sqlite3":  # a finished file is a plain rollback-journal database again
+            writer.storage.conn.commit()
+            writer.storage.conn.execute("PRAGMA journal_mode=DELETE")
         writer.close()
         split_dir = self._split_dir()
         name = f"{split_dir.name}.{_EXTENSIONS[self.storage]}"
@@ -245,6 +313,27 @@ class BagWriter:
         self.files.append(name)
         self._merged = merge_split_metadata(self._merged, split_info)
         write_metadata(self.path, self._merged)
+
+
+def _persist(writer: Writer, storage: str) -> None:
+    """Close the pending MCAP chunk (or commit the sqlite3 transaction) and hand it to the OS.
+
+    rosbags' storage writers have no public flush, so this uses their parts (rosbags 0.11).
+    """
+    if storage == "mcap":
+        mcap = writer.storage
+        if mcap.chunk.bio.tell():  # rosbags closed it itself when it grew past 1 MiB
+            mcap.close_chunk()
+        mcap.bio.flush()
+    else:
+        writer.storage.conn.commit()
+
+
+def save_sequence_file(split_dir: Path, sequences: SequenceRanges) -> None:
+    """Write the runs so far to ``split_dir/SEQUENCE_FILE`` atomically (a crash leaves the old or the new one)."""
+    temporary = split_dir / f"{SEQUENCE_FILE}.tmp"
+    temporary.write_text(sequences.to_json())
+    os.replace(temporary, split_dir / SEQUENCE_FILE)
 
 
 def merge_split_metadata(merged: dict[str, Any] | None, split: dict[str, Any]) -> dict[str, Any]:

@@ -34,7 +34,7 @@ import yaml
 from std_msgs.msg import Float32
 
 from fear_ros.bag.plots import write_timeline
-from fear_ros.bag.records import BagInput, BagRecord, BagRecording, read_bag
+from fear_ros.bag.records import BagInput, BagRecord, BagRecording, check_readable, read_bag
 from fear_ros.bag.replay import timeline
 from fear_ros.bag.storage import BagError
 from fear_ros.config import ConfigError, ExperimentConfig, experiment_from_dict, experiment_to_dict, param
@@ -219,6 +219,7 @@ def replay_with_fear_node(
     from fear_ros.bag.plots import plot_danger
     from fear_ros.nodes.fear_node import FearNode
 
+    check_readable(bag)  # one clear line now, rather than a node's fatal error and a failed replay
     output_dir = Path(output_dir).resolve()
     output_dir.mkdir(parents=True, exist_ok=True)
     if fear_checkpoint:

@@ -19,6 +19,14 @@ or does not); the writer thread is never interrupted. :meth:`close`, which ``run
 every way out (end, Ctrl-C, SIGTERM), first takes the messages that already arrived (a composed
 pipeline stops spinning the moment the agent is done), then drains the queue and closes the bag,
 so the bag and its ``metadata.yaml`` are complete afterwards.
+
+What a crash costs. A recorder killed outright (SIGKILL, an OOM kill) cannot close the bag. The
+writer flushes (``fear_ros.bag.storage``: closes the MCAP chunk or commits the sqlite3 transaction)
+once ``chunk_size_kb`` (512 KiB) of messages are pending or ``flush_interval_s`` (1 s) has passed,
+also while no message arrives. The kill therefore loses at most the pending chunk, i.e. at most
+512 KiB of messages and the last second of recording, plus what is still queued for the writer
+thread (normally nothing; ``queued`` in its diagnostics). ``fear-ros bag-recover BAG`` rebuilds a
+complete bag, sequence numbers included, from the rest.
 """
 
 from __future__ import annotations
@@ -26,6 +34,7 @@ from __future__ import annotations
 import queue
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -33,7 +42,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from fear_ros.bag.adapters import message_class
-from fear_ros.bag.storage import STORAGES, BagError, BagWriter, qos_to_rosbags
+from fear_ros.bag.storage import CHUNK_BYTES, FLUSH_INTERVAL_S, STORAGES, BagError, BagWriter, qos_to_rosbags
 from fear_ros.config import ConfigError, param
 from fear_ros.nodes import topics
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher
@@ -83,6 +92,12 @@ class RecorderOptions:
     topics: list[str] = param(DEFAULT_TOPICS, "Topics to record (relative names resolve in the node's namespace).")
     split_size_mb: float = param(0.0, "Start a new storage file after this many MB of messages (0 = never).", 0.0, 1e9)
     split_duration_s: float = param(0.0, "Start a new storage file after this many seconds (0 = never).", 0.0, 1e9)
+    chunk_size_kb: int = param(
+        CHUNK_BYTES // 1024, "Flush once this many KiB of messages are pending (at most what a kill loses).", 1, 1024
+    )
+    flush_interval_s: float = param(
+        FLUSH_INTERVAL_S, "Flush pending messages after this many seconds (at most what a kill loses).", 0.01, 3600.0
+    )
 
 
 def matching_qos(publishers: list[Any]) -> QoSProfile:
@@ -113,6 +128,8 @@ class RecorderNode(FearRosNode):
                 storage=self.options.storage,
                 split_bytes=int(self.options.split_size_mb * 1e6),
                 split_duration_ns=int(self.options.split_duration_s * 1e9),
+                chunk_bytes=self.options.chunk_size_kb * 1024,
+                flush_interval_s=self.options.flush_interval_s,
             )
         except BagError as err:
             raise ConfigError(str(err)) from None
@@ -169,15 +186,29 @@ class RecorderNode(FearRosNode):
         self.recorded[full_name] = msgtype
 
     def _write_loop(self) -> None:
-        """The writer thread: every queued message into the bag, in arrival order, until the sentinel."""
-        while (item := self._queue.get()) is not None:
-            if self.write_error is not None:
-                continue
+        """The writer thread: every queued message into the bag, in arrival order, until the sentinel.
+
+        When nothing arrives for a flush interval it flushes what is pending, so a quiet topic's last
+        messages do not wait in memory for the next one.
+        """
+        while True:
             try:
-                self.bag.write(*item)
-            except Exception as err:  # disk full, a bag error: stop writing, keep the node alive
-                self.write_error = err
-                self.get_logger().error(f"bag writing failed, recording stopped: {err}")
+                item = self._queue.get(timeout=self.bag.flush_interval_s)
+            except queue.Empty:
+                self._write(self.bag.flush_if_due)
+                continue
+            if item is None:
+                return
+            self._write(self.bag.write, *item)
+
+    def _write(self, operation: Callable[..., object], *args: Any) -> None:
+        if self.write_error is not None:
+            return
+        try:
+            operation(*args)
+        except Exception as err:  # disk full, a bag error: stop writing, keep the node alive
+            self.write_error = err
+            self.get_logger().error(f"bag writing failed, recording stopped: {err}")
 
     def _skip(self, full_name: str, reason: str) -> None:
         self.skipped[full_name] = reason
