@@ -37,8 +37,8 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 import yaml  # noqa: E402
 
 from fear_ros.bag.offline import load_config, train_fear_from_bags  # noqa: E402
-from fear_ros.launcher import LaunchRequest, launch, prepare_run  # noqa: E402
-from fear_ros.nodes.node_main import run_nodes  # noqa: E402
+from fear_ros.launcher import launch  # noqa: E402
+from fear_ros.run_plan import RunRequest  # noqa: E402
 
 
 def catastrophes_by_step(metrics_csv: Path, marks: list[int]) -> dict[str, int]:
@@ -48,23 +48,15 @@ def catastrophes_by_step(metrics_csv: Path, marks: list[int]) -> dict[str, int]:
     return {f"first_{m}": sum(c for step, c in rows if step <= m) for m in marks}
 
 
-def run_if_dqn(config: str, out: Path, steps: int, seed: int, fear_checkpoint: Path | None) -> dict[str, Any]:
-    """One composed IF-DQN run; fear_node optionally starts from ``fear_checkpoint``."""
-    from fear_ros.nodes.agent_node import AgentNode
-    from fear_ros.nodes.env_node import EnvNode
-    from fear_ros.nodes.fear_node import FearNode
-
-    request = LaunchRequest(config, str(out), steps=steps, seed=seed, composed=True, progress=False)
-    _, output_dir, params_path = prepare_run(request)
-    if fear_checkpoint is not None:
-        document = yaml.safe_load(params_path.read_text())
-        document["/**/fear_node"]["ros__parameters"]["initial_fear_checkpoint"] = str(fear_checkpoint.resolve())
-        params_path.write_text(yaml.safe_dump(document, sort_keys=False))
+def run_if_dqn(
+    config: str, out: Path, steps: int, seed: int, fear_checkpoint: Path | None, agent: dict[str, Any]
+) -> dict[str, Any]:
+    """One composed IF-DQN run, as ``fear-ros launch --composed`` starts it; fear_node optionally from a checkpoint."""
+    fear = {"initial_fear_checkpoint": str(fear_checkpoint.resolve())} if fear_checkpoint is not None else {}
+    parameters = {"fear_node": fear, "agent_node": agent}
+    request = RunRequest(config, str(out), steps=steps, seed=seed, composed=True, parameters=parameters)
     started = time.monotonic()
-    code = run_nodes([EnvNode, FearNode, AgentNode], ["fear_ros", "--ros-args", "--params-file", str(params_path)])
-    if code:
-        raise RuntimeError(f"run in {out} failed with exit code {code}")
-    summary = json.loads((output_dir / "summary.json").read_text())
+    summary = launch(request, progress=False)
     summary["wall_s"] = round(time.monotonic() - started, 1)
     return summary
 
@@ -89,27 +81,23 @@ def main() -> None:
     out = Path(args.out)
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
-    evaluation_config = args.config
-    if args.agent_param:
-        document = yaml.safe_load(Path(args.config).read_text())
-        for item in args.agent_param:
-            name, value = item.split("=", 1)
-            document["/**/agent_node"]["ros__parameters"][name] = yaml.safe_load(value)
-        evaluation_config = str(out / "evaluation.yaml")
-        Path(evaluation_config).write_text(yaml.safe_dump(document, sort_keys=False))
+    agent_overrides = {}
+    for item in args.agent_param:
+        name, value = item.split("=", 1)
+        agent_overrides[name] = yaml.safe_load(value)
 
     bag = out / "recording"
     recorded = launch(
-        LaunchRequest(
+        RunRequest(
             args.config,
             str(out / "recorded_run"),
             steps=args.record_steps,
             fear_factor=0.0,
             seed=args.record_seed,
             composed=True,
-            progress=False,
             record=str(bag),
-        )
+        ),
+        progress=False,
     )
     report = train_fear_from_bags([bag], load_config(args.config), out / "offline", updates=args.updates)
     held = report["held_out"]
@@ -119,7 +107,7 @@ def main() -> None:
     for seed in args.seeds:
         for start, checkpoint in (("scratch", None), ("offline", out / "offline" / "fear.pt")):
             run_dir = out / f"{start}_seed{seed}"
-            summary = run_if_dqn(evaluation_config, run_dir, args.steps, seed, checkpoint)
+            summary = run_if_dqn(args.config, run_dir, args.steps, seed, checkpoint, agent_overrides)
             counts = catastrophes_by_step(run_dir / "metrics.csv", marks)
             runs[start].append(
                 {

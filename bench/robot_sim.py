@@ -22,30 +22,28 @@ CONFIG = Path(__file__).resolve().parents[1] / "config" / "robot_sim.yaml"
 def run_one(
     seed: int, fear_factor: float, steps: int, real_time_factor: float, out: Path, reward_rule: str | None = None
 ) -> dict:
-    """One composed run (in a fresh process: rclpy is initialised once per process)."""
+    """One composed run as ``fear-ros launch --composed`` starts it (in a fresh process: rclpy inits once)."""
     from fear_ros.ros_domain import isolate_this_process
 
     isolate_this_process()  # parallel runs publish the same topic names: one domain each
-    from fear_ros.nodes.agent_node import AgentNode
-    from fear_ros.nodes.fear_node import FearNode
-    from fear_ros.nodes.node_main import run_nodes
-    from fear_ros.nodes.robot_sim_node import RobotSimNode
+    from fear_ros.launcher import launch
+    from fear_ros.run_plan import RunRequest
 
-    out.mkdir(parents=True, exist_ok=True)
-    document = yaml.safe_load(CONFIG.read_text())
-    document["/**"]["ros__parameters"]["seed"] = seed
-    document["/**/robot_sim_node"]["ros__parameters"].update(real_time_factor=real_time_factor, seed=seed)
-    document["/**/fear_node"]["ros__parameters"]["output_dir"] = str(out)
-    agent = document["/**/agent_node"]["ros__parameters"]
-    agent.update(total_steps=steps, fear_factor=fear_factor, output_dir=str(out), checkpoint_interval=0)
+    agent: dict = {"checkpoint_interval": 0}
     if reward_rule:
         agent["reward_rule"] = reward_rule
-    params = out / "params.yaml"
-    params.write_text(yaml.safe_dump(document))
-    code = run_nodes([RobotSimNode, FearNode, AgentNode], ["bench", "--ros-args", "--params-file", str(params)])
-    if code:
-        raise RuntimeError(f"run failed with exit code {code}")
-    return json.loads((out / "summary.json").read_text())
+    parameters = {"robot_sim_node": {"real_time_factor": real_time_factor, "seed": seed}, "agent_node": agent}
+    request = RunRequest(
+        str(CONFIG),
+        str(out),
+        steps=steps,
+        fear_factor=fear_factor,
+        seed=seed,
+        composed=True,
+        overwrite=True,
+        parameters=parameters,
+    )
+    return launch(request, progress=False)
 
 
 def _worker(job: tuple) -> dict:

@@ -128,9 +128,10 @@ def worker_main(mode: str, config_path: Path, run_dir: Path) -> int:
 
         Trainer(load_experiment(config_path), run_dir, source="in-process").run(progress=False)
     else:
-        from fear_ros.launcher import LaunchRequest, launch
+        from fear_ros.launcher import launch
+        from fear_ros.run_plan import RunRequest
 
-        launch(LaunchRequest(str(config_path), str(run_dir), composed=mode == "composed", progress=False))
+        launch(RunRequest(str(config_path), str(run_dir), composed=mode == "composed"), progress=False)
     return 0
 
 
@@ -523,9 +524,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     if isinstance(args, argparse.Namespace):
         return worker_main(args.worker, args.config, args.run_dir)
-    import yaml
-
-    from fear_ros.config import experiment_to_dict, load_experiment, validate
+    from fear_ros.config import experiment_to_dict, load_experiment, validate, write_parameter_file
     from fear_ros.envs.factory import describe_env, make_env
     from fear_ros.ros_domain import isolate_this_process
     from msg_adapters.observation import observation_message_type
@@ -541,7 +540,7 @@ def main(argv: list[str] | None = None) -> int:
     if config.agent.fear_factor == 0:
         raise SystemExit("the throughput benchmark measures IF-DQN: the config's fear_factor must be > 0")
     config_path = args.out / "config.yaml"
-    config_path.write_text(yaml.safe_dump(experiment_to_dict(config), sort_keys=False))
+    write_parameter_file(experiment_to_dict(config), config_path)
     env = make_env(config.env, seed=0)
     spec = describe_env(env)
     env.close()

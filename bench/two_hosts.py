@@ -8,7 +8,7 @@ namespaces share ``/dev/shm``, yet Fast DDS (2.14) does not use its shared-memor
 them, the same megabytes cross the link as with ``--transport udp`` (UDPv4 only, via
 ``FASTDDS_BUILTIN_TRANSPORTS``).
 
-The nodes are started as the launcher would start them (``fear_ros.launcher.prepare_run`` writes
+The nodes are started as the launcher would start them (``fear_ros.run_plan.plan_run`` writes
 the parameter files); this process joins ``fr_learn`` to listen to the diagnostics, samples every
 node's RSS, waits for the agent to finish ``--steps``, stops the env nodes and fear_node with SIGINT
 and prints steps/s, lost records and peak RSS per node. The namespaces and the link are removed on
@@ -191,8 +191,9 @@ def stop(processes: dict[str, subprocess.Popen], grace_s: float = STOP_GRACE_S) 
 
 
 def run(args: argparse.Namespace, network: Network) -> dict[str, Any]:
-    from fear_ros.launcher import LaunchRequest, node_commands, prepare_run
+    from fear_ros.launcher import node_commands
     from fear_ros.ros_domain import claim_private_domain_id
+    from fear_ros.run_plan import RunRequest, plan_run
 
     network.create()
     print(f"namespaces {ENV_NS} ({ENV_ADDR}) and {LEARN_NS} ({LEARN_ADDR}) joined by {ENV_VETH}/{LEARN_VETH}")
@@ -201,9 +202,9 @@ def run(args: argparse.Namespace, network: Network) -> dict[str, Any]:
     learn_side = ros_environment(domain_id, ENV_ADDR, args.transport)
     run_dir = args.out / "run"
     shutil.rmtree(run_dir, ignore_errors=True)
-    request = LaunchRequest(str(args.config), str(run_dir), steps=args.steps, robots=args.robots, progress=False)
-    config, output_dir, params_path = prepare_run(request)
-    commands = node_commands(config, output_dir, params_path, args.robots, record=False)
+    plan = plan_run(RunRequest(str(args.config), str(run_dir), steps=args.steps, robots=args.robots))
+    plan.write()
+    commands = node_commands(plan)
     sources = [name.split("@", 1)[1] for name in commands if name.startswith("env_node@")] or [""]
     before = network.counters()
     processes: dict[str, subprocess.Popen] = {}

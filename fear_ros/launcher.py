@@ -27,10 +27,6 @@ STOP_GRACE_S = 20.0
 #: A node's exit code for a fatal configuration or checkpoint error (node_main): respawning cannot help.
 FATAL_EXIT_CODE = 2
 
-#: Old name of the request (tests and bench scripts): a launch request is a run request.
-LaunchRequest = RunRequest
-
-
 class Interrupted(RuntimeError):
     """The run was stopped by SIGINT or SIGTERM before the agent finished; ``exit_code`` is 128 + signal."""
 

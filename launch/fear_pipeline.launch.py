@@ -1,12 +1,15 @@
-"""Start env_node, fear_node and agent_node on one experiment parameter file (full ROS 2 installs).
+"""Start the run an experiment parameter file describes (full ROS 2 installs).
 
     ros2 launch fear_ros fear_pipeline.launch.py
-    ros2 launch fear_ros fear_pipeline.launch.py config:=/abs/path/cartpole.yaml namespace:=robot1
+    ros2 launch fear_ros fear_pipeline.launch.py config:=/abs/path/robot_sim.yaml total_steps:=300
     ros2 launch fear_ros fear_pipeline.launch.py fear_factor:=0 seed:=3 output_dir:=runs/dqn_seed3
+    ros2 launch fear_ros fear_pipeline.launch.py config:=.../cartpole.yaml robots:=4 namespace:=fleet
 
-Machines without ``ros2 launch`` use ``fear-ros launch config/<exp>.yaml`` (fear_ros/launcher.py),
-which reads the same file. Like it, this writes the run's complete parameter file (the config with
-the overrides) to ``<output_dir>/params.yaml`` and starts all three nodes on it. The run ends when
+The nodes and their parameter file come from ``fear_ros.run_plan.plan_run``, the same plan
+``fear-ros launch`` starts: env_node (or robot_sim_node for a real-time config with a simulated
+robot, or several env nodes for ``robots:=N``), fear_node, agent_node, and recorder_node with
+``record:=DIR``. The plan writes ``<output_dir>/params.yaml`` and checks everything first (keys,
+env id, output folder), so a bad argument stops the launch with one message. The run ends when
 agent_node exits after ``total_steps``: the launch then shuts down, SIGINT reaches fear_node, and
 it writes its final fear.pt on the way out.
 """
@@ -14,7 +17,6 @@ it writes its final fear.pt on the way out.
 # ruff would sort `launch` as first-party (this folder is called launch/); it is ROS 2's launch package.
 import os  # noqa: I001
 
-import yaml
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, RegisterEventHandler, Shutdown
@@ -22,117 +24,107 @@ from launch.event_handlers import OnProcessExit
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-PACKAGE = "fear_ros"
-#: The console scripts of setup.py, one node each; the node name is the executable's name, so the
-#: parameter-file sections ``/**/env_node`` etc. match in any namespace.
-NODE_EXECUTABLES = ("env_node", "fear_node", "agent_node")
+from fear_ros.config import ConfigError
+from fear_ros.run_plan import PACKAGE, RunRequest, plan_run
+
 DEFAULT_CONFIG = "adventure_seeker.yaml"
-#: AgentConfig.output_dir's default, used when the parameter file names none.
-FALLBACK_OUTPUT_DIR = "runs/latest"
-#: Parameter-file section of every node, and of one node in any namespace (as fear_ros/config.py writes them).
-COMMON_SECTION = "/**"
 
-#: Optional overrides (empty = keep the parameter file's value): launch argument -> (section, type).
-OVERRIDES = {
-    "seed": (COMMON_SECTION, int),
-    "fear_factor": ("/**/agent_node", float),
-    "total_steps": ("/**/agent_node", int),
+#: Optional typed arguments (empty = the parameter file's value): launch argument -> RunRequest field, type.
+TYPED_ARGUMENTS = {
+    "total_steps": ("steps", int),
+    "fear_factor": ("fear_factor", float),
+    "seed": ("seed", int),
+    "robots": ("robots", int),
 }
+#: Boolean arguments: launch argument -> RunRequest field.
+FLAG_ARGUMENTS = {"resume": "resume", "overwrite": "overwrite"}
+#: A node whose exit must not end the run: losing the recording must not take training down.
+KEEP_RUNNING_WITHOUT = frozenset({"recorder_node"})
 
 
-def node_section(name: str) -> str:
-    return f"/**/{name}"
+def run_request(context) -> RunRequest:
+    """The launch arguments as a run request, typed; RuntimeError names a bad one."""
 
+    def argument(name: str) -> str:
+        return LaunchConfiguration(name).perform(context).strip()
 
-def normalized_sections(document: dict) -> dict:
-    """The parameter file with plain node sections (``agent_node``) written ``/**/agent_node``.
-
-    A plain name only matches the node in the root namespace; ``/**/`` matches it in any namespace.
-    """
-    sections = {}
-    for key, body in document.items():
-        key = node_section(key) if key in NODE_EXECUTABLES else key
-        if key in sections:
-            raise RuntimeError(f"the parameter file has both '{key}' and its plain form; keep one")
-        sections[key] = {"ros__parameters": dict((body or {}).get("ros__parameters") or {})}
-    for key in (COMMON_SECTION, *map(node_section, NODE_EXECUTABLES)):
-        sections.setdefault(key, {"ros__parameters": {}})
-    return sections
+    config = os.path.abspath(argument("config"))
+    if not os.path.isfile(config):
+        raise RuntimeError(f"config:={config} is not a file")
+    fields = {}
+    for name, (field, cast) in TYPED_ARGUMENTS.items():
+        text = argument(name)
+        if text:
+            try:
+                fields[field] = cast(text)
+            except ValueError:
+                raise RuntimeError(f"{name}:={text} is not a {cast.__name__}") from None
+    for name, field in FLAG_ARGUMENTS.items():
+        text = argument(name).lower()
+        if text not in ("", "true", "false"):
+            raise RuntimeError(f"{name}:={text} must be true or false")
+        fields[field] = text == "true"
+    output_dir = argument("output_dir")
+    return RunRequest(
+        config_path=config,
+        output_dir=os.path.abspath(output_dir) if output_dir else None,
+        record=os.path.abspath(argument("record")) if argument("record") else None,
+        namespace=argument("namespace"),
+        source="ros2 launch",
+        **fields,
+    )
 
 
 def launch_nodes(context, *args, **kwargs):
-    """Write the run's parameter file (config + overrides), then start the nodes on it."""
-    config = os.path.abspath(LaunchConfiguration("config").perform(context))
-    if not os.path.isfile(config):
-        raise RuntimeError(f"config:={config} is not a file")
-    with open(config) as stream:
-        document = yaml.safe_load(stream) or {}
-    if not isinstance(document, dict):
-        raise RuntimeError(f"config:={config} is not a ROS 2 parameter file (a mapping of node sections)")
-    sections = normalized_sections(document)
-
-    # Overrides go into the node sections themselves: rcl applies a node's own section after the
-    # global ones, so a `/**` override (or a `-p`) would lose to a value the config sets for that node.
-    def section(name: str) -> dict:
-        return sections[name]["ros__parameters"]
-
-    for argument, (name, cast) in OVERRIDES.items():
-        text = LaunchConfiguration(argument).perform(context)
-        if text:
-            try:
-                section(name)[argument] = cast(text)
-            except ValueError:
-                raise RuntimeError(f"{argument}:={text} is not a {cast.__name__}") from None
-    agent = section(node_section("agent_node"))
-    output_dir = LaunchConfiguration("output_dir").perform(context) or agent.get("output_dir") or FALLBACK_OUTPUT_DIR
-    output_dir = os.path.abspath(output_dir)
-    # fear_node's output_dir is not an experiment parameter: give it the agent's, so results share one folder.
-    agent["output_dir"] = section(node_section("fear_node"))["output_dir"] = output_dir
-    agent["source"] = "ros2 launch"
-    os.makedirs(output_dir, exist_ok=True)
-    params_path = os.path.join(output_dir, "params.yaml")
-    with open(params_path, "w") as stream:
-        yaml.safe_dump(sections, stream, sort_keys=False)
-
+    """Plan the run, write its parameter files, then start the plan's nodes on them."""
+    try:
+        plan = plan_run(run_request(context))
+        plan.write()
+    except ConfigError as err:
+        raise RuntimeError(str(err)) from None
     nodes = {
-        name: Node(
+        spec.label: Node(
             package=PACKAGE,
-            executable=name,
-            name=name,
-            namespace=LaunchConfiguration("namespace"),
-            parameters=[params_path],
+            executable=spec.executable,
+            name=spec.executable,  # the parameter file's sections are /**/<executable>
+            namespace=spec.namespace,
+            parameters=[str(spec.params_file)],
             output="screen",
         )
-        for name in NODE_EXECUTABLES
+        for spec in plan.nodes
     }
-    # agent_node exits by itself after total_steps; env_node and fear_node run until told to stop.
-    # Any node exiting ends the run, as fear-ros launch does, so a crash never leaves the others waiting.
+    # agent_node exits by itself after total_steps; the others run until told to stop. Any of them
+    # exiting ends the run, as fear-ros launch does, so a crash never leaves the others waiting.
     handlers = [
-        RegisterEventHandler(OnProcessExit(target_action=node, on_exit=[Shutdown(reason=f"{name} exited")]))
-        for name, node in nodes.items()
+        RegisterEventHandler(OnProcessExit(target_action=node, on_exit=[Shutdown(reason=f"{label} exited")]))
+        for label, node in nodes.items()
+        if label not in KEEP_RUNNING_WITHOUT
     ]
     return [*nodes.values(), *handlers]
 
 
 def generate_launch_description():
     default_config = os.path.join(get_package_share_directory(PACKAGE), "config", DEFAULT_CONFIG)
+
+    def optional(name: str, description: str) -> DeclareLaunchArgument:
+        return DeclareLaunchArgument(name, default_value="", description=description)
+
     arguments = [
         DeclareLaunchArgument(
             "config", default_value=default_config, description="Experiment parameter file (config/<exp>.yaml)."
         ),
-        DeclareLaunchArgument(
-            "namespace", default_value="", description="Namespace of all three nodes and their topics, e.g. robot1."
-        ),
-        DeclareLaunchArgument(
+        optional("namespace", "Namespace of the whole pipeline and its topics, e.g. robot1."),
+        optional(
             "output_dir",
-            default_value="",
-            description="Folder for metrics.csv, summary.json, curves.png, agent.pt and fear.pt "
-            "(empty: the config's agent_node output_dir, relative to the current directory).",
+            "Folder for metrics.csv, summary.json, curves.png, agent.pt and fear.pt (empty: the config's "
+            "agent_node output_dir, relative to the current directory, numbered _2, _3 when it holds a run).",
         ),
-        DeclareLaunchArgument("seed", default_value="", description="Override the experiment seed (empty: config)."),
-        DeclareLaunchArgument(
-            "fear_factor", default_value="", description="Override lambda; 0 is the DQN baseline (empty: config)."
-        ),
-        DeclareLaunchArgument("total_steps", default_value="", description="Override total_steps (empty: config)."),
+        optional("seed", "Override the experiment seed (empty: config)."),
+        optional("fear_factor", "Override lambda; 0 is the DQN baseline (empty: config)."),
+        optional("total_steps", "Override total_steps (empty: config)."),
+        optional("robots", "Lockstep env nodes in namespaces robot1..robotN (empty: 1)."),
+        optional("record", "Also record the run to this bag folder (must not exist)."),
+        optional("resume", "true: continue the run in output_dir from its checkpoints."),
+        optional("overwrite", "true: start a new run in an output_dir that holds one."),
     ]
     return LaunchDescription([*arguments, OpaqueFunction(function=launch_nodes)])

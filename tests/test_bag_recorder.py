@@ -18,8 +18,9 @@ from std_msgs.msg import Float32
 
 from fear_ros.bag.records import read_bag
 from fear_ros.core.checkpoint import FEAR_CHECKPOINT, load_checkpoint
-from fear_ros.launcher import LaunchRequest, launch
+from fear_ros.launcher import launch
 from fear_ros.nodes.qos import STEP_QOS
+from fear_ros.run_plan import RunRequest
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "adventure_seeker.yaml"
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -41,9 +42,8 @@ def test_recorded_pipeline_run_reads_back_message_for_message(tmp_path):
     config.write_text(yaml.safe_dump(document))
     bag = tmp_path / "bag"
     summary = launch(
-        LaunchRequest(
-            str(config), str(tmp_path / "run"), steps=300, composed=True, progress=False, step_log=True, record=str(bag)
-        )
+        RunRequest(str(config), str(tmp_path / "run"), steps=300, composed=True, step_log=True, record=str(bag)),
+        progress=False,
     )
     assert summary["steps"] == 300 and summary["bag"] == str(bag)
     log = [json.loads(line) for line in (tmp_path / "run" / "env_steps.jsonl").read_text().splitlines()]

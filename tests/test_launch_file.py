@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import ast
 import importlib.util
+import json
 import sys
 import types
 from pathlib import Path
@@ -19,7 +20,7 @@ import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 LAUNCH_FILE = REPO / "launch" / "fear_pipeline.launch.py"
-#: The pipeline's nodes; setup.py has more node executables (stand-in env nodes, the recorder).
+#: The pipeline's nodes for a lockstep config; setup.py has more (robot_sim_node, the recorder).
 NODE_EXECUTABLES = {"env_node", "fear_node", "agent_node"}
 
 
@@ -46,15 +47,11 @@ def test_launch_file_compiles_and_defines_generate_launch_description():
     assert "generate_launch_description" in functions
 
 
-def test_launch_file_names_exactly_the_node_executables_of_setup_py():
-    tree = ast.parse(LAUNCH_FILE.read_text())
-    declared = [
-        ast.literal_eval(n.value)
-        for n in tree.body
-        if isinstance(n, ast.Assign) and any(getattr(t, "id", None) == "NODE_EXECUTABLES" for t in n.targets)
-    ]
-    assert declared, "launch file defines no NODE_EXECUTABLES"
-    assert set(declared[0]) == NODE_EXECUTABLES <= set(node_console_scripts())
+def test_launch_file_starts_the_run_plan_and_nothing_of_its_own():
+    """The node set is decided by fear_ros.run_plan, never by a list of the launch file's own."""
+    source = LAUNCH_FILE.read_text()
+    assert "plan_run(" in source and "spec.executable" in source
+    assert "NODE_EXECUTABLES" not in source
 
 
 # --- stand-ins for launch / launch_ros / ament_index_python -----------------------------------------
@@ -203,7 +200,7 @@ def test_three_nodes_of_fear_ros_on_the_run_parameter_file(launch_file, tmp_path
         kwargs = node.kwargs
         assert kwargs["package"] == "fear_ros"
         assert kwargs["name"] == name  # the parameter file's sections are /**/<name>
-        assert isinstance(kwargs["namespace"], LaunchConfiguration) and kwargs["namespace"].args == ("namespace",)
+        assert kwargs["namespace"] == ""
         assert kwargs["output"] == "screen"
         assert kwargs["parameters"] == [str(run_dir / "params.yaml")]
     document = params_of(nodes["agent_node"])
@@ -280,3 +277,38 @@ def test_rclpy_reads_the_overrides_in_a_namespace(launch_file, tmp_path):
         context.try_shutdown()
     assert (config.fear_factor, config.total_steps, config.output_dir) == (0.0, 123, str(tmp_path / "o"))
     assert config.phase_in_steps == 1000  # from config/adventure_seeker.yaml
+
+
+# --- the launch file's leg of the entry-point matrix: its nodes, started as launch_ros starts them ----
+
+CONFIGS = sorted((REPO / "config").glob("*.yaml"))
+#: Enough real-time ticks that the few before the first scan cannot make 5 % (see test_entry_points).
+STEPS = {"robot_sim.yaml": 120}
+EXPECTED_NODES = {"robot_sim.yaml": {"robot_sim_node", "fear_node", "agent_node"}}
+
+
+def launch_ros_command(node: Node) -> list[str]:
+    """What launch_ros runs for a Node: the executable with the node's name, namespace and parameter file."""
+    module = node_console_scripts()[node.kwargs["executable"]]
+    command = [sys.executable, "-m", module, "--ros-args", "-r", f"__node:={node.kwargs['name']}"]
+    if node.kwargs["namespace"]:
+        command += ["-r", f"__ns:={node.kwargs['namespace']}"]
+    for path in node.kwargs["parameters"]:
+        command += ["--params-file", path]
+    return command
+
+
+@pytest.mark.parametrize("config", CONFIGS, ids=[c.stem for c in CONFIGS])
+def test_launch_file_runs_every_shipped_config(launch_file, config, tmp_path, processes):
+    steps = STEPS.get(config.name, 40)
+    out = tmp_path / "run"
+    _, actions = run_launch(launch_file, config=str(config), total_steps=str(steps), output_dir=str(out))
+    nodes = nodes_by_executable(actions)
+    assert set(nodes) == EXPECTED_NODES.get(config.name, NODE_EXECUTABLES) <= set(node_console_scripts())
+    started = {name: processes(launch_ros_command(node)) for name, node in nodes.items()}
+    assert started["agent_node"].wait(timeout=240) == 0
+    assert all(p.poll() is None for name, p in started.items() if name != "agent_node"), "a node died"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["steps"] == steps and summary["source"] == "ros2 launch"
+    if summary.get("ticks"):
+        assert summary["stale_ticks"] / summary["ticks"] < 0.05, summary

@@ -9,7 +9,8 @@ import yaml
 from fear_ros.core.buffers import FearBuffers
 from fear_ros.core.checkpoint import FEAR_CHECKPOINT, load_checkpoint
 from fear_ros.core.stepping import StepEvent
-from fear_ros.launcher import LaunchRequest, launch
+from fear_ros.launcher import launch
+from fear_ros.run_plan import RunRequest
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "cartpole.yaml"
 ROBOTS = 4
@@ -24,7 +25,7 @@ def test_four_robots_share_one_fear_model_with_per_robot_segments(tmp_path):
     document["/**/agent_node"]["ros__parameters"].update(total_steps=1200, learning_starts=200, checkpoint_interval=0)
     config = tmp_path / "cartpole.yaml"
     config.write_text(yaml.safe_dump(document))
-    summary = launch(LaunchRequest(str(config), str(tmp_path / "out"), robots=ROBOTS, step_log=True, progress=False))
+    summary = launch(RunRequest(str(config), str(tmp_path / "out"), robots=ROBOTS, step_log=True), progress=False)
     assert summary["steps"] == 1200 and summary["lost_records"] == 0
     radius = document["/**/fear_node"]["ros__parameters"]["fear_radius"]
     reference = FearBuffers(radius, 10**6, 10**6, (4,), "float32", "fifo", seed=0)

@@ -14,7 +14,8 @@ import yaml
 from fear_ros.config import load_experiment
 from fear_ros.core.checkpoint import AGENT_CHECKPOINT, FEAR_CHECKPOINT, load_checkpoint
 from fear_ros.core.trainer import Trainer
-from fear_ros.launcher import LaunchRequest, launch
+from fear_ros.launcher import launch
+from fear_ros.run_plan import RunRequest
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
 
@@ -51,7 +52,7 @@ def test_pipeline_learns_exactly_like_the_reference_trainer(tmp_path, composed):
     """Deterministic design: same config and seed give identical per-episode metrics."""
     config_path = small_config(tmp_path, "adventure_seeker", total_steps=2500, checkpoint_interval=0)
     reference = Trainer(load_experiment(config_path), tmp_path / "trainer").run(progress=False)
-    summary = launch(LaunchRequest(str(config_path), str(tmp_path / "pipeline"), composed=composed, progress=False))
+    summary = launch(RunRequest(str(config_path), str(tmp_path / "pipeline"), composed=composed), progress=False)
     assert reference["catastrophes"] >= 3, "the budget should include catastrophes to compare"
     assert (tmp_path / "pipeline" / "metrics.csv").read_text() == (tmp_path / "trainer" / "metrics.csv").read_text()
     for key in ("steps", "episodes", "catastrophes", "catastrophes_last_half", "mean_return_last_quarter"):
@@ -64,14 +65,14 @@ def test_pipeline_learns_exactly_like_the_reference_trainer(tmp_path, composed):
 
 def test_cartpole_pipeline_short_run(tmp_path):
     config_path = small_config(tmp_path, "cartpole", total_steps=800, learning_starts=200, checkpoint_interval=0)
-    summary = launch(LaunchRequest(str(config_path), str(tmp_path / "out"), progress=False))
+    summary = launch(RunRequest(str(config_path), str(tmp_path / "out")), progress=False)
     assert summary["steps"] == 800 and summary["catastrophes"] > 5
     assert summary["q_updates"] == 601
 
 
 def test_atari_pipeline_short_run(tmp_path):
     """Frames as sensor_msgs/Image, CNN fear snapshots of 1.7M parameters, through separate processes."""
-    summary = launch(LaunchRequest(str(atari_config(tmp_path, "freeway", 150)), str(tmp_path / "out"), progress=False))
+    summary = launch(RunRequest(str(atari_config(tmp_path, "freeway", 150)), str(tmp_path / "out")), progress=False)
     assert summary["steps"] == 150 and summary["q_updates"] > 0 and summary["stale_syncs"] == 0
     fear = load_checkpoint(tmp_path / "out" / FEAR_CHECKPOINT)
     assert fear["fear"]["buffers"]["safe"]["states"].shape[1:] == (4, 84, 84)
