@@ -78,6 +78,7 @@ class AgentNode(FearRosNode):
         self.common = declare_config(self, CommonConfig)
         self.config = declare_config(self, AgentConfig)
         self.options = declare_config(self, AgentNodeOptions)
+        self.resume_payload = self._read_resume_checkpoint()
         configure_torch(self.common.torch_threads)
         self.device = select_device(self.common.device)
         self.rejections = RejectionCounter(self)
@@ -155,19 +156,27 @@ class AgentNode(FearRosNode):
         if self.latest_snapshot is not None:
             self._on_snapshot(self.latest_snapshot)
 
+    def _read_resume_checkpoint(self) -> dict | None:
+        """With ``resume``, read and verify agent.pt at start-up: a corrupt one fails before any waiting."""
+        path = Path(self.config.output_dir) / AGENT_CHECKPOINT
+        if not self.options.resume or not path.exists():
+            return None
+        with self.restoring():
+            return load_checkpoint(path, AGENT_FORMAT)
+
     def _resume(self) -> bool:
         """Continue from output_dir's agent.pt, if there is one (after a crash, or a --respawn)."""
         path = Path(self.config.output_dir) / AGENT_CHECKPOINT
-        if not path.exists():
+        if self.resume_payload is None:
             self.get_logger().info(f"resume: no {path} yet, starting from scratch")
             return False
-        payload = load_checkpoint(path, AGENT_FORMAT)
-        with restoring_from(path):
+        payload, self.resume_payload = self.resume_payload, None
+        with self.restoring(), restoring_from(path):
             self.agent.load_state_dict(payload["agent"])
             self.replica.network.load_state_dict(payload["fear_replica"])
             self.recorder.load_state_dict(payload["recorder"])
-        self.carried_counts = checkpoint_counts(payload, path)
-        self.step = int(payload["step"])
+            self.carried_counts = checkpoint_counts(payload, path)
+            self.step = int(payload["step"])
         self.get_logger().info(f"resumed from {path} at step {self.step}")
         return True
 

@@ -48,6 +48,7 @@ class FearNode(FearRosNode):
         self.common = declare_config(self, CommonConfig)
         self.config = declare_config(self, FearConfig)
         self.options = declare_config(self, FearNodeOptions)
+        self.resume_payload = self._read_resume_checkpoint()
         configure_torch(self.common.torch_threads)
         self.device = select_device(self.common.device)
         self.rejections = RejectionCounter(self)
@@ -83,30 +84,46 @@ class FearNode(FearRosNode):
         self.learner = FearLearner(
             self.common, self.config, info.observation_shape, info.observation_dtype, self.device
         )
-        if self.options.initial_fear_checkpoint:
-            self._load(Path(self.options.initial_fear_checkpoint))
         run_dir = Path(self.options.output_dir)
+        with self.restoring():
+            self._restore(run_dir, info)
+        self._publish_snapshot()  # the agent's replica starts equal to this model
+
+    def _read_resume_checkpoint(self) -> dict | None:
+        """With ``resume``, read and verify fear.pt at start-up: a corrupt one fails before any waiting."""
+        path = Path(self.options.output_dir) / FEAR_CHECKPOINT
+        if not self.options.resume or not path.exists():
+            return None
+        with self.restoring():
+            return load_checkpoint(path, FEAR_FORMAT)
+
+    def _restore(self, run_dir: Path, info: EnvInfo) -> None:
+        """The initial checkpoint, then (resuming) fear.pt, then the danger windows fear.pt does not hold yet.
+
+        The danger log is opened last: opening cuts a torn tail off it (or, starting afresh, moves it
+        aside), and a resume that fails on a checkpoint must leave the run's files as they were.
+        """
+        if self.options.initial_fear_checkpoint:
+            path = Path(self.options.initial_fear_checkpoint)
+            self._apply(path, load_checkpoint(path, FEAR_FORMAT))
+        included = 0
+        if self.resume_payload is not None:
+            payload, self.resume_payload = self.resume_payload, None
+            self._apply(run_dir / FEAR_CHECKPOINT, payload)
+            self.steps = int(payload["step"])
+            included = int(payload.get("danger_log_entries", 0))
         self.danger_log = DangerLog(run_dir / DANGER_LOG, info.observation_shape, info.observation_dtype)
         logged = self.danger_log.open(keep_existing=self.options.resume)
         if self.options.resume:
-            self._resume(run_dir, logged)
-        self._publish_snapshot()  # the agent's replica starts equal to this model
+            self._replay(logged[included:])
 
-    def _load(self, path: Path) -> dict:
-        payload = load_checkpoint(path, FEAR_FORMAT)
+    def _apply(self, path: Path, payload: dict) -> None:
         with restoring_from(path):
             self.learner.load_state_dict(payload["fear"])
         self.get_logger().info(f"loaded {path}: {len(self.learner.buffers.danger)} danger states")
-        return payload
 
-    def _resume(self, run_dir: Path, logged: list) -> None:
-        """Continue after a crash: fear.pt if there is one, then the danger windows it does not hold yet."""
-        included = 0
-        if (run_dir / FEAR_CHECKPOINT).exists():
-            payload = self._load(run_dir / FEAR_CHECKPOINT)
-            self.steps = int(payload["step"])
-            included = int(payload.get("danger_log_entries", 0))
-        replayed = logged[included:]
+    def _replay(self, replayed: list) -> None:
+        """Put the logged danger windows that fear.pt lacks (caught after its last save) back into D_D."""
         for states in replayed:
             self.learner.buffers.restore_danger(states)
         if self.danger_log.torn_bytes:

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 import rclpy
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
@@ -24,8 +25,20 @@ class FearRosNode(Node):
     """Base for fear_ros nodes: ``finished`` ends the spin loop; ``close`` saves what must survive."""
 
     finished: bool = False
+    #: Set when restoring a checkpoint failed. Such a node writes nothing on the way out: a fresh
+    #: step-0 save would replace the run it could not read (and the next resume start from scratch).
+    load_failed: bool = False
     #: True if a subscription callback takes MessageInfo (the EventsExecutor cannot call those).
     needs_message_info: bool = False
+
+    @contextlib.contextmanager
+    def restoring(self) -> Iterator[None]:
+        """Wrap loading and applying a checkpoint: any failure marks the node ``load_failed``."""
+        try:
+            yield
+        except Exception:
+            self.load_failed = True
+            raise
 
     def close(self) -> None:
         """Called once on the way out (end of run, Ctrl-C, SIGTERM): write checkpoints and results."""
@@ -111,7 +124,8 @@ def run_nodes(
     finally:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut a checkpoint short
         for node in reversed(nodes):
-            node.close()
+            if not node.load_failed:
+                node.close()
             node.destroy_node()
         rclpy.try_shutdown()
         signal.signal(signal.SIGTERM, previous_sigterm)
