@@ -1,7 +1,9 @@
 """A crash during recording: what a killed writer leaves, `fear-ros bag-recover`, and the readers' one-line refusal."""
 
+import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -10,6 +12,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+import psutil
 import pytest
 import yaml
 from rosbags.highlevel import AnyReader
@@ -197,3 +200,52 @@ def test_a_crash_after_completed_splits_recovers_every_file_and_pairs_by_sequenc
         np.array_equal(r.observation, e["observation"]) and r.event == e["event"]
         for r, e in zip(recording.records, log, strict=False)
     )
+
+
+def fear_ros(*args: str, cwd: Path, timeout: float = 180) -> subprocess.CompletedProcess:
+    """``fear-ros ARGS`` as a user runs it, to completion."""
+    command = [sys.executable, "-m", "fear_ros.cli", *args]
+    return subprocess.run(command, cwd=cwd, capture_output=True, text=True, timeout=timeout)
+
+
+def wait_for_size(file: Path, size: int, launcher: subprocess.Popen, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not (file.is_file() and file.stat().st_size > size):
+        assert launcher.poll() is None, f"the launch ended (code {launcher.returncode}) before the bag grew"
+        assert time.monotonic() < deadline, f"{file} did not grow past {size} bytes in {timeout_s} s"
+        time.sleep(0.2)
+
+
+@pytest.mark.timeout(420)
+def test_sigkill_of_the_recorder_mid_run_then_recover_and_learn_fear_from_the_bag(tmp_path, processes):
+    bag = tmp_path / "bag"
+    command = [sys.executable, "-m", "fear_ros.cli", "launch", str(CONFIG), "--steps", "8000", "--record", str(bag)]
+    with (tmp_path / "launch.log").open("w") as log:
+        launcher = processes(
+            [*command, "--no-progress", "--out", str(tmp_path / "run")], stdout=log, stderr=subprocess.STDOUT
+        )
+    # 1.5 MB is about 2,500 steps: a dozen episodes, most of them ended by a fall
+    wait_for_size(bag / "bag_0" / "bag_0.mcap", 1_500_000, launcher, timeout_s=240)
+    tree = psutil.Process(launcher.pid).children(recursive=True)
+    recorder = [p for p in tree if "fear_ros.nodes.recorder_node" in " ".join(p.cmdline())]
+    assert len(recorder) == 1, tree
+    recorder[0].send_signal(signal.SIGKILL)
+    recorder[0].wait(timeout=10)
+    os.killpg(launcher.pid, signal.SIGINT)  # whether training went on without the recorder is not this test's business
+    launcher.wait(timeout=60)
+    assert not (bag / "metadata.yaml").exists()
+
+    recovered = fear_ros("bag-recover", str(bag), cwd=tmp_path)
+
+    assert recovered.returncode == 0, recovered.stderr
+    counts = dict(line.strip().split(": ") for line in recovered.stdout.splitlines() if line.startswith("  /"))
+    assert int(counts["/observation"]) > 2_000 and int(counts["/catastrophe"]) > 2_000, recovered.stdout
+    learnt = fear_ros(
+        "fear-from-bag", str(bag), "--config", str(CONFIG), "-o", "fear", "--updates", "1000", cwd=tmp_path
+    )
+    assert learnt.returncode == 0, learnt.stderr
+    report = json.loads((tmp_path / "fear" / "report.json").read_text())
+    print(recovered.stdout, json.dumps(report["bags"][0]), json.dumps(report["held_out"]["roc_auc"]))
+    assert report["bags"][0]["pairing"] == "sequence" and report["bags"][0]["catastrophes"] >= 3
+    assert report["episodes"]["train"] >= 3 and report["episodes"]["held_out"] >= 1
+    assert report["held_out"]["danger_states"] > 0 and report["held_out"]["roc_auc"] > 0.8

@@ -4,6 +4,9 @@ Modules
     ``storage``   :class:`BagWriter`: a rosbag2 bag (MCAP or sqlite3) written message by message, split
                   into several storage files on request, with the publication sequence numbers the
                   recorder saw kept in ``metadata.yaml`` (``custom_data``) so records can be re-paired
+    ``recovery``  :func:`recover_bag` (``fear-ros bag-recover``): a bag whose recording was cut short
+                  (SIGKILL) rebuilt from its complete MCAP chunks or committed sqlite3 rows, sequence
+                  numbers kept; :func:`bag_condition` tells the readers what state a bag is in
     ``adapters``  serialized CDR bytes -> numpy for observations (the numeric MultiArrays, Image,
                   LaserScan, Odometry, or a real-time ``state_topics`` part) and catastrophe flags
                   (Bool), all through ``msg_adapters``
