@@ -7,8 +7,11 @@ every process a test starts (they inherit ``os.environ``) discover only each oth
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
+import threading
+import time
 from collections.abc import Callable, Iterator
 
 import pytest
@@ -51,6 +54,59 @@ def processes() -> Iterator[Callable[..., subprocess.Popen]]:
         except subprocess.TimeoutExpired:
             _stop(proc, own_group, signal.SIGKILL)
             proc.wait(timeout=10)
+
+
+class WatchedProcess:
+    """A started process whose stdout and stderr (merged) are read line by line in the background."""
+
+    def __init__(self, proc: subprocess.Popen) -> None:
+        self.proc = proc
+        self.lines: list[str] = []
+        self.reader = threading.Thread(target=self._read, daemon=True)
+        self.reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip("\n"))
+
+    @property
+    def output(self) -> str:
+        return "\n".join(self.lines)
+
+    def wait_for(self, pattern: str, timeout_s: float = 60.0) -> re.Match:
+        """The first line matching ``pattern`` (a regex), waiting for it up to ``timeout_s``."""
+        regex = re.compile(pattern)
+        deadline = time.monotonic() + timeout_s
+        seen = 0
+        while True:
+            for line in self.lines[seen:]:
+                match = regex.search(line)
+                if match:
+                    return match
+                seen += 1
+            ended = self.proc.poll() is not None and not self.reader.is_alive()
+            if ended or time.monotonic() > deadline:
+                raise AssertionError(f"no line matching {pattern!r}; output:\n{self.output}")
+            time.sleep(0.05)
+
+    def wait(self, timeout_s: float = 60.0) -> int:
+        """The exit code, once the process ended and all its output was read."""
+        code = self.proc.wait(timeout=timeout_s)
+        self.reader.join(timeout=timeout_s)
+        return code
+
+
+@pytest.fixture
+def watched(processes) -> Callable[..., WatchedProcess]:
+    """Start a process (as ``processes`` does, stopped at teardown) and watch its output lines."""
+
+    def start(args, **kwargs) -> WatchedProcess:
+        env = kwargs.pop("env", dict(os.environ))
+        env.setdefault("RCUTILS_LOGGING_BUFFERED_STREAM", "0")  # each log line as it is written
+        proc = processes(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, **kwargs)
+        return WatchedProcess(proc)
+
+    return start
 
 
 def _stop(proc: subprocess.Popen, own_group: bool, sig: int) -> None:

@@ -2,11 +2,17 @@
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import rclpy
+import yaml
 
 from fear_ros.config import ConfigError
+from fear_ros.nodes.node_main import missing_params_files
+from fear_ros.nodes.parameters import unknown_parameter_warnings
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
 
 
 @pytest.fixture
@@ -53,3 +59,43 @@ def test_node_process_exits_with_a_clear_message():
     )
     assert result.returncode == 2
     assert "fear_radius" in result.stderr and "allowed range" in result.stderr
+
+
+def test_unknown_names_are_warned_with_the_closest_declared_one():
+    declared = ["total_steps", "gamma", "use_sim_time", "learning_rate"]
+    given = ["total_step", "gamma", "use_sim_time", "nonsense", "seed", "qos_overrides./action.publisher.depth"]
+    assert unknown_parameter_warnings(given, declared) == [
+        "unknown parameter 'nonsense' (ignored)",
+        "unknown parameter 'total_step' (ignored); did you mean 'total_steps'?",
+    ]
+
+
+def test_node_process_warns_about_unknown_parameters(tmp_path, watched):
+    document = yaml.safe_load((CONFIG_DIR / "cartpole.yaml").read_text())
+    document["/**/agent_node"]["ros__parameters"].update(total_step=500, output_dir=str(tmp_path))
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump(document))
+    command = [sys.executable, "-m", "fear_ros.nodes.agent_node", "--ros-args", "--params-file", str(params)]
+    agent = watched([*command, "-p", "nonsense:=1"])
+    agent.wait_for(r"\[agent_node\]: unknown parameter 'total_step' \(ignored\); did you mean 'total_steps'\?")
+    agent.wait_for(r"\[agent_node\]: unknown parameter 'nonsense' \(ignored\)$")
+
+
+def test_missing_params_files_are_found_among_ros_arguments(tmp_path):
+    present = tmp_path / "params.yaml"
+    present.write_text("{}")
+    args = ["node", "--params-file", "x", "--ros-args", "--params-file", str(present), "--params-file", "gone.yaml"]
+    assert missing_params_files(args) == ["gone.yaml"]
+    assert missing_params_files([*args[:3], "--ros-args", "-p", "a:=1", "--", "--params-file", "y"]) == []
+
+
+def test_missing_params_file_is_one_line_and_exit_code_2(tmp_path):
+    missing = tmp_path / "nowhere.yaml"
+    result = subprocess.run(
+        [sys.executable, "-m", "fear_ros.nodes.agent_node", "--ros-args", "--params-file", str(missing)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == [f"[fear_ros] fatal: parameter file not found: {missing}"]

@@ -52,6 +52,7 @@ from fear_ros.nodes.parameters import declare_config
 from fear_ros.nodes.publisher_guard import PublisherGuard
 from fear_ros.nodes.qos import ACTION_QOS, LATCHED_QOS
 from fear_ros.nodes.record_subscriber import EnvInfo, RecordSubscriber
+from fear_ros.nodes.run_log import RunLog
 from msg_adapters import MessageRejected
 from msg_adapters.arrays import msg_to_flat_parameters
 from msg_adapters.scalars import action_to_msg
@@ -110,6 +111,7 @@ class AgentNode(FearRosNode):
         self.publisher_guard = PublisherGuard.for_pipeline(self, sources, self.options, self.rejections)
         self.create_subscription(Float32MultiArray, topics.FEAR_MODEL, self._on_snapshot, LATCHED_QOS)
         self.diagnostics = DiagnosticsPublisher(self, "fear_ros/agent_node")
+        self.run_log = RunLog(self, self._progress)  # before the real-time driver, which logs through it
         self.streams: dict[str, RecordStream] = {}
         self.realtime = None
         if self.options.stepping == "realtime":
@@ -118,6 +120,8 @@ class AgentNode(FearRosNode):
             self.realtime = RealtimeDriver(self)
         else:
             self._create_streams()
+            env_infos = [self.resolve_topic_name(topics.in_source(s, topics.ENV_INFO)) for s in self.streams]
+            self.run_log.info(f"waiting for env_info on {env_infos}, then the records on step_record")
         # Exact equality with the trainer is defined for one env; with several, their interleaving differs.
         self.exact_sync = len(self.streams) == 1
         self.create_timer(0.5, self._publish_diagnostics)
@@ -155,6 +159,12 @@ class AgentNode(FearRosNode):
         self.timer = StepTimer(self.step, self.config.learning_starts)
         if self.latest_snapshot is not None:
             self._on_snapshot(self.latest_snapshot)
+        self.run_log.info(
+            f"env {info.env_id}: observation {shape} {dtype}, {info.num_actions} actions; "
+            f"{self.config.total_steps} steps from step {self.step}, "
+            f"Q updates from step {self.config.learning_starts}, "
+            f"fear factor {self.config.fear_factor}; results in {self.recorder.output_dir.resolve()}"
+        )
 
     def _read_resume_checkpoint(self) -> dict | None:
         """With ``resume``, read and verify agent.pt at start-up: a corrupt one fails before any waiting."""
@@ -306,11 +316,36 @@ class AgentNode(FearRosNode):
     def train(self) -> None:
         """The Q update of the current step, then periodic checkpoints and the end of the run."""
         self.agent.train_step(self.step, self.replica)
+        if self.agent.updates:
+            self.run_log.once("learning", self._learning_started)
         self.timer.tick(self.step)
         if is_due(self.step, self.config.checkpoint_interval):
             self.save()
         if self.step >= self.config.total_steps:
             self.finished = True
+
+    def _learning_started(self) -> str:
+        return (
+            f"learning started: Q update {self.agent.updates} at step {self.step} "
+            f"(replay {len(self.agent.replay)}, fear replica of step {self.replica_step})"
+        )
+
+    def _progress(self) -> dict[str, object] | None:
+        if self.agent is None:
+            return None
+        values = {
+            "step": f"{self.step}/{self.config.total_steps}",
+            "episodes": len(self.recorder.rows),
+            "catastrophes": len(self.recorder.catastrophe_steps),
+            "λ_t": f"{self.agent.fear_factor(self.step):.4g}",
+            "ε": f"{self.agent.epsilon(self.step):.3f}",
+            "replay": len(self.agent.replay),
+            "recent return": self.recorder.recent_return(),
+        }
+        counts = self._realtime_counts()
+        if counts:
+            values.update(ticks=counts["ticks"], stale_ticks=counts["stale_ticks"])
+        return values
 
     def _check_snapshot_timeout(self) -> None:
         if self.blocked_since is not None:
@@ -362,6 +397,7 @@ class AgentNode(FearRosNode):
     def close(self) -> None:
         """Final checkpoint and result files, whatever ended the run."""
         if self.agent is None:
+            self.run_log.results("stopped before any env_info arrived", [])
             return
         self.save()
         rates = self.timer.rates(self.step)
@@ -373,6 +409,13 @@ class AgentNode(FearRosNode):
                 "q_updates": self.agent.updates,
                 **self._run_counts(),
             },
+        )
+        ended = "finished" if self.step >= self.config.total_steps else "interrupted at"
+        run_dir = self.recorder.output_dir
+        self.run_log.results(
+            f"{ended} step {self.step}/{self.config.total_steps}: {len(self.recorder.rows)} episodes, "
+            f"{len(self.recorder.catastrophe_steps)} catastrophes",
+            [run_dir / "summary.json", self.recorder.metrics_path, run_dir / "curves.png", run_dir / AGENT_CHECKPOINT],
         )
 
     def _run_counts(self) -> dict[str, int]:

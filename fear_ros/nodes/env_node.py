@@ -26,6 +26,7 @@ from fear_ros.nodes.parameters import declare_config
 from fear_ros.nodes.qos import ACTION_QOS
 from fear_ros.nodes.record_publisher import RecordPublisher
 from fear_ros.nodes.record_subscriber import EnvInfo
+from fear_ros.nodes.run_log import RunLog
 from msg_adapters import MessageRejected
 from msg_adapters.scalars import action_from_msg
 
@@ -53,6 +54,7 @@ class EnvNode(FearRosNode):
         self.records = 0
         self.steps = 0
         self.episodes = 0
+        self.catastrophes = 0
         self.agent_publishers: set[graph.Gid] = set()
         self.record_subscribers: set[graph.Gid] = set()
         self.agent_restarts = 0
@@ -60,9 +62,12 @@ class EnvNode(FearRosNode):
         self.start_timer = self.create_timer(0.05, self._start_when_subscribed)
         self.create_timer(0.25, self._watch_for_new_agent)
         self.create_timer(1.0, self._publish_diagnostics)
-        self.get_logger().info(
+        self.run_log = RunLog(self, self._progress)
+        self.run_log.info(
             f"env {self.info.env_id}: observation {self.info.observation_shape} "
-            f"{self.info.observation_dtype}, {self.info.num_actions} actions"
+            f"{self.info.observation_dtype}, {self.info.num_actions} actions; waiting for "
+            f"{self.options.wait_for_subscribers} subscriber(s) on {self.resolve_topic_name(topics.STEP_RECORD)} "
+            "before the first reset"
         )
 
     def _start_when_subscribed(self) -> None:
@@ -73,6 +78,10 @@ class EnvNode(FearRosNode):
         self.started = True
         self.agent_publishers = graph.publisher_gids(self, topics.ACTION)
         self.record_subscribers = {e.gid for e in graph.subscriptions(self, topics.STEP_RECORD)}
+        self.run_log.info(
+            f"{self.record_publisher.subscriber_count()} record subscriber(s): first episode started, "
+            f"one step per action on {self.resolve_topic_name(topics.ACTION)}"
+        )
         observation, _ = self.env.reset()
         self._publish_record(observation, 0.0, False, StepEvent.RESET)
 
@@ -137,6 +146,7 @@ class EnvNode(FearRosNode):
             return
         observation, reward, terminated, truncated, step_info = self.env.step(action)
         self.steps += 1
+        self.catastrophes += bool(step_info["catastrophe"])
         event = StepEvent.TERMINATED if terminated else StepEvent.TRUNCATED if truncated else StepEvent.STEP
         self._publish_record(observation, float(reward), bool(step_info["catastrophe"]), event)
         if event.ends_episode:
@@ -157,10 +167,19 @@ class EnvNode(FearRosNode):
             }
         )
 
+    def _progress(self) -> dict[str, int] | None:
+        if not self.started:
+            return None
+        return {"steps": self.steps, "episodes": self.episodes, "catastrophes": self.catastrophes}
+
     def close(self) -> None:
         if self.step_log is not None:
             self.step_log.close()
         self.env.close()
+        self.run_log.results(
+            f"stopped after {self.steps} steps, {self.episodes} episodes, {self.catastrophes} catastrophes",
+            [self.options.step_log_path] if self.options.step_log_path else [],
+        )
 
 
 def main(args: list[str] | None = None) -> int:

@@ -37,6 +37,7 @@ from fear_ros.nodes.parameters import declare_config
 from fear_ros.nodes.publisher_guard import PublisherGuard
 from fear_ros.nodes.qos import DANGER_QOS, LATCHED_QOS
 from fear_ros.nodes.record_subscriber import EnvInfo, RecordSubscriber
+from fear_ros.nodes.run_log import RunLog
 from msg_adapters.arrays import flat_parameters_to_msg
 
 
@@ -71,6 +72,9 @@ class FearNode(FearRosNode):
             for source in self.options.record_sources
         ]
         self.create_timer(1.0, self._publish_diagnostics)
+        self.run_log = RunLog(self, self._progress)
+        env_infos = [self.resolve_topic_name(topics.in_source(s, topics.ENV_INFO)) for s in self.options.record_sources]
+        self.run_log.info(f"waiting for env_info on {env_infos}, then the records on step_record")
 
     def _on_env_info(self, info: EnvInfo) -> None:
         if self.env_info is not None:
@@ -88,6 +92,11 @@ class FearNode(FearRosNode):
         with self.restoring():
             self._restore(run_dir, info)
         self._publish_snapshot()  # the agent's replica starts equal to this model
+        self.run_log.info(
+            f"env_info: observation {info.observation_shape} {info.observation_dtype}; learning F from records "
+            f"(k_r {self.config.fear_radius}, warm-up {self.config.fear_warmup_steps} steps), "
+            f"output in {run_dir.resolve()}"
+        )
 
     def _read_resume_checkpoint(self) -> dict | None:
         """With ``resume``, read and verify fear.pt at start-up: a corrupt one fails before any waiting."""
@@ -147,6 +156,8 @@ class FearNode(FearRosNode):
             return
         self.steps += 1
         learner.train_step(self.steps)
+        if learner.updates:
+            self.run_log.once("learning", self._learning_started)
         if is_due(self.steps, self.common.fear_sync_interval):
             self._publish_snapshot()
         if is_due(self.steps, self.options.fear_checkpoint_interval):
@@ -155,6 +166,27 @@ class FearNode(FearRosNode):
     def _publish_snapshot(self) -> None:
         model = self.learner.model
         self.snapshot_publisher.publish(flat_parameters_to_msg(model.flat_parameters(), self.steps, model.fingerprint))
+
+    def _learning_started(self) -> str:
+        buffers = self.learner.buffers
+        return (
+            f"learning started: fear update {self.learner.updates} at step {self.steps} "
+            f"(D_D {len(buffers.danger)}, D_S {len(buffers.safe)})"
+        )
+
+    def _progress(self) -> dict[str, object] | None:
+        learner = self.learner
+        if learner is None:
+            return None
+        loss = learner.last_loss
+        return {
+            "step": self.steps,
+            "catastrophes": learner.buffers.counts.catastrophes,
+            "D_D": len(learner.buffers.danger),
+            "D_S": len(learner.buffers.safe),
+            "fear updates": learner.updates,
+            "loss": None if loss is None else f"{loss:.4g}",
+        }
 
     def _publish_diagnostics(self) -> None:
         learner = self.learner
@@ -190,8 +222,15 @@ class FearNode(FearRosNode):
 
     def close(self) -> None:
         self.save()
-        if self.learner is not None:
-            self.danger_log.close()
+        if self.learner is None:
+            self.run_log.results("stopped before any env_info arrived", [])
+            return
+        self.danger_log.close()
+        run_dir = Path(self.options.output_dir)
+        self.run_log.results(
+            f"stopped at step {self.steps} with D_D {len(self.learner.buffers.danger)}",
+            [run_dir / FEAR_CHECKPOINT, run_dir / DANGER_LOG],
+        )
 
 
 def main(args: list[str] | None = None) -> int:

@@ -7,6 +7,7 @@ import os
 import signal
 import sys
 from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
 
 import rclpy
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
@@ -15,6 +16,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from fear_ros.config import ConfigError
 from fear_ros.core.checkpoint import CheckpointError
+from fear_ros.nodes.parameters import warn_unknown_parameters
 from fear_ros.ros_domain import apply_training_defaults
 
 #: Environment variable choosing the executor: ``events`` (default) or ``single``.
@@ -89,6 +91,25 @@ def spin_nodes(nodes: Sequence[FearRosNode], stop_when: Callable[[], bool] | Non
         executor.shutdown(timeout_sec=1.0)
 
 
+def missing_params_files(args: Sequence[str]) -> list[str]:
+    """The ``--params-file`` paths among the ROS arguments of ``args`` that are not files.
+
+    rcl reports a missing one as a failure to initialise, with a traceback; checking first lets
+    :func:`run_nodes` say it in one line.
+    """
+    missing, in_ros_args = [], False
+    for position, arg in enumerate(args):
+        if arg == "--ros-args":
+            in_ros_args = True
+        elif arg == "--":
+            in_ros_args = False
+        elif in_ros_args and arg == "--params-file" and position + 1 < len(args):
+            path = args[position + 1]
+            if not Path(path).is_file():
+                missing.append(path)
+    return missing
+
+
 def run_nodes(
     factories: Sequence[Callable[[], FearRosNode]],
     args: list[str] | None = None,
@@ -103,6 +124,10 @@ def run_nodes(
     running callback finishes, the nodes are closed (checkpoints written) and destroyed while the
     context is alive, and only then is ROS shut down.
     """
+    missing = missing_params_files(sys.argv if args is None else args)
+    if missing:
+        print(f"[fear_ros] fatal: parameter file not found: {', '.join(missing)}", file=sys.stderr)
+        return 2
     apply_training_defaults()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     StopRequest.requested = False
@@ -115,6 +140,7 @@ def run_nodes(
             if StopRequest.requested:
                 break
             nodes.append(factory())
+            warn_unknown_parameters(nodes[-1])
         spin_nodes(nodes, stop_when)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -3,17 +3,25 @@
 from __future__ import annotations
 
 import dataclasses
+import difflib
+from collections.abc import Iterable
 from typing import Any, TypeVar
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 
-from fear_ros.config import ConfigError, validate
+from fear_ros.config import CommonConfig, ConfigError, validate
 
 ConfigT = TypeVar("ConfigT")
 
 _INT64_MAX = 2**63 - 1
+
+#: Names every node accepts without declaring them: the shared ``/**`` section of a parameter file
+#: carries CommonConfig to every node, including those that do not use it (robot_sim_node, recorder).
+SHARED_PARAMETERS = frozenset(field.name for field in dataclasses.fields(CommonConfig))
+#: rclpy reads ``qos_overrides.<topic>...`` only when an endpoint opts in, possibly after start-up.
+QOS_OVERRIDES_PREFIX = "qos_overrides."
 
 
 def descriptor_for(field: dataclasses.Field, default: Any) -> ParameterDescriptor:
@@ -56,3 +64,38 @@ def declare_config(node: Node, cls: type[ConfigT]) -> ConfigT:
     config = cls(**values)
     validate(config)
     return config
+
+
+def unknown_parameter_warnings(given: Iterable[str], declared: Iterable[str]) -> list[str]:
+    """One warning per given name that matches no declared one, suggesting the closest declared name.
+
+    Pure (no ROS): ``given`` are the overrides a node received (``-p``, parameter files), ``declared``
+    what it declared, built-ins such as ``use_sim_time`` included.
+    """
+    declared = sorted(set(declared))
+    known = set(declared) | SHARED_PARAMETERS
+    warnings = []
+    for name in sorted(set(given)):
+        if name in known or name.startswith(QOS_OVERRIDES_PREFIX):
+            continue
+        warning = f"unknown parameter '{name}' (ignored)"
+        closest = difflib.get_close_matches(name, declared, n=1)
+        if closest:
+            warning += f"; did you mean '{closest[0]}'?"
+        warnings.append(warning)
+    return warnings
+
+
+def warn_unknown_parameters(node: Node) -> list[str]:
+    """Warn (and return the warnings) about overrides ``node`` received but never declared.
+
+    Call after the node declared everything: rclpy silently keeps overrides nobody declares, so a
+    typo such as ``total_step: 500`` would otherwise leave the default in force unnoticed.
+    """
+    # rclpy keeps the overrides meant for this node (by name or wildcard) in _parameter_overrides.
+    given = node._parameter_overrides.keys()
+    declared = node.list_parameters([], 0).names
+    warnings = unknown_parameter_warnings(given, declared)
+    for warning in warnings:
+        node.get_logger().warning(warning)
+    return warnings

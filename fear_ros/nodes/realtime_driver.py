@@ -60,6 +60,12 @@ class RealtimeDriver:
         self.awaiting_first_state = True
         self.retry_timer = None
         node.create_timer(1.0 / options.control_rate_hz, self.tick)
+        time_source = "/clock (use_sim_time)" if node.get_parameter("use_sim_time").value else "wall time"
+        sensors = [node.resolve_topic_name(topic) for topic in self.robot.topics]
+        node.run_log.info(
+            f"real time: ticking at {options.control_rate_hz} Hz on {time_source}; waiting for sensor data on "
+            f"{sensors}, commands on {node.resolve_topic_name(options.command_topic)}"
+        )
 
     def _sensor_callback(self, topic: str):
         def callback(msg: Any) -> None:
@@ -90,6 +96,7 @@ class RealtimeDriver:
             action = node.agent.act(state, node.step)
             self.command_publisher.publish(self.robot.actions.to_msg(action))
             self.stepper.acted(state, action)
+            node.run_log.once("acting", self._first_action)
             self.warned_stale = self.awaiting_first_state = False
             return
         self.command_publisher.publish(safe_command())
@@ -100,6 +107,9 @@ class RealtimeDriver:
             self.warned_stale = True
         if outcome.action is TickAction.RESET:
             self._request_reset()
+
+    def _first_action(self) -> str:
+        return f"sensor data fresh: first action at tick {self.stepper.counters.ticks}"
 
     def _publish_record(self, outcome: TickOutcome) -> None:
         record = outcome.record
