@@ -224,7 +224,7 @@ def test_sigkill_of_the_recorder_mid_run_then_recover_and_learn_fear_from_the_ba
         launcher = processes(
             [*command, "--no-progress", "--out", str(tmp_path / "run")], stdout=log, stderr=subprocess.STDOUT
         )
-    # 1.5 MB is about 2,500 steps: a dozen episodes, most of them ended by a fall
+    # 1.5 MB is about 4,000 steps: a dozen episodes, most of them ended by a fall
     wait_for_size(bag / "bag_0" / "bag_0.mcap", 1_500_000, launcher, timeout_s=240)
     tree = psutil.Process(launcher.pid).children(recursive=True)
     recorder = [p for p in tree if "fear_ros.nodes.recorder_node" in " ".join(p.cmdline())]
@@ -240,9 +240,8 @@ def test_sigkill_of_the_recorder_mid_run_then_recover_and_learn_fear_from_the_ba
     assert recovered.returncode == 0, recovered.stderr
     counts = dict(line.strip().split(": ") for line in recovered.stdout.splitlines() if line.startswith("  /"))
     assert int(counts["/observation"]) > 2_000 and int(counts["/catastrophe"]) > 2_000, recovered.stdout
-    learnt = fear_ros(
-        "fear-from-bag", str(bag), "--config", str(CONFIG), "-o", "fear", "--updates", "1000", cwd=tmp_path
-    )
+    options = ["--config", str(CONFIG), "-o", "fear", "--updates", "1000", "--holdout", "0.3"]
+    learnt = fear_ros("fear-from-bag", str(bag), *options, cwd=tmp_path)
     assert learnt.returncode == 0, learnt.stderr
     report = json.loads((tmp_path / "fear" / "report.json").read_text())
     print(recovered.stdout, json.dumps(report["bags"][0]), json.dumps(report["held_out"]["roc_auc"]))
