@@ -148,3 +148,17 @@ def test_a_dead_recorder_does_not_stop_training(tmp_path, ros_env, processes):
     assert launcher.returncode == 0, stderr[-3000:]
     assert "training goes on WITHOUT recording" in stderr
     assert json.loads((out / "summary.json").read_text())["steps"] == 3000
+
+
+def test_a_corrupt_checkpoint_is_not_respawned_into_a_fresh_start(tmp_path, ros_env):
+    out = tmp_path / "run"
+    first = fear_ros("launch", str(SEEKER), "--steps", "150", "--out", str(out), "--no-progress", "--composed",
+                     cwd=tmp_path, env=ros_env)  # fmt: skip
+    assert first.returncode == 0, first.stderr[-2000:]
+    checkpoint = out / "agent.pt"
+    checkpoint.write_bytes(checkpoint.read_bytes()[:1000])  # truncated, as by a crash mid-write
+    corrupt, summary = checkpoint.read_bytes(), (out / "summary.json").read_bytes()
+    resumed = fear_ros("launch", "--resume", str(out), "--respawn", "3", "--no-progress", cwd=tmp_path, env=ros_env)
+    assert resumed.returncode != 0
+    assert "agent_node exited with 2: respawn" not in resumed.stderr  # a load failure is final
+    assert checkpoint.read_bytes() == corrupt and (out / "summary.json").read_bytes() == summary
