@@ -59,6 +59,8 @@ class RunRecorder:
         self.fear_factor = fear_factor
         self.seed = seed
         self.source = source
+        #: Named in the plot's title; set once the environment is known.
+        self.env_id = ""
         self.rows: list[EpisodeRow] = []
         self.catastrophe_steps: list[int] = []
         self.steps = 0
@@ -141,7 +143,7 @@ class RunRecorder:
             self.catastrophe_steps,
             self.steps,
             self.output_dir / "curves.png",
-            title=f"{self.source}, fear factor {self.fear_factor}, seed {self.seed}",
+            title=f"{self.env_id or 'env'}: {self.source}, fear factor {self.fear_factor}, seed {self.seed}",
         )
         return summary
 

@@ -177,6 +177,7 @@ class Trainer:
         self.recorder = RunRecorder(
             self.output_dir, config.agent.total_steps, config.agent.fear_factor, config.common.seed, source
         )
+        self.recorder.env_id = config.env.env_id
         self.step = 0
 
     def save(self) -> None:

@@ -207,6 +207,7 @@ class VectorTrainer:
         self.recorder = RunRecorder(
             self.output_dir, config.agent.total_steps, config.agent.fear_factor, config.common.seed, source
         )
+        self.recorder.env_id = config.env.env_id
         self.step = 0
 
     @property
