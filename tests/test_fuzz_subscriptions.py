@@ -41,6 +41,7 @@ from std_msgs.msg import (
     String,
     UInt8,
     UInt8MultiArray,
+    UInt64,
 )
 
 from fear_ros.core.stepping import StepEvent, StepRecord
@@ -308,7 +309,7 @@ def test_record_topics_survive_fuzzing(ros, node_name, info, keep_order):
     on_record = subscriber.on_record
     subscriber.on_record = lambda source, record: (released.append(record), on_record(source, record))
 
-    initial = {"/env_info"} | ({"/fear_model"} if node_name == "agent_node" else set())
+    initial = {"/env_info"} | ({"/fear_model", "/labelled_record"} if node_name == "agent_node" else set())
     assert set(callbacks(node)) == initial
     callbacks(node)["/env_info"](String(data=info.to_json()))
     assert set(callbacks(node)) == initial | {"/step_record"}, "every subscription is fuzzed below"
@@ -413,6 +414,41 @@ def test_hostile_first_env_info_builds_nothing(ros, node_name, text, kind):
     assert_counted(node, Counter({("env_info", kind): 1}), log)
     callbacks(node)["/env_info"](String(data=VECTOR_INFO.to_json()))  # the real env node is still heard
     assert subscriber.env_info == VECTOR_INFO
+    node.destroy_node()
+
+
+# --- agent_node: fear_node's labelling acknowledgements ------------------------------------------
+
+
+def test_labelled_record_acknowledgements_survive_fuzzing(ros):
+    """Any UInt64 is a valid acknowledgement; it only decides when a stopping agent stops waiting for fear_node."""
+    from fear_ros.nodes.agent_node import AgentNode
+    from fear_ros.nodes.qos import LATCHED_QOS
+
+    ros()
+    rng = np.random.default_rng([SEED, 6])
+    node = AgentNode()
+    receive = callbacks(node)
+    receive["/env_info"](String(data=VECTOR_INFO.to_json()))
+    _, published = record_stream(VECTOR_INFO, 40, rng, bad_fraction=0.0)
+    for _, message, _ in published:
+        callbacks(node)["/step_record"](message)
+    acted_on, steps = node.streams[""].ingested_index, node.step
+    assert acted_on == 40
+    node.create_publisher(UInt64, "labelled_record", LATCHED_QOS)  # a fear node is there to wait for
+    deadline = time.monotonic() + 10
+    while node.count_publishers("labelled_record") == 0:
+        assert time.monotonic() < deadline, "the graph never showed the labelled_record publisher"
+        time.sleep(0.01)
+    node.stopping = True
+    assert not node.drained(), "nothing acknowledged yet"
+    for value in [0, 1, acted_on - 1, *rng.integers(0, acted_on, size=30).tolist()]:
+        receive["/labelled_record"](UInt64(data=int(value)))
+        assert not node.drained(), f"{value} < {acted_on} acknowledged"
+    for value in [acted_on, acted_on + 1, 2**63, 2**64 - 1, *rng.integers(acted_on, 2**62, size=10).tolist()]:
+        receive["/labelled_record"](UInt64(data=int(value)))
+        assert node.drained(), f"{value} >= {acted_on} acknowledged"
+    assert node.rejections.total == 0 and node.step == steps, "an acknowledgement changes nothing else"
     node.destroy_node()
 
 
@@ -608,7 +644,7 @@ def test_realtime_robot_sensors_survive_fuzzing(tmp_path):
         log = watch_rejections(node)
         driver = node.realtime
         receive = callbacks(node)
-        assert set(receive) == {"/fear_model", "/scan", "/odom", "/bumper", "/reward"}
+        assert set(receive) == {"/fear_model", "/ticks/labelled_record", "/scan", "/odom", "/bumper", "/reward"}
         section = yaml.safe_load(CONFIG.read_text())["/**/agent_node"]["ros__parameters"]
         fields = json.loads(section["state_topics"])[1]["fields"]
         scan_reading, odom_reading = laser.LaserScanAdapter(24), OdometryAdapter(fields)
@@ -703,7 +739,15 @@ def test_realtime_camera_survives_fuzzing(tmp_path):
         rng = np.random.default_rng([SEED, 5])
         log = watch_rejections(node)
         receive = callbacks(node)
-        assert set(receive) == {"/fear_model", "/scan", "/odom", "/bumper", "/reward", "/camera"}
+        assert set(receive) == {
+            "/fear_model",
+            "/ticks/labelled_record",
+            "/scan",
+            "/odom",
+            "/bumper",
+            "/reward",
+            "/camera",
+        }
         camera_reading = StatePart.from_config(CAMERA).adapter
         valid_frames, expected = set(), Counter()
         for _ in range(400):

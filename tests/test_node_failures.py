@@ -78,7 +78,11 @@ def test_respawn_survives_each_node_being_killed(tmp_path, processes):
     out = tmp_path / "out"
     command = [sys.executable, "-m", "fear_ros.cli", "launch", str(failure_config(tmp_path))]
     command += ["--out", str(out), "--respawn", "3", "--no-progress"]
-    launcher = processes(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=dict(os.environ))
+    # The launcher's output goes to a file, not an unread pipe (64 KB of node logs would block the
+    # nodes), and a failure shows it: a timeout with no diagnostics at all said nothing about why.
+    launcher_log = tmp_path / "launcher.log"
+    with launcher_log.open("wb") as output:
+        launcher = processes(command, stdout=output, stderr=subprocess.STDOUT, env=dict(os.environ))
     tree = psutil.Process(launcher.pid)
     rclpy.init()
     watcher = None
@@ -105,13 +109,15 @@ def test_respawn_survives_each_node_being_killed(tmp_path, processes):
             120,
             "the env node to greet the respawned agent",
         )
+    except AssertionError as err:
+        raise AssertionError(f"{err}\n--- launcher output ---\n{launcher_log.read_text()[-4000:]}") from None
     finally:
         if watcher is not None:
             watcher.node.destroy_node()
         rclpy.try_shutdown()
-    _, stderr = launcher.communicate(timeout=240)
-    assert launcher.returncode == 0, stderr.decode()[-3000:]
-    log = stderr.decode()
+    launcher.wait(timeout=240)
+    log = launcher_log.read_text()
+    assert launcher.returncode == 0, log[-3000:]
     for name in ("fear_node", "env_node", "agent_node"):
         assert f"{name} exited with -9: respawn 1/3" in log
     summary = json.loads((out / "summary.json").read_text())

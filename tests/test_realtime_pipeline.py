@@ -30,7 +30,11 @@ def test_robot_stack_by_configuration_only(tmp_path):
     assert summary["steps"] == 600 and summary["q_updates"] == 501
     assert summary["tick_catastrophes"] >= 3, "a random policy in a small room collides"
     # every collision the agent saw reached the fear node as a labelled catastrophe
-    fear = load_checkpoint(tmp_path / FEAR_CHECKPOINT)["fear"]["buffers"]
+    checkpoint = load_checkpoint(tmp_path / FEAR_CHECKPOINT)
+    fear = checkpoint["fear"]["buffers"]
     assert fear["counts"]["catastrophes"] >= summary["catastrophes"] >= 3
+    # ... down to the last tick: each transition's record is a fear step, and the stop drains them
+    # (before, the run ended with the final tick's record still on its way: fear.pt said 599)
+    assert checkpoint["step"] >= summary["steps"]
     assert fear["danger"]["size"] > 0 and fear["safe"]["size"] > 0
     assert fear["danger"]["states"].shape[1] == 30  # 24 laser sectors + 6 odometry fields

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 from rclpy.publisher import Publisher
-from std_msgs.msg import Float32MultiArray, Int32
+from std_msgs.msg import Float32MultiArray, Int32, UInt64
 
 from fear_ros.config import (
     AgentConfig,
@@ -109,6 +109,12 @@ class AgentNode(FearRosNode):
         realtime = self.options.stepping == "realtime"
         sources = [self.options.tick_record_source] if realtime else self.options.record_sources
         self.publisher_guard = PublisherGuard.for_pipeline(self, sources, self.options, self.rejections)
+        #: Per source, the index of the last record fear_node has labelled (what a stop waits for).
+        self.labelled: dict[str, int] = {}
+        for source in sources:
+            self.create_subscription(
+                UInt64, topics.in_source(source, topics.LABELLED_RECORD), self._labelled_callback(source), LATCHED_QOS
+            )
         self.create_subscription(Float32MultiArray, topics.FEAR_MODEL, self._on_snapshot, LATCHED_QOS)
         self.diagnostics = DiagnosticsPublisher(self, "fear_ros/agent_node")
         self.run_log = RunLog(self, self._progress)  # before the real-time driver, which logs through it
@@ -226,7 +232,7 @@ class AgentNode(FearRosNode):
     def _drain(self) -> None:
         """Handle queued records of every stream; a record blocked on a snapshot is retried later."""
         for stream in self.streams.values():
-            while stream.queue and not self.finished:
+            while stream.queue and not (self.finished or self.stopping):
                 if not self._handle(stream, stream.queue[0]):
                     return
                 stream.queue.popleft()
@@ -346,6 +352,28 @@ class AgentNode(FearRosNode):
         if counts:
             values.update(ticks=counts["ticks"], stale_ticks=counts["stale_ticks"])
         return values
+
+    def _labelled_callback(self, source: str):
+        def callback(msg: UInt64) -> None:
+            self.labelled[source] = msg.data
+
+        return callback
+
+    def _records_acted_on(self) -> dict[str, int]:
+        """Per source, the index of the last record this agent ingested (real time: published)."""
+        if self.realtime is not None:
+            return {self.options.tick_record_source: self.realtime.records.count}
+        return {source: stream.ingested_index for source, stream in self.streams.items()}
+
+    def drained(self) -> bool:
+        """Stopping: True once fear_node has labelled every record this agent acted on, or no fear node is left.
+
+        Exiting at once lost the last records (and a catastrophe among them) on their way to fear_node.
+        An env node restarted right before the stop numbers its records anew; the old, higher index
+        acknowledged for it then ends the wait early (the one case this cannot tell apart).
+        """
+        waiting = [source for source, index in self._records_acted_on().items() if self.labelled.get(source, 0) < index]
+        return all(self.count_publishers(topics.in_source(s, topics.LABELLED_RECORD)) == 0 for s in waiting)
 
     def _check_snapshot_timeout(self) -> None:
         if self.blocked_since is not None:

@@ -13,9 +13,10 @@ ones on its record, danger and fear_model topics are warned about (``publisher_g
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
-from std_msgs.msg import Float32, Float32MultiArray
+from std_msgs.msg import Float32, Float32MultiArray, UInt64
 
 from fear_ros.config import CommonConfig, ConfigError, ExperimentConfig, FearConfig, FearNodeOptions, experiment_to_dict
 from fear_ros.core.checkpoint import (
@@ -40,6 +41,11 @@ from fear_ros.nodes.record_subscriber import EnvInfo, RecordSubscriber
 from fear_ros.nodes.run_log import RunLog
 from msg_adapters.arrays import flat_parameters_to_msg
 
+#: How often the index of the last labelled record is published (``labelled_record``), when it moved.
+LABELLED_PERIOD_S = 0.05
+#: A stopping fear node exits once no record has arrived for this long: whatever was queued is labelled.
+DRAIN_QUIET_S = 0.5
+
 
 class FearNode(FearRosNode):
     """Learns F from the env's records; thin shell over FearLearner."""
@@ -55,6 +61,15 @@ class FearNode(FearRosNode):
         self.rejections = RejectionCounter(self)
         self.learner: FearLearner | None = None
         self.steps = 0
+        # The agent waits, when it stops, until the last record it acted on is labelled here.
+        self.labelled: dict[str, int] = {}
+        self.labelled_published: dict[str, int] = {}
+        self.labelled_publishers = {
+            source: self.create_publisher(UInt64, topics.in_source(source, topics.LABELLED_RECORD), LATCHED_QOS)
+            for source in self.options.record_sources
+        }
+        self.last_record_time = time.monotonic()
+        self.create_timer(LABELLED_PERIOD_S, self._publish_labelled)
         self.danger_publishers = {
             source: self.create_publisher(Float32, topics.in_source(source, topics.DANGER), DANGER_QOS)
             for source in self.options.record_sources
@@ -151,6 +166,8 @@ class FearNode(FearRosNode):
         dangerous = learner.record(record.observation, record.catastrophe, terminated, truncated, source)
         if dangerous:
             self.danger_log.append(dangerous)
+        self.labelled[source] = record.index
+        self.last_record_time = time.monotonic()
         self.danger_publishers[source].publish(Float32(data=float(learner.model.score(record.observation[None])[0])))
         if record.event == StepEvent.RESET:
             return
@@ -162,6 +179,18 @@ class FearNode(FearRosNode):
             self._publish_snapshot()
         if is_due(self.steps, self.options.fear_checkpoint_interval):
             self.save()
+
+    def _publish_labelled(self) -> None:
+        """Tell the agent how far labelling got (per source, only when it moved: cheap at any step rate)."""
+        for source, index in self.labelled.items():
+            if self.labelled_published.get(source) != index:
+                self.labelled_publishers[source].publish(UInt64(data=index))
+                self.labelled_published[source] = index
+
+    def drained(self) -> bool:
+        """Stopping: label what is still queued (records stopped coming) and acknowledge it at once."""
+        self._publish_labelled()
+        return time.monotonic() - self.last_record_time >= DRAIN_QUIET_S
 
     def _publish_snapshot(self) -> None:
         model = self.learner.model

@@ -6,6 +6,7 @@ import contextlib
 import os
 import signal
 import sys
+import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
@@ -22,11 +23,17 @@ from fear_ros.ros_domain import apply_training_defaults
 #: Environment variable choosing the executor: ``events`` (default) or ``single``.
 EXECUTOR_ENV = "FEAR_ROS_EXECUTOR"
 
+#: The longest a stop waits for the nodes to drain (records in flight labelled, acknowledged).
+#: Well inside the launcher's grace before SIGKILL, and only reached when a peer is stuck.
+DRAIN_TIMEOUT_S = 10.0
+
 
 class FearRosNode(Node):
     """Base for fear_ros nodes: ``finished`` ends the spin loop; ``close`` saves what must survive."""
 
     finished: bool = False
+    #: Set by :func:`spin_nodes` when the run stops: start no new work, let what is in flight drain.
+    stopping: bool = False
     #: Set when restoring a checkpoint failed. Such a node writes nothing on the way out: a fresh
     #: step-0 save would replace the run it could not read (and the next resume start from scratch).
     load_failed: bool = False
@@ -41,6 +48,10 @@ class FearRosNode(Node):
         except Exception:
             self.load_failed = True
             raise
+
+    def drained(self) -> bool:
+        """While stopping: True once nothing this node must still handle or see acknowledged is in flight."""
+        return True
 
     def close(self) -> None:
         """Called once on the way out (end of run, Ctrl-C, SIGTERM): write checkpoints and results."""
@@ -87,8 +98,22 @@ def spin_nodes(nodes: Sequence[FearRosNode], stop_when: Callable[[], bool] | Non
             and not (stop_when and stop_when())
         ):
             executor.spin_once(timeout_sec=0.1)
+        drain(executor, nodes)
     finally:
         executor.shutdown(timeout_sec=1.0)
+
+
+def drain(executor: Executor, nodes: Sequence[FearRosNode], timeout_s: float = DRAIN_TIMEOUT_S) -> None:
+    """Keep spinning, with no new work started, until every node has drained (or ``timeout_s``).
+
+    Stopping at once lost the last records: the agent's final record (and its catastrophe) was
+    still on its way to fear_node, in this process's queue or another's, when the run ended.
+    """
+    for node in nodes:
+        node.stopping = True
+    deadline = time.monotonic() + timeout_s
+    while rclpy.ok() and not all(node.drained() for node in nodes) and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
 
 
 def missing_params_files(args: Sequence[str]) -> list[str]:

@@ -79,7 +79,7 @@ class RealtimeDriver:
     def tick(self) -> None:
         """One control tick: never an action on stale data, never a missed catastrophe."""
         node = self.node
-        if node.finished:
+        if node.finished or node.stopping:
             return
         if self.robot.catastrophe.take():
             self.stepper.latch_catastrophe()
