@@ -202,7 +202,7 @@ class PipelineObserver:
         from rclpy.signals import SignalHandlerOptions
         from std_msgs.msg import UInt8
 
-        from fear_ros.nodes import topics
+        from fear_ros import topics
         from fear_ros.nodes.qos import DIAGNOSTICS_QOS
 
         self.rclpy = rclpy

@@ -224,7 +224,7 @@ class LatencyProbe:
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from std_msgs.msg import Float32
 
-        from fear_ros.nodes import topics
+        from fear_ros import topics
 
         self.rclpy = rclpy
         self.context = rclpy.Context()

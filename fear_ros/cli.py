@@ -110,7 +110,7 @@ def _add_bag_input_options(parser: argparse.ArgumentParser) -> None:
 
 
 def _bag_input(args: argparse.Namespace) -> Any:
-    from fear_ros.bag.records import load_bag_input
+    from fear_ros.config import load_bag_input
 
     names = ("observation_topic", "observation_options", "catastrophe_topic", "episode_topic", "reward_topic")
     overrides = {name: getattr(args, name) for name in (*names, "pairing", "flag_mode", "max_gap_s")}

@@ -27,6 +27,7 @@ STOP_GRACE_S = 20.0
 #: A node's exit code for a fatal configuration or checkpoint error (node_main): respawning cannot help.
 FATAL_EXIT_CODE = 2
 
+
 class Interrupted(RuntimeError):
     """The run was stopped by SIGINT or SIGTERM before the agent finished; ``exit_code`` is 128 + signal."""
 
@@ -124,8 +125,8 @@ class _ProgressListener:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
 
+        from fear_ros import topics
         from fear_ros.core.progress import TrainingProgress
-        from fear_ros.nodes import topics
         from fear_ros.nodes.diagnostics import status_values
         from fear_ros.nodes.qos import DIAGNOSTICS_QOS
 

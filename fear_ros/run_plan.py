@@ -171,7 +171,7 @@ def plan_run(request: RunRequest) -> RunPlan:
     experiment = parameters.experiment
     realtime = experiment.agent_node.stepping == "realtime"
     if request.robots > 1 and (request.composed or realtime):
-        raise ConfigError("--robots runs lockstep env nodes as separate processes (no --composed, no real-time)")
+        raise ConfigError("several robots run lockstep env nodes as separate processes (no --composed, no real-time)")
     if not realtime:
         from fear_ros.envs.factory import check_env_id
 
@@ -199,13 +199,13 @@ def plan_run(request: RunRequest) -> RunPlan:
 
 def _check_request(request: RunRequest) -> None:
     if request.robots < 1:
-        raise ConfigError(f"--robots must be at least 1, got {request.robots}")
+        raise ConfigError(f"robots must be at least 1, got {request.robots}")
     if request.respawn < 0 or (request.respawn and request.composed):
         raise ConfigError("--respawn takes a count >= 0 and restarts separate processes (no --composed)")
     if request.resume and request.overwrite:
-        raise ConfigError("--resume continues the run in the output folder, --overwrite replaces it: choose one")
+        raise ConfigError("resume continues the run in the output folder, overwrite replaces it: choose one")
     if request.resume and not request.output_dir:
-        raise ConfigError("--resume needs the run folder to continue")
+        raise ConfigError("resume needs the run folder to continue (--resume DIR, or output_dir:=DIR)")
     if request.config_path is None and not request.resume:
         raise ConfigError("an experiment file is needed (e.g. config/adventure_seeker.yaml)")
 
@@ -215,7 +215,7 @@ def _requested_parameters(request: RunRequest) -> ParameterFile:
     if request.config_path is None:
         path = Path(request.output_dir) / EXPERIMENT_FILE
         if not path.is_file():
-            raise ConfigError(f"--resume {request.output_dir}: no {EXPERIMENT_FILE} there (is it a fear-ros run?)")
+            raise ConfigError(f"resume {request.output_dir}: no {EXPERIMENT_FILE} there (is it a fear-ros run?)")
     else:
         path = Path(request.config_path)
         if not path.is_file():
@@ -257,13 +257,13 @@ def _output_dir(request: RunRequest, experiment: ExperimentConfig) -> Path:
     if request.resume:
         folder = Path(request.output_dir).resolve()
         if not folder.is_dir():
-            raise ConfigError(f"--resume {folder}: no such run folder")
+            raise ConfigError(f"resume {folder}: no such run folder")
     elif request.output_dir is not None:
         folder = Path(request.output_dir).resolve()
         if holds_run(folder) and not request.overwrite:
             raise ConfigError(
-                f"--out {folder} holds a run already (checkpoints, metrics): --resume continues it, "
-                "--overwrite starts over there, or choose another folder"
+                f"output folder {folder} holds a run already (checkpoints, metrics): --resume (resume:=true) "
+                "continues it, --overwrite (overwrite:=true) starts over there, or choose another folder"
             )
     else:
         folder = base = Path(experiment.agent.output_dir).resolve()
@@ -361,3 +361,55 @@ def _nodes_and_files(
     nodes.append(NodeSpec("fear_node", _join_namespace(namespace), params_path))
     nodes.append(NodeSpec("agent_node", _join_namespace(namespace), params_path))
     return nodes, files
+
+
+@dataclass(frozen=True)
+class ReplayRequest:
+    """``fear-ros replay --lockstep/--realtime``: a bag through bag_env_node and fear_node."""
+
+    bag: str
+    """Bag folder to replay."""
+    output_dir: str
+    """Where params.yaml, danger.csv, danger.png (and fear_node's files) go."""
+    bag_input: dict[str, Any]
+    """The bag's topics and pairing (``BagInput`` fields)."""
+    mode: str = "lockstep"
+    """'lockstep' (next record once its danger arrived) or 'realtime' (recorded timing)."""
+    rate: float = 1.0
+    """Realtime: replay speed relative to the recording."""
+    experiment: ExperimentConfig = field(default_factory=ExperimentConfig)
+    """The fear settings (from the checkpoint, or a config)."""
+    fear_checkpoint: str | None = None
+    """fear_node starts from this fear.pt."""
+    frozen_warmup_steps: int | None = None
+    """Set: fear_node's warm-up, so it does not train while it replays (evaluation)."""
+
+
+def plan_replay(request: ReplayRequest) -> RunPlan:
+    """The nodes and parameter file of a replay through the nodes (validated like a run; writes nothing)."""
+    output_dir = Path(request.output_dir).resolve()
+    _check_writable(output_dir)
+    experiment = request.experiment
+    fear = experiment.fear
+    if request.frozen_warmup_steps is not None:
+        fear = dataclasses.replace(fear, fear_warmup_steps=request.frozen_warmup_steps)
+    fear_node = dataclasses.replace(
+        experiment.fear_node,
+        output_dir=str(output_dir / "fear_node"),
+        fear_checkpoint_interval=0,
+        initial_fear_checkpoint=str(Path(request.fear_checkpoint).resolve()) if request.fear_checkpoint else "",
+    )
+    bag_env_node = {
+        "bag_path": str(Path(request.bag).resolve()),
+        "mode": request.mode,
+        "rate": float(request.rate),
+        "danger_log_path": str(output_dir / "danger.csv"),
+        **request.bag_input,
+    }
+    document = ParameterFile(
+        dataclasses.replace(experiment, fear=fear, fear_node=fear_node), {"bag_env_node": bag_env_node}
+    ).to_dict()
+    parameters = parameter_file_from_dict(document)  # checks the bag_env_node section like any other
+    params_path = output_dir / PARAMS_FILE
+    nodes = [NodeSpec("bag_env_node", "", params_path), NodeSpec("fear_node", "", params_path)]
+    return RunPlan(RunRequest(None, str(output_dir)), parameters, output_dir, nodes, {params_path: document})

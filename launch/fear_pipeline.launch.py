@@ -16,6 +16,7 @@ it writes its final fear.pt on the way out.
 
 # ruff would sort `launch` as first-party (this folder is called launch/); it is ROS 2's launch package.
 import os  # noqa: I001
+import sys
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
@@ -29,6 +30,21 @@ from fear_ros.run_plan import PACKAGE, RunRequest, plan_run
 
 DEFAULT_CONFIG = "adventure_seeker.yaml"
 
+#: Every launch argument (all optional: empty keeps the config's value) and what it does.
+ARGUMENTS = {
+    "config": f"Experiment parameter file (empty: the installed config/{DEFAULT_CONFIG}, or with resume:=true "
+    "the run's own <output_dir>/experiment.yaml).",
+    "namespace": "Namespace of the whole pipeline and its topics, e.g. robot1.",
+    "output_dir": "Folder for metrics.csv, summary.json, curves.png, agent.pt and fear.pt (empty: the config's "
+    "agent_node output_dir, relative to the current directory, numbered _2, _3 when it holds a run).",
+    "seed": "Override the experiment seed.",
+    "fear_factor": "Override lambda; 0 is the DQN baseline.",
+    "total_steps": "Override total_steps.",
+    "robots": "Lockstep env nodes in namespaces robot1..robotN (empty: 1).",
+    "record": "Also record the run to this bag folder (must not exist).",
+    "resume": "true: continue the run in output_dir from its checkpoints.",
+    "overwrite": "true: start a new run in an output_dir that holds one.",
+}
 #: Optional typed arguments (empty = the parameter file's value): launch argument -> RunRequest field, type.
 TYPED_ARGUMENTS = {
     "total_steps": ("steps", int),
@@ -36,6 +52,7 @@ TYPED_ARGUMENTS = {
     "seed": ("seed", int),
     "robots": ("robots", int),
 }
+TYPE_NAMES = {int: "an integer", float: "a number"}
 #: Boolean arguments: launch argument -> RunRequest field.
 FLAG_ARGUMENTS = {"resume": "resume", "overwrite": "overwrite"}
 #: A node whose exit must not end the run: losing the recording must not take training down.
@@ -48,9 +65,6 @@ def run_request(context) -> RunRequest:
     def argument(name: str) -> str:
         return LaunchConfiguration(name).perform(context).strip()
 
-    config = os.path.abspath(argument("config"))
-    if not os.path.isfile(config):
-        raise RuntimeError(f"config:={config} is not a file")
     fields = {}
     for name, (field, cast) in TYPED_ARGUMENTS.items():
         text = argument(name)
@@ -58,15 +72,24 @@ def run_request(context) -> RunRequest:
             try:
                 fields[field] = cast(text)
             except ValueError:
-                raise RuntimeError(f"{name}:={text} is not a {cast.__name__}") from None
+                raise RuntimeError(f"{name}:={text} is not {TYPE_NAMES[cast]}") from None
     for name, field in FLAG_ARGUMENTS.items():
         text = argument(name).lower()
         if text not in ("", "true", "false"):
             raise RuntimeError(f"{name}:={text} must be true or false")
         fields[field] = text == "true"
+    # No config:= with resume:=true continues the run's own experiment (<output_dir>/experiment.yaml),
+    # as fear-ros launch --resume does; the installed default would replan it as another experiment.
+    config = argument("config")
+    if config:
+        config = os.path.abspath(config)
+        if not os.path.isfile(config):
+            raise RuntimeError(f"config:={config} is not a file")
+    elif not fields["resume"]:
+        config = os.path.join(get_package_share_directory(PACKAGE), "config", DEFAULT_CONFIG)
     output_dir = argument("output_dir")
     return RunRequest(
-        config_path=config,
+        config_path=config or None,
         output_dir=os.path.abspath(output_dir) if output_dir else None,
         record=os.path.abspath(argument("record")) if argument("record") else None,
         namespace=argument("namespace"),
@@ -77,6 +100,9 @@ def run_request(context) -> RunRequest:
 
 def launch_nodes(context, *args, **kwargs):
     """Plan the run, write its parameter files, then start the plan's nodes on them."""
+    unknown = sorted(set(context.launch_configurations) - set(ARGUMENTS))
+    if unknown:  # a warning, not an error: a launch file that includes this one may set its own
+        print(f"[fear_pipeline] ignoring launch argument(s) {unknown}; known: {sorted(ARGUMENTS)}", file=sys.stderr)
     try:
         plan = plan_run(run_request(context))
         plan.write()
@@ -104,27 +130,5 @@ def launch_nodes(context, *args, **kwargs):
 
 
 def generate_launch_description():
-    default_config = os.path.join(get_package_share_directory(PACKAGE), "config", DEFAULT_CONFIG)
-
-    def optional(name: str, description: str) -> DeclareLaunchArgument:
-        return DeclareLaunchArgument(name, default_value="", description=description)
-
-    arguments = [
-        DeclareLaunchArgument(
-            "config", default_value=default_config, description="Experiment parameter file (config/<exp>.yaml)."
-        ),
-        optional("namespace", "Namespace of the whole pipeline and its topics, e.g. robot1."),
-        optional(
-            "output_dir",
-            "Folder for metrics.csv, summary.json, curves.png, agent.pt and fear.pt (empty: the config's "
-            "agent_node output_dir, relative to the current directory, numbered _2, _3 when it holds a run).",
-        ),
-        optional("seed", "Override the experiment seed (empty: config)."),
-        optional("fear_factor", "Override lambda; 0 is the DQN baseline (empty: config)."),
-        optional("total_steps", "Override total_steps (empty: config)."),
-        optional("robots", "Lockstep env nodes in namespaces robot1..robotN (empty: 1)."),
-        optional("record", "Also record the run to this bag folder (must not exist)."),
-        optional("resume", "true: continue the run in output_dir from its checkpoints."),
-        optional("overwrite", "true: start a new run in an output_dir that holds one."),
-    ]
+    arguments = [DeclareLaunchArgument(name, default_value="", description=text) for name, text in ARGUMENTS.items()]
     return LaunchDescription([*arguments, OpaqueFunction(function=launch_nodes)])

@@ -12,10 +12,10 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from fear_ros.bag.offline import load_config, load_fear_model, score_states, train_fear_from_bags
-from fear_ros.bag.records import load_bag_input, read_bag
+from fear_ros.bag.records import read_bag
 from fear_ros.bag.synthetic import rollout, write_pipeline_bag
 from fear_ros.cli import main
-from fear_ros.config import load_experiment
+from fear_ros.config import load_bag_input, load_experiment
 from fear_ros.core.buffers import FearBuffers
 from fear_ros.core.checkpoint import load_checkpoint
 from fear_ros.core.fear import FearLearner

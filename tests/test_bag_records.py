@@ -5,10 +5,10 @@ import pytest
 from std_msgs.msg import Bool, Float32MultiArray, String
 
 from fear_ros.bag.adapters import serialize
-from fear_ros.bag.records import BagInput, bag_input_from_dict, read_bag, resolve_topic
+from fear_ros.bag.records import read_bag, resolve_topic
 from fear_ros.bag.storage import BagError, BagWriter
 from fear_ros.bag.synthetic import rollout, write_pipeline_bag
-from fear_ros.config import ConfigError, EnvConfig
+from fear_ros.config import BagInput, ConfigError, EnvConfig, bag_input_from_dict
 from fear_ros.core.stepping import StepEvent
 from fear_ros.nodes.record_subscriber import EnvInfo
 from msg_adapters.arrays import from_array

@@ -4,6 +4,7 @@ import dataclasses
 from pathlib import Path
 
 import pytest
+import yaml
 
 from fear_ros.config import (
     AgentConfig,
@@ -20,7 +21,8 @@ from fear_ros.config import (
     load_experiment,
 )
 
-CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
+REPO = Path(__file__).resolve().parents[1]
+CONFIG_DIR = REPO / "config"
 
 
 @pytest.mark.parametrize("name", ["adventure_seeker", "cartpole", "seaquest", "asteroids", "freeway", "robot_sim"])
@@ -68,7 +70,7 @@ def test_node_options_and_ros_parameters_are_accepted():
         ("/**/fear_node", {"fear_radius": 0}, r"'fear_radius' = 0 is outside the allowed range \[1, 100000\]"),
         ("/**/agent_node", {"gamma": 1.5}, r"'gamma' = 1.5 is outside the allowed range"),
         ("/**/agent_node", {"optimizer": "sgd"}, r"'optimizer' = 'sgd' is not one of"),
-        ("/**/agent_node", {"fear_factr": 1.0}, r"unknown parameter\(s\) \['fear_factr'\]"),
+        ("/**/agent_node", {"fear_factr": 1.0}, r"unknown parameter 'fear_factr'; did you mean 'fear_factor'"),
         ("/**/agent_node", {"batch_size": "32"}, r"'batch_size' .* has type str, expected int"),
         ("/**/env_node", {"env_kwargs": "{oops"}, r"'env_kwargs' is not valid JSON"),
         ("/**/env_node", {"catastrophe": "crashed"}, r"'catastrophe' = 'crashed' must be"),
@@ -89,3 +91,32 @@ def test_unknown_section_and_bad_yaml(tmp_path):
     bad.write_text("agent_node: [unclosed")
     with pytest.raises(ConfigError, match="not valid YAML"):
         load_experiment(bad)
+
+
+def test_a_parameter_file_survives_a_read_and_a_write_whole(tmp_path):
+    """ROS built-ins (use_sim_time), other nodes' sections and bag_input are kept: no writer can drop them."""
+    from fear_ros.config import read_parameter_file, write_parameter_file
+
+    original = read_parameter_file(REPO / "config" / "robot_sim.yaml")
+    assert original.uses_sim_time("agent_node") and original.uses_sim_time("fear_node")
+    assert not original.uses_sim_time("env_node")
+    written = write_parameter_file(original, tmp_path / "params.yaml")
+    again = read_parameter_file(written)
+    assert again == original
+    document = yaml.safe_load(written.read_text())
+    assert document["/**/agent_node"]["ros__parameters"]["use_sim_time"] is True
+    assert document["/**/robot_sim_node"]["ros__parameters"]["use_sim_time"] is False
+    assert "&id" not in written.read_text()  # rcl refuses YAML aliases
+
+
+def test_other_node_sections_and_bag_input_are_checked_when_read():
+    from fear_ros.config import parameter_file_from_dict
+
+    with pytest.raises(ConfigError, match="did you mean 'rate_hz'"):
+        parameter_file_from_dict({"/**/robot_sim_node": {"ros__parameters": {"rate_hx": 5.0}}})
+    with pytest.raises(ConfigError, match="storage"):
+        parameter_file_from_dict({"/**/recorder_node": {"ros__parameters": {"storage": "zip"}}})
+    with pytest.raises(ConfigError, match="did you mean 'observation_topic'"):
+        parameter_file_from_dict({"bag_input": {"observaton_topic": "scan"}})
+    kept = parameter_file_from_dict({"bag_input": {"observation_topic": "scan"}})
+    assert kept.bag_input == {"observation_topic": "scan"} and "bag_input" not in kept.to_dict()

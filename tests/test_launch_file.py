@@ -182,13 +182,22 @@ def in_tmp_path(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
 
 
-def test_default_config_is_the_installed_adventure_seeker_file(launch_file):
-    declared, _ = run_launch(launch_file)
-    assert {"config", "namespace", "output_dir"} <= set(declared)
-    config = Path(declared["config"])
-    assert config == REPO / "config" / "adventure_seeker.yaml"
-    assert config.is_file()
-    assert declared["namespace"] == ""
+def test_default_config_is_the_installed_adventure_seeker_file(launch_file, tmp_path):
+    declared, actions = run_launch(launch_file)
+    assert {"config", "namespace", "output_dir", "resume"} <= set(declared)
+    assert declared["config"] == declared["namespace"] == ""
+    document = params_of(nodes_by_executable(actions)["env_node"])
+    assert section(document, "/**/env_node")["env_id"] == "fear_ros/AdventureSeeker-v0"
+
+
+def test_resume_without_config_continues_the_runs_own_experiment(launch_file, tmp_path):
+    out = tmp_path / "cartpole_run"
+    run_launch(launch_file, config=str(REPO / "config" / "cartpole.yaml"), output_dir=str(out))
+    (out / "agent.pt").write_bytes(b"stands for a checkpoint")  # the folder now holds a run
+    _, actions = run_launch(launch_file, output_dir=str(out), resume="true", total_steps="50000")
+    agent = section(params_of(nodes_by_executable(actions)["agent_node"]), "/**/agent_node")
+    env = section(params_of(nodes_by_executable(actions)["env_node"]), "/**/env_node")
+    assert env["env_id"] == "CartPole-v0" and agent["resume"] is True and agent["total_steps"] == 50000
 
 
 def test_three_nodes_of_fear_ros_on_the_run_parameter_file(launch_file, tmp_path):
@@ -252,8 +261,12 @@ def test_plain_node_sections_are_made_namespace_proof(launch_file, tmp_path):
 def test_bad_arguments_stop_the_launch_with_a_message(launch_file, tmp_path):
     with pytest.raises(RuntimeError, match="is not a file"):
         run_launch(launch_file, config=str(tmp_path / "missing.yaml"))
-    with pytest.raises(RuntimeError, match="fear_factor:=lots is not a float"):
+    with pytest.raises(RuntimeError, match="fear_factor:=lots is not a number"):
         run_launch(launch_file, fear_factor="lots")
+    with pytest.raises(RuntimeError, match="did you mean 'fear_radius'"):
+        typo = tmp_path / "typo.yaml"
+        typo.write_text(yaml.safe_dump({"/**/fear_node": {"ros__parameters": {"fear_radus": 3}}}))
+        run_launch(launch_file, config=str(typo))
 
 
 def test_rclpy_reads_the_overrides_in_a_namespace(launch_file, tmp_path):

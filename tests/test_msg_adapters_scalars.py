@@ -74,7 +74,7 @@ def test_action_round_trip(msg_type: type) -> None:
     assert type(msg) is msg_type
     assert type(msg.data) is int
     assert action_from_msg(through_rclpy(msg), num_actions=4) == 3
-    assert type(action_to_msg(0, 2)) is Int32  # the action topic's type (fear_ros.nodes.topics)
+    assert type(action_to_msg(0, 2)) is Int32  # the action topic's type (fear_ros.topics)
 
 
 @pytest.mark.parametrize("action", [-1, 4, 100])

@@ -24,9 +24,9 @@ import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 
+from fear_ros import topics
 from fear_ros.core.checkpoint import FEAR_CHECKPOINT, FEAR_FORMAT, load_checkpoint
 from fear_ros.core.danger_log import DANGER_LOG, DangerLog
-from fear_ros.nodes import topics
 from fear_ros.nodes.diagnostics import status_values
 from fear_ros.nodes.qos import DIAGNOSTICS_QOS
 

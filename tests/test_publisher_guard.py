@@ -18,8 +18,8 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import Float32, Float32MultiArray, UInt8MultiArray
 
+from fear_ros import topics
 from fear_ros.core.stepping import StepEvent
-from fear_ros.nodes import topics
 from fear_ros.nodes.diagnostics import RejectionCounter
 from fear_ros.nodes.graph import UNKNOWN_NODE_NAME, Endpoint
 from fear_ros.nodes.publisher_guard import (

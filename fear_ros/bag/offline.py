@@ -31,9 +31,16 @@ import torch
 import yaml
 
 from fear_ros.bag import metrics
-from fear_ros.bag.records import BAG_INPUT_SECTION, BagInput, BagRecord, BagRecording, read_bags
+from fear_ros.bag.records import BagRecord, BagRecording, read_bags
 from fear_ros.bag.storage import BagError
-from fear_ros.config import ConfigError, ExperimentConfig, experiment_from_dict, experiment_to_dict
+from fear_ros.config import (
+    BAG_INPUT_SECTION,
+    BagInput,
+    ConfigError,
+    ExperimentConfig,
+    experiment_from_dict,
+    experiment_to_dict,
+)
 from fear_ros.core.buffers import FearBuffers
 from fear_ros.core.checkpoint import FEAR_FORMAT, CheckpointError, load_checkpoint, save_fear_checkpoint
 from fear_ros.core.device import configure_torch, select_device

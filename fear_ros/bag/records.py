@@ -30,8 +30,6 @@ terminated, truncated), exactly as online.
 
 from __future__ import annotations
 
-import dataclasses
-import json
 import logging
 from collections import Counter
 from collections.abc import Sequence
@@ -47,64 +45,13 @@ from rosbags.rosbag2.errors import ReaderError
 from fear_ros.bag.adapters import deserialize, flag_decoder, observation_decoder
 from fear_ros.bag.recovery import bag_condition
 from fear_ros.bag.storage import SEQUENCE_KEY, BagError, SequenceRanges
-from fear_ros.config import ConfigError, _coerce, param, validate
+from fear_ros.config import BagInput, ConfigError
 from fear_ros.core.stepping import StepAssembler, StepEvent, StepRecord
-from fear_ros.nodes import topics
 from fear_ros.nodes.record_subscriber import EnvInfo
 from msg_adapters import MessageRejected
 from msg_adapters.scalars import event_from_msg, reward_from_msg
 
 _log = logging.getLogger(__name__)
-
-#: Section of a parameter file that describes the bag's topics (read by ``fear-ros fear-from-bag``).
-BAG_INPUT_SECTION = "bag_input"
-
-
-@dataclass
-class BagInput:
-    """Which bag topics hold the states, the catastrophe flags and the episodes, and how to pair them."""
-
-    observation_topic: str = param(
-        topics.OBSERVATION,
-        "Topic of the states (Float32MultiArray or another numeric MultiArray, Image, LaserScan, Odometry); "
-        "a relative name also matches it under one namespace.",
-    )
-    observation_options: str = param(
-        "{}",
-        'JSON object of adapter options, e.g. {"num_beams": 24} for a LaserScan: the observation is then decoded '
-        "like a state_topics part of the real-time robot interface ('{}' = the bag adapters' defaults).",
-    )
-    catastrophe_topic: str = param(topics.CATASTROPHE, "Topic of the catastrophe flags (std_msgs/Bool).")
-    episode_topic: str = param(
-        topics.EPISODE_EVENT, "Topic of fear_ros episode events (UInt8); used by the sequence and order pairings."
-    )
-    reward_topic: str = param(topics.REWARD, "Topic of the rewards (Float32); used by the sequence and order pairings.")
-    env_info_topic: str = param(topics.ENV_INFO, "Topic of the env description (String, JSON); optional.")
-    pairing: str = param(
-        "auto",
-        "How messages form records: 'sequence', 'order', 'timestamp', or 'auto' (sequence numbers when the bag "
-        "has them, else order when it has the episode topic, else timestamps).",
-        choices=("auto", "sequence", "order", "timestamp"),
-    )
-    flag_mode: str = param(
-        "rising",
-        "Timestamp pairing: 'rising' (a False -> True change is one catastrophe) or 'every' (each True message).",
-        choices=("rising", "every"),
-    )
-    catastrophe_ends_episode: bool = param(True, "Timestamp pairing: a catastrophe ends the episode (terminal).")
-    max_gap_s: float = param(
-        0.0, "Timestamp pairing: a longer gap between observations truncates the episode (0 = never).", 0.0, 1e9
-    )
-
-    def options(self) -> dict[str, Any]:
-        """``observation_options`` parsed; raises :class:`ConfigError` unless it is a JSON object."""
-        try:
-            options = json.loads(self.observation_options or "{}")
-        except json.JSONDecodeError as err:
-            raise ConfigError(f"bag_input.observation_options is not valid JSON: {err}") from None
-        if not isinstance(options, dict):
-            raise ConfigError("bag_input.observation_options must be a JSON object")
-        return options
 
 
 @dataclass
@@ -149,31 +96,6 @@ class BagRecording:
                 episodes.append([])
             episodes[-1].append(record)
         return episodes
-
-
-def bag_input_from_dict(values: dict[str, Any]) -> BagInput:
-    """A validated :class:`BagInput` from a ``bag_input`` mapping (unknown names and wrong types rejected)."""
-    values = dict(values or {})
-    known = {f.name for f in dataclasses.fields(BagInput)}
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ConfigError(f"unknown parameter(s) {unknown} in section '{BAG_INPUT_SECTION}'; known: {sorted(known)}")
-    if isinstance(values.get("observation_options"), dict):
-        values["observation_options"] = json.dumps(values["observation_options"])
-    bag_input = _coerce(BagInput, values, BAG_INPUT_SECTION)
-    validate(bag_input)
-    bag_input.options()
-    return bag_input
-
-
-def load_bag_input(config_path: str | Path | None, overrides: dict[str, Any] | None = None) -> BagInput:
-    """The ``bag_input`` section of a parameter file (if any), with ``overrides`` applied on top."""
-    values: dict[str, Any] = {}
-    if config_path is not None:
-        document = yaml.safe_load(Path(config_path).read_text()) or {}
-        values.update(document.get(BAG_INPUT_SECTION) or {})
-    values.update({k: v for k, v in (overrides or {}).items() if v is not None})
-    return bag_input_from_dict(values)
 
 
 def resolve_topic(name: str, available: Sequence[str]) -> str | None:

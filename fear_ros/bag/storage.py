@@ -55,19 +55,22 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
+from fear_ros.config import BAG_CHUNK_BYTES, BAG_FLUSH_INTERVAL_S, BAG_STORAGES
+
 #: ``custom_data`` key of the per-topic publication sequence runs.
 SEQUENCE_KEY = "fear_ros.sequence_ranges"
 #: Per-split file holding the sequence runs at the last flush (an unfinished split has no metadata yet).
 SEQUENCE_FILE = "fear_ros_sequences.json"
 #: Message bytes pending in the current chunk that trigger a flush (rosbags itself closes one above 1 MiB).
-CHUNK_BYTES = 512 * 1024
+CHUNK_BYTES = BAG_CHUNK_BYTES
 #: Bytes an MCAP message record adds to the message (opcode, length, channel, sequence, two times):
 #: counted so that ``chunk_bytes`` of small messages is ``chunk_bytes`` of file.
 _MESSAGE_RECORD_OVERHEAD = 31
 #: Seconds after which pending messages are flushed, however few.
-FLUSH_INTERVAL_S = 1.0
-#: Storage plugins by the names users type.
+FLUSH_INTERVAL_S = BAG_FLUSH_INTERVAL_S
+#: Storage plugins by the names users type (RecorderOptions' choices).
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
+assert tuple(STORAGES) == BAG_STORAGES
 _EXTENSIONS = {"mcap": "mcap", "sqlite3": "db3"}
 
 

@@ -4,19 +4,27 @@
 - :mod:`fear_ros.config.experiment`: the experiment (``CommonConfig``, ``EnvConfig``, ``FearConfig``,
   ``AgentConfig``) that the trainer and the nodes share.
 - :mod:`fear_ros.config.node_options`: each node's deployment options (and the simulated robot's).
+- :mod:`fear_ros.config.bag_input`: which topics of a bag hold states, catastrophes and episodes.
 - :mod:`fear_ros.config.parameter_file`: ROS 2 parameter files in and out, nothing dropped.
 
 The ROS nodes declare their parameters from these dataclasses (``fear_ros.nodes.parameters``), so
 names, defaults, ranges and help text live once.
 """
 
+from fear_ros.config.bag_input import BAG_INPUT_SECTION, BagInput, bag_input_from_dict, load_bag_input
 from fear_ros.config.experiment import AgentConfig, CommonConfig, EnvConfig, ExperimentConfig, FearConfig
 from fear_ros.config.fields import ConfigError, coerce, field_names, param, unknown_name_message, validate
 from fear_ros.config.node_options import (
+    BAG_CHUNK_BYTES,
+    BAG_FLUSH_INTERVAL_S,
+    BAG_STORAGES,
+    DEFAULT_RECORDED_TOPICS,
     AgentNodeOptions,
+    BagEnvNodeOptions,
     EnvNodeOptions,
     FearNodeOptions,
     PublisherTrustOptions,
+    RecorderOptions,
     RobotSimNodeOptions,
     WorldConfig,
 )
@@ -42,6 +50,16 @@ from fear_ros.config.parameter_file import (
 _coerce = coerce
 
 __all__ = [
+    "BAG_CHUNK_BYTES",
+    "BAG_FLUSH_INTERVAL_S",
+    "BAG_INPUT_SECTION",
+    "BAG_STORAGES",
+    "DEFAULT_RECORDED_TOPICS",
+    "BagEnvNodeOptions",
+    "BagInput",
+    "RecorderOptions",
+    "bag_input_from_dict",
+    "load_bag_input",
     "COMMON_SECTION",
     "OTHER_NODE_SECTIONS",
     "ROS_NODE_PARAMETERS",

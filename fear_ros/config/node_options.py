@@ -6,7 +6,15 @@ import json
 import math
 from dataclasses import dataclass
 
+from fear_ros import topics
 from fear_ros.config.fields import param
+
+#: Bag storage formats (rosbag2 plugins) the recorder writes.
+BAG_STORAGES = ("mcap", "sqlite3")
+#: The bag writer closes its pending chunk (sqlite3: commits) once this many bytes are pending ...
+BAG_CHUNK_BYTES = 512 * 1024
+#: ... or this many seconds have passed: together, at most what a SIGKILL of the recorder loses.
+BAG_FLUSH_INTERVAL_S = 1.0
 
 
 @dataclass
@@ -169,3 +177,60 @@ class RobotSimNodeOptions:
     odom_frame_id: str = param("odom", "frame_id of odom (the fixed frame the pose is in).")
     base_frame_id: str = param("base_link", "child_frame_id of odom (the robot's body frame).")
     scan_frame_id: str = param("base_scan", "frame_id of scan (the laser sits at the robot's centre).")
+
+
+#: What the recorder writes by default: everything the pipeline publishes except ``fear_model``
+#: (a full parameter vector per snapshot: 7 MB for the Atari CNN every 1,000 steps). Add it to
+#: ``topics`` to record the snapshots too.
+DEFAULT_RECORDED_TOPICS = [
+    topics.OBSERVATION,
+    topics.REWARD,
+    topics.CATASTROPHE,
+    topics.EPISODE_EVENT,
+    topics.ENV_INFO,
+    topics.ACTION,
+    topics.DANGER,
+    topics.DIAGNOSTICS,
+]
+
+
+@dataclass
+class RecorderOptions:
+    """Parameters of recorder_node."""
+
+    bag_path: str = param("", "Bag directory to create (it must not exist yet).")
+    storage: str = param("mcap", "Storage format: 'mcap' (Jazzy's default) or 'sqlite3'.", choices=BAG_STORAGES)
+    topics: list[str] = param(
+        DEFAULT_RECORDED_TOPICS, "Topics to record (relative names resolve in the node's namespace)."
+    )
+    split_size_mb: float = param(0.0, "Start a new storage file after this many MB of messages (0 = never).", 0.0, 1e9)
+    split_duration_s: float = param(0.0, "Start a new storage file after this many seconds (0 = never).", 0.0, 1e9)
+    chunk_size_kb: int = param(
+        BAG_CHUNK_BYTES // 1024,
+        "Flush once this many KiB of messages are pending (at most what a kill loses).",
+        1,
+        1024,
+    )
+    flush_interval_s: float = param(
+        BAG_FLUSH_INTERVAL_S,
+        "Flush pending messages after this many seconds (at most what a kill loses).",
+        0.01,
+        3600.0,
+    )
+
+
+@dataclass
+class BagEnvNodeOptions:
+    """Parameters of bag_env_node (the bag's topics are described by BagInput's parameters)."""
+
+    bag_path: str = param("", "Bag directory to replay.")
+    mode: str = param(
+        "lockstep",
+        "'lockstep' (next record once the previous one's danger score arrived) or 'realtime' (recorded timing).",
+        choices=("lockstep", "realtime"),
+    )
+    rate: float = param(1.0, "Realtime: replay speed relative to the recording.", 1e-3, 1e6)
+    wait_for_subscribers: int = param(
+        1, "Start once this many nodes take the records (step_record, or all four plain topics).", 0, 1000
+    )
+    danger_log_path: str = param("", "If set, write one CSV row per record with its danger score here.")

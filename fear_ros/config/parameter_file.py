@@ -26,6 +26,7 @@ from typing import Any
 
 import yaml
 
+from fear_ros.config.bag_input import BAG_INPUT_SECTION, BagInput, bag_input_from_dict
 from fear_ros.config.experiment import (
     AgentConfig,
     CommonConfig,
@@ -36,8 +37,10 @@ from fear_ros.config.experiment import (
 from fear_ros.config.fields import ConfigError, coerce, field_names, unknown_name_message, validate
 from fear_ros.config.node_options import (
     AgentNodeOptions,
+    BagEnvNodeOptions,
     EnvNodeOptions,
     FearNodeOptions,
+    RecorderOptions,
     RobotSimNodeOptions,
     WorldConfig,
 )
@@ -74,7 +77,11 @@ ROS_NODE_PARAMETERS = frozenset({"use_sim_time"})
 #: Sections of other nodes an experiment file may carry (stand-in env nodes, tools). Those with
 #: dataclasses here are checked when the file is read; the others when their node starts.
 OTHER_NODE_SECTIONS = ("robot_sim_node", "recorder_node", "bag_env_node")
-OTHER_NODE_OPTIONS: dict[str, tuple[type, ...]] = {"robot_sim_node": (RobotSimNodeOptions, WorldConfig)}
+OTHER_NODE_OPTIONS: dict[str, tuple[type, ...]] = {
+    "robot_sim_node": (RobotSimNodeOptions, WorldConfig),
+    "recorder_node": (RecorderOptions,),
+    "bag_env_node": (BagEnvNodeOptions, BagInput),
+}
 
 
 def node_section(name: str) -> str:
@@ -91,6 +98,9 @@ class ParameterFile:
     other_nodes: dict[str, dict[str, Any]] = field(default_factory=dict)
     #: Section (``/**``, ``/**/agent_node``) -> the ROS built-in parameters it sets, e.g. ``use_sim_time``.
     ros_parameters: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: The file's ``bag_input`` section (the topics of its bags, for ``fear-ros fear-from-bag``): not a
+    #: node section, so it is left out of :meth:`to_dict`, which rcl reads (it refuses such a section).
+    bag_input: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The file as ``yaml.safe_load`` would give it back (inverse of :func:`parameter_file_from_dict`)."""
@@ -132,7 +142,7 @@ def _reject_unknown(values: dict[str, Any], known: set[str], section: str) -> No
 def parameter_file_from_dict(document: dict[str, Any]) -> ParameterFile:
     """Build and validate a :class:`ParameterFile` from a parsed ROS parameter file."""
     allowed = {*SECTIONS.values(), *map(node_section, OTHER_NODE_SECTIONS)}
-    allowed |= {name.removeprefix("/**/") for name in allowed}
+    allowed |= {name.removeprefix("/**/") for name in allowed} | {BAG_INPUT_SECTION}
     unknown = sorted(set(document) - allowed)
     if unknown:
         raise ConfigError(f"unknown section(s) {unknown}; expected {sorted(set(SECTIONS.values()))}")
@@ -156,9 +166,12 @@ def parameter_file_from_dict(document: dict[str, Any]) -> ParameterFile:
                 _reject_unknown(values, field_names(*classes), node_section(name))
                 for cls in classes:
                     validate(coerce(cls, values, node_section(name)))
+    bag_input = document.get(BAG_INPUT_SECTION)
+    if bag_input is not None:
+        bag_input_from_dict(bag_input)
     experiment = ExperimentConfig(**parts)
     validate(experiment)
-    return ParameterFile(experiment, other_nodes, ros_parameters)
+    return ParameterFile(experiment, other_nodes, ros_parameters, bag_input)
 
 
 def read_yaml_mapping(path: str | Path) -> dict[str, Any]:

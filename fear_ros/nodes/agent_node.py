@@ -22,6 +22,7 @@ import numpy as np
 from rclpy.publisher import Publisher
 from std_msgs.msg import Float32MultiArray, Int32, UInt64
 
+from fear_ros import topics
 from fear_ros.config import (
     AgentConfig,
     AgentNodeOptions,
@@ -45,7 +46,7 @@ from fear_ros.core.fear import FearModel, build_fear_model
 from fear_ros.core.metrics import RunRecorder, StepTimer
 from fear_ros.core.schedules import is_due
 from fear_ros.core.stepping import StepEvent, StepRecord
-from fear_ros.nodes import graph, topics
+from fear_ros.nodes import graph
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
 from fear_ros.nodes.parameters import declare_config
@@ -155,6 +156,7 @@ class AgentNode(FearRosNode):
     def build_learner(self, info: EnvInfo) -> None:
         """Create the DQN agent and the fear replica once the observation and action spaces are known."""
         self.env_info = info
+        self.recorder.env_id = info.env_id
         shape, dtype = info.observation_shape, info.observation_dtype
         self.agent = DQNAgent(self.common, self.config, shape, dtype, info.num_actions, self.device)
         # Learning rate is irrelevant for a replica; the architecture and seed make it equal to F at start.

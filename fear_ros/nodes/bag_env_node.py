@@ -26,21 +26,19 @@ import dataclasses
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
 from std_msgs.msg import Float32
 
+from fear_ros import topics
 from fear_ros.bag.plots import write_timeline
 from fear_ros.bag.records import BagInput, BagRecord, BagRecording, check_readable, read_bag
 from fear_ros.bag.replay import timeline
 from fear_ros.bag.storage import BagError
-from fear_ros.config import ConfigError, ExperimentConfig, experiment_from_dict, experiment_to_dict, param
+from fear_ros.config import BagEnvNodeOptions, ConfigError, ExperimentConfig, experiment_from_dict
 from fear_ros.core.checkpoint import load_checkpoint
 from fear_ros.core.stepping import StepEvent
-from fear_ros.nodes import topics
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
 from fear_ros.nodes.parameters import declare_config
@@ -52,23 +50,6 @@ from fear_ros.nodes.record_subscriber import EnvInfo
 REALTIME_GRACE_S = 2.0
 #: fear_warmup_steps that keep fear_node from training during an evaluation replay (its maximum).
 FROZEN_WARMUP_STEPS = 100_000_000
-
-
-@dataclass
-class BagEnvNodeOptions:
-    """Parameters of bag_env_node (the bag's topics are described by BagInput's parameters)."""
-
-    bag_path: str = param("", "Bag directory to replay.")
-    mode: str = param(
-        "lockstep",
-        "'lockstep' (next record once the previous one's danger score arrived) or 'realtime' (recorded timing).",
-        choices=("lockstep", "realtime"),
-    )
-    rate: float = param(1.0, "Realtime: replay speed relative to the recording.", 1e-3, 1e6)
-    wait_for_subscribers: int = param(
-        1, "Start once this many nodes take the records (step_record, or all four plain topics).", 0, 1000
-    )
-    danger_log_path: str = param("", "If set, write one CSV row per record with its danger score here.")
 
 
 def replay_schedule(records: list[BagRecord]) -> list[BagRecord]:
@@ -217,50 +198,41 @@ def replay_with_fear_node(
     """
     from fear_ros.bag.offline import load_config
     from fear_ros.bag.plots import plot_danger
-    from fear_ros.nodes.fear_node import FearNode
+    from fear_ros.run_plan import NodeSpec, ReplayRequest, plan_replay
 
     check_readable(bag)  # one clear line now, rather than a node's fatal error and a failed replay
-    output_dir = Path(output_dir).resolve()
-    output_dir.mkdir(parents=True, exist_ok=True)
     if fear_checkpoint:
         config = experiment_from_dict(load_checkpoint(fear_checkpoint)["config"])
     else:
         config = load_config(config_path) if config_path else ExperimentConfig()
-    fear = config.fear
-    if fear_checkpoint and not learn:
-        fear = dataclasses.replace(fear, fear_warmup_steps=FROZEN_WARMUP_STEPS)
-    document = experiment_to_dict(dataclasses.replace(config, fear=fear))
-    document["/**/fear_node"]["ros__parameters"].update(
-        output_dir=str(output_dir / "fear_node"),
-        fear_checkpoint_interval=0,
-        initial_fear_checkpoint=str(Path(fear_checkpoint).resolve()) if fear_checkpoint else "",
+    plan = plan_replay(
+        ReplayRequest(
+            str(bag),
+            str(output_dir),
+            dataclasses.asdict(bag_input),
+            mode,
+            rate,
+            config,
+            str(fear_checkpoint) if fear_checkpoint else None,
+            FROZEN_WARMUP_STEPS if fear_checkpoint and not learn else None,
+        )
     )
-    document["/**/bag_env_node"] = {
-        "ros__parameters": {
-            "bag_path": str(Path(bag).resolve()),
-            "mode": mode,
-            "rate": float(rate),
-            "danger_log_path": str(output_dir / "danger.csv"),
-            **dataclasses.asdict(bag_input),
-        }
-    }
-    params_path = output_dir / "params.yaml"
-    params_path.write_text(yaml.safe_dump(document, sort_keys=False))
+    plan.write()
     nodes: dict[str, FearRosNode] = {}
 
-    def build(cls: type[FearRosNode]) -> Callable[[], FearRosNode]:
+    def build(spec: NodeSpec) -> Callable[[], FearRosNode]:
         def factory() -> FearRosNode:
-            nodes[cls.__name__] = cls()
-            return nodes[cls.__name__]
+            nodes[spec.executable] = spec.node_class()()
+            return nodes[spec.executable]
 
         return factory
 
-    code = run_nodes(
-        [build(BagEnvNode), build(FearNode)], ["fear_ros_replay", "--ros-args", "--params-file", str(params_path)]
-    )
-    if code or "BagEnvNode" not in nodes:
+    ros_args = ["fear_ros_replay", "--ros-args", "--params-file", str(plan.params_path)]
+    code = run_nodes([build(spec) for spec in plan.nodes], ros_args)
+    if code or "bag_env_node" not in nodes:
         raise RuntimeError(f"replay failed (exit code {code}); see the log above")
-    replay: BagEnvNode = nodes["BagEnvNode"]  # type: ignore[assignment]
+    replay: BagEnvNode = nodes["bag_env_node"]  # type: ignore[assignment]
+    output_dir = plan.output_dir
     rows = timeline(replay.schedule[: len(replay.dangers)], replay.dangers)
     plot_danger(rows, output_dir / "danger.png", title=f"{Path(bag).name} replayed ({mode})")
     return {

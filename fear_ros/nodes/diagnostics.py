@@ -8,7 +8,7 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 
-from fear_ros.nodes import topics
+from fear_ros import topics
 from fear_ros.nodes.qos import DIAGNOSTICS_QOS
 
 #: Diagnostics keys of rejection counts: ``rejected/<topic>/<kind>`` (the topic as the node names it).

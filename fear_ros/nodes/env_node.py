@@ -15,11 +15,12 @@ import json
 import numpy as np
 from std_msgs.msg import Int32
 
+from fear_ros import topics
 from fear_ros.config import CommonConfig, EnvConfig, EnvNodeOptions
 from fear_ros.core.seeding import derive_seed
 from fear_ros.core.stepping import StepEvent
 from fear_ros.envs.factory import describe_env, make_env
-from fear_ros.nodes import graph, topics
+from fear_ros.nodes import graph
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
 from fear_ros.nodes.parameters import declare_config

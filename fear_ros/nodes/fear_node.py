@@ -18,6 +18,7 @@ from pathlib import Path
 
 from std_msgs.msg import Float32, Float32MultiArray, UInt64
 
+from fear_ros import topics
 from fear_ros.config import CommonConfig, ConfigError, ExperimentConfig, FearConfig, FearNodeOptions, experiment_to_dict
 from fear_ros.core.checkpoint import (
     FEAR_CHECKPOINT,
@@ -31,7 +32,6 @@ from fear_ros.core.device import configure_torch, select_device
 from fear_ros.core.fear import FearLearner
 from fear_ros.core.schedules import is_due
 from fear_ros.core.stepping import StepEvent, StepRecord
-from fear_ros.nodes import topics
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
 from fear_ros.nodes.parameters import declare_config

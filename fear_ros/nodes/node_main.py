@@ -61,10 +61,13 @@ class StopRequest:
     """Set by SIGINT / SIGTERM; the spin loop checks it between callbacks."""
 
     requested = False
+    #: The signal that asked for the stop (a launcher exits with 128 + it).
+    signum = 0
 
     @classmethod
     def handle_signal(cls, signum, frame) -> None:
         cls.requested = True
+        cls.signum = signum
 
 
 def make_executor(nodes: Sequence[FearRosNode]) -> Executor:
@@ -156,6 +159,7 @@ def run_nodes(
     apply_training_defaults()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     StopRequest.requested = False
+    StopRequest.signum = 0
     previous_sigterm = signal.signal(signal.SIGTERM, StopRequest.handle_signal)
     previous_sigint = signal.signal(signal.SIGINT, StopRequest.handle_signal)
     nodes: list[FearRosNode] = []

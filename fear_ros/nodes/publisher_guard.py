@@ -24,8 +24,8 @@ from dataclasses import dataclass, field
 
 from rclpy.node import Node
 
+from fear_ros import topics
 from fear_ros.config import PublisherTrustOptions
-from fear_ros.nodes import topics
 from fear_ros.nodes.diagnostics import RejectionCounter
 from fear_ros.nodes.graph import Endpoint, Gid
 

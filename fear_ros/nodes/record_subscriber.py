@@ -16,9 +16,10 @@ from typing import Any
 from rclpy.node import Node
 from std_msgs.msg import String, UInt8MultiArray
 
+from fear_ros import topics
 from fear_ros.core.spaces import is_image_observation
 from fear_ros.core.stepping import StepAssembler, StepEvent, StepRecord
-from fear_ros.nodes import graph, topics
+from fear_ros.nodes import graph
 from fear_ros.nodes.diagnostics import RejectionCounter
 from fear_ros.nodes.qos import LATCHED_QOS, STEP_QOS
 from msg_adapters import MessageRejected

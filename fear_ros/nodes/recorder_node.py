@@ -35,35 +35,20 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from fear_ros import topics
 from fear_ros.bag.adapters import message_class
-from fear_ros.bag.storage import CHUNK_BYTES, FLUSH_INTERVAL_S, STORAGES, BagError, BagWriter, qos_to_rosbags
-from fear_ros.config import ConfigError, param
-from fear_ros.nodes import topics
+from fear_ros.bag.storage import BagError, BagWriter, qos_to_rosbags
+from fear_ros.config import ConfigError, RecorderOptions
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
 from fear_ros.nodes.parameters import declare_config
 from fear_ros.nodes.qos import ACTION_QOS, DANGER_QOS, DIAGNOSTICS_QOS, LATCHED_QOS, STEP_QOS
 from msg_adapters import MessageRejected
-
-#: What the recorder writes by default: everything the pipeline publishes except ``fear_model``
-#: (a full parameter vector per snapshot: 7 MB for the Atari CNN every 1,000 steps). Add it to
-#: ``topics`` to record the snapshots too.
-DEFAULT_TOPICS = [
-    topics.OBSERVATION,
-    topics.REWARD,
-    topics.CATASTROPHE,
-    topics.EPISODE_EVENT,
-    topics.ENV_INFO,
-    topics.ACTION,
-    topics.DANGER,
-    topics.DIAGNOSTICS,
-]
 
 #: Pipeline topics whose type and QoS are fixed (``observation`` depends on the env).
 PIPELINE_TOPICS: dict[str, tuple[str, QoSProfile]] = {
@@ -81,23 +66,6 @@ PIPELINE_TOPICS: dict[str, tuple[str, QoSProfile]] = {
 RECORD_DEPTH = 1000
 #: Messages waiting for the writer thread at most (callbacks wait when it is full: bounded memory).
 QUEUE_SIZE = 10_000
-
-
-@dataclass
-class RecorderOptions:
-    """Parameters of recorder_node."""
-
-    bag_path: str = param("", "Bag directory to create (it must not exist yet).")
-    storage: str = param("mcap", "Storage format: 'mcap' (Jazzy's default) or 'sqlite3'.", choices=tuple(STORAGES))
-    topics: list[str] = param(DEFAULT_TOPICS, "Topics to record (relative names resolve in the node's namespace).")
-    split_size_mb: float = param(0.0, "Start a new storage file after this many MB of messages (0 = never).", 0.0, 1e9)
-    split_duration_s: float = param(0.0, "Start a new storage file after this many seconds (0 = never).", 0.0, 1e9)
-    chunk_size_kb: int = param(
-        CHUNK_BYTES // 1024, "Flush once this many KiB of messages are pending (at most what a kill loses).", 1, 1024
-    )
-    flush_interval_s: float = param(
-        FLUSH_INTERVAL_S, "Flush pending messages after this many seconds (at most what a kill loses).", 0.01, 3600.0
-    )
 
 
 def matching_qos(publishers: list[Any]) -> QoSProfile:
