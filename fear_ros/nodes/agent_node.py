@@ -36,7 +36,6 @@ from fear_ros.core.checkpoint import (
     AGENT_CHECKPOINT,
     AGENT_FORMAT,
     checkpoint_counts,
-    load_checkpoint,
     restoring_from,
     save_agent_checkpoint,
 )
@@ -80,7 +79,9 @@ class AgentNode(FearRosNode):
         self.common = declare_config(self, CommonConfig)
         self.config = declare_config(self, AgentConfig)
         self.options = declare_config(self, AgentNodeOptions)
-        self.resume_payload = self._read_resume_checkpoint()
+        self.resume_payload = self.read_resume_checkpoint(
+            self.options.resume, Path(self.config.output_dir) / AGENT_CHECKPOINT, AGENT_FORMAT
+        )
         configure_torch(self.common.torch_threads)
         self.device = select_device(self.common.device)
         self.rejections = RejectionCounter(self)
@@ -173,14 +174,6 @@ class AgentNode(FearRosNode):
             f"Q updates from step {self.config.learning_starts}, "
             f"fear factor {self.config.fear_factor}; results in {self.recorder.output_dir.resolve()}"
         )
-
-    def _read_resume_checkpoint(self) -> dict | None:
-        """With ``resume``, read and verify agent.pt at start-up: a corrupt one fails before any waiting."""
-        path = Path(self.config.output_dir) / AGENT_CHECKPOINT
-        if not self.options.resume or not path.exists():
-            return None
-        with self.restoring():
-            return load_checkpoint(path, AGENT_FORMAT)
 
     def _resume(self) -> bool:
         """Continue from output_dir's agent.pt, if there is one (after a crash, or a --respawn)."""

@@ -55,7 +55,9 @@ class FearNode(FearRosNode):
         self.common = declare_config(self, CommonConfig)
         self.config = declare_config(self, FearConfig)
         self.options = declare_config(self, FearNodeOptions)
-        self.resume_payload = self._read_resume_checkpoint()
+        self.resume_payload = self.read_resume_checkpoint(
+            self.options.resume, Path(self.options.output_dir) / FEAR_CHECKPOINT, FEAR_FORMAT
+        )
         configure_torch(self.common.torch_threads)
         self.device = select_device(self.common.device)
         self.rejections = RejectionCounter(self)
@@ -112,14 +114,6 @@ class FearNode(FearRosNode):
             f"(k_r {self.config.fear_radius}, warm-up {self.config.fear_warmup_steps} steps), "
             f"output in {run_dir.resolve()}"
         )
-
-    def _read_resume_checkpoint(self) -> dict | None:
-        """With ``resume``, read and verify fear.pt at start-up: a corrupt one fails before any waiting."""
-        path = Path(self.options.output_dir) / FEAR_CHECKPOINT
-        if not self.options.resume or not path.exists():
-            return None
-        with self.restoring():
-            return load_checkpoint(path, FEAR_FORMAT)
 
     def _restore(self, run_dir: Path, info: EnvInfo) -> None:
         """The initial checkpoint, then (resuming) fear.pt, then the danger windows fear.pt does not hold yet.

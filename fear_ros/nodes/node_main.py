@@ -16,7 +16,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from fear_ros.config import ConfigError
-from fear_ros.core.checkpoint import CheckpointError
+from fear_ros.core.checkpoint import CheckpointError, load_checkpoint
 from fear_ros.nodes.parameters import warn_unknown_parameters
 from fear_ros.ros_domain import apply_training_defaults
 
@@ -48,6 +48,13 @@ class FearRosNode(Node):
         except Exception:
             self.load_failed = True
             raise
+
+    def read_resume_checkpoint(self, resume: bool, path: Path, kind: str) -> dict | None:
+        """With ``resume``, read and verify the checkpoint at start-up: a corrupt one fails before any waiting."""
+        if not resume or not path.exists():
+            return None
+        with self.restoring():
+            return load_checkpoint(path, kind)
 
     def drained(self) -> bool:
         """While stopping: True once nothing this node must still handle or see acknowledged is in flight."""
