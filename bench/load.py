@@ -524,8 +524,8 @@ def final_fear_steps(run_dir: Path) -> int | None:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    from fear_ros.launcher import robot_namespaces
     from fear_ros.ros_domain import isolate_this_process
+    from fear_ros.run_plan import robot_namespaces
 
     domain_id = isolate_this_process()  # before the launcher starts: it and the nodes inherit the domain
     args.out.mkdir(parents=True, exist_ok=True)

@@ -20,6 +20,14 @@ def test_round_trip_is_atomic(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["c.pt"]  # no temporary left behind
 
 
+def test_temporaries_of_killed_writers_do_not_pile_up(tmp_path):
+    for name in (".c.pt.dead1.tmp", ".c.pt.dead2.tmp"):  # left by writers SIGKILLed mid-write
+        (tmp_path / name).write_bytes(b"half a checkpoint")
+    (tmp_path / ".other.pt.x.tmp").write_bytes(b"another file's")
+    save_checkpoint(tmp_path / "c.pt", {"step": 1})
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".other.pt.x.tmp", "c.pt"]
+
+
 @pytest.mark.parametrize("content", [b"", b"not a checkpoint", None])
 def test_corrupt_or_missing_checkpoint_is_a_clear_error(tmp_path, content):
     path = tmp_path / "c.pt"

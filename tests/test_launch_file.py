@@ -311,13 +311,41 @@ def launch_ros_command(node: Node) -> list[str]:
     return command
 
 
+#: Started for real: the default, and the real-time config the launch file once started without its robot.
+#: The others' nodes and parameter file are compared with the plan fear-ros launch starts (run in
+#: tests/test_entry_points.py), which is what they would run.
+RUN_CONFIGS = {"adventure_seeker.yaml", "robot_sim.yaml"}
+
+
 @pytest.mark.parametrize("config", CONFIGS, ids=[c.stem for c in CONFIGS])
-def test_launch_file_runs_every_shipped_config(launch_file, config, tmp_path, processes):
+def test_launch_file_starts_the_plan_of_every_shipped_config(launch_file, config, tmp_path):
+    from fear_ros.run_plan import RunRequest, plan_run
+
+    out = tmp_path / "run"
+    _, actions = run_launch(launch_file, config=str(config), total_steps="40", output_dir=str(out))
+    nodes = nodes_by_executable(actions)
+    assert set(nodes) == EXPECTED_NODES.get(config.name, NODE_EXECUTABLES) <= set(node_console_scripts())
+    plan = plan_run(RunRequest(str(config), str(tmp_path / "twin"), steps=40, source="ros2 launch", overwrite=True))
+    assert [(s.executable, s.namespace) for s in plan.nodes] == [(n.kwargs["executable"], n.kwargs["namespace"])
+                                                                   for n in nodes.values()]  # fmt: skip
+    launched = params_of(nodes["agent_node"])
+    planned = yaml.safe_load(plan.params_path.read_text()) if plan.params_path.exists() else None
+    assert planned is None  # plan_run writes nothing; plan.write() does
+    plan.write()
+    planned = yaml.safe_load(plan.params_path.read_text())
+    for document in (launched, planned):  # the folders differ, nothing else
+        for name in ("fear_node", "agent_node"):
+            document[f"/**/{name}"]["ros__parameters"].pop("output_dir")
+    assert launched == planned
+
+
+@pytest.mark.parametrize("config", sorted(RUN_CONFIGS))
+def test_launch_file_runs_as_launch_ros_starts_it(launch_file, config, tmp_path, processes):
+    config = REPO / "config" / config
     steps = STEPS.get(config.name, 40)
     out = tmp_path / "run"
     _, actions = run_launch(launch_file, config=str(config), total_steps=str(steps), output_dir=str(out))
     nodes = nodes_by_executable(actions)
-    assert set(nodes) == EXPECTED_NODES.get(config.name, NODE_EXECUTABLES) <= set(node_console_scripts())
     started = {name: processes(launch_ros_command(node)) for name, node in nodes.items()}
     assert started["agent_node"].wait(timeout=240) == 0
     assert all(p.poll() is None for name, p in started.items() if name != "agent_node"), "a node died"

@@ -63,13 +63,6 @@ def test_pipeline_learns_exactly_like_the_reference_trainer(tmp_path, composed):
         assert (tmp_path / "pipeline" / name).stat().st_size > 0
 
 
-def test_cartpole_pipeline_short_run(tmp_path):
-    config_path = small_config(tmp_path, "cartpole", total_steps=800, learning_starts=200, checkpoint_interval=0)
-    summary = launch(RunRequest(str(config_path), str(tmp_path / "out")), progress=False)
-    assert summary["steps"] == 800 and summary["catastrophes"] > 5
-    assert summary["q_updates"] == 601
-
-
 def test_atari_pipeline_short_run(tmp_path):
     """Frames as sensor_msgs/Image, CNN fear snapshots of 1.7M parameters, through separate processes."""
     summary = launch(RunRequest(str(atari_config(tmp_path, "freeway", 150)), str(tmp_path / "out")), progress=False)

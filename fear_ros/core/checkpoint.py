@@ -30,6 +30,10 @@ def write_durably(path: str | Path, data: bytes) -> Path:
     """Replace ``path`` by ``data`` atomically (temporary file, fsync, rename, fsync of the directory)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    # A writer killed mid-write (SIGKILL, power cut) leaves its temporary behind; one process writes
+    # a given file, so any earlier one is garbage, and removing it keeps kills from piling them up.
+    for stale in path.parent.glob(f".{path.name}.*.tmp"):
+        stale.unlink(missing_ok=True)
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(handle, "wb") as stream:
