@@ -26,7 +26,7 @@ from fear_ros.nodes.qos import LATCHED_QOS
 from fear_ros.nodes.record_publisher import RecordPublisher
 from fear_ros.nodes.record_subscriber import EnvInfo
 
-KILLS = 20
+KILLS = 12  # kills land before, during and after saves (random 0.2-1.2 s in); 20 found nothing 12 miss
 EPISODE = 8  # records per episode: a reset, six steps, then a catastrophe
 FEAR_RADIUS = 3
 INFO = EnvInfo("Synthetic-v0", (2,), "float32", 2)

@@ -21,6 +21,14 @@ def test_consecutive_fresh_ticks_make_transitions():
     assert np.array_equal(second.transition.next_observation, state(1)) and second.record.event == StepEvent.STEP
 
 
+def test_ticks_before_the_first_reading_are_waiting_not_stale():
+    stepper = RealtimeStepper(max_episode_ticks=100)
+    assert stepper.tick(None, 0.0).action is TickAction.SAFE_STALE  # the sensors are not up yet
+    assert stepper.tick(state(0), 0.0).action is TickAction.ACT
+    stepper.tick(None, 0.0)  # a dropout once data has flowed is stale
+    assert (stepper.counters.waiting_ticks, stepper.counters.stale_ticks) == (1, 1)
+
+
 def test_stale_tick_sends_safe_command_and_breaks_the_chain():
     stepper = RealtimeStepper(max_episode_ticks=100)
     stepper.tick(state(0), 0.0)

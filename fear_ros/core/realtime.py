@@ -58,7 +58,10 @@ class TickOutcome:
 @dataclass
 class TickCounters:
     ticks: int = 0
+    #: Ticks with stale or missing data after the first fresh state (a dropout, a slow sensor).
     stale_ticks: int = 0
+    #: Ticks before the first fresh state ever arrived (start-up: the sensors are not up yet).
+    waiting_ticks: int = 0
     catastrophes: int = 0
     episodes: int = 0
     broken_chains: int = 0
@@ -121,6 +124,9 @@ class RealtimeStepper:
         self.previous = (state, action)
 
     def _stale(self) -> TickOutcome:
+        if self.last_fresh_state is None:
+            self.counters.waiting_ticks += 1
+            return TickOutcome(TickAction.SAFE_STALE)
         self.counters.stale_ticks += 1
         record = None
         if self.segment_open:

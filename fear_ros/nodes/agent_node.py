@@ -462,6 +462,7 @@ class AgentNode(FearRosNode):
         return {
             "ticks": counters.ticks,
             "stale_ticks": counters.stale_ticks,
+            "waiting_ticks": counters.waiting_ticks,
             "tick_catastrophes": counters.catastrophes,
             "broken_chains": counters.broken_chains,
         }
