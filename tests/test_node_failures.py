@@ -32,12 +32,13 @@ from fear_ros.nodes.qos import DIAGNOSTICS_QOS
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "adventure_seeker.yaml"
 TOTAL_STEPS = 5000
+CHECKPOINT_INTERVAL = 500
 
 
 def failure_config(tmp_path: Path) -> Path:
     document = yaml.safe_load(CONFIG.read_text())
     document["/**/agent_node"]["ros__parameters"].update(
-        total_steps=TOTAL_STEPS, checkpoint_interval=500, snapshot_timeout_s=1.0
+        total_steps=TOTAL_STEPS, checkpoint_interval=CHECKPOINT_INTERVAL, snapshot_timeout_s=1.0
     )
     document["/**/fear_node"]["ros__parameters"].update(fear_checkpoint_interval=500)
     path = tmp_path / "failures.yaml"
@@ -97,12 +98,16 @@ def test_respawn_survives_each_node_being_killed(tmp_path, processes):
         watcher.wait_until(
             lambda: int(watcher.values["fear_ros/agent_node"]["fear_resyncs"]) >= 1, 120, "the replica to resync"
         )
+        resynced_at = watcher.agent_step()
 
         node_process(tree, "env_node").send_signal(signal.SIGKILL)
         killed_at = watcher.agent_step()
         watcher.wait_until(lambda: watcher.agent_step() > killed_at + 300, 120, "training on a respawned env node")
 
-        watcher.wait_until(lambda: watcher.agent_step() > 3200, 120, "the agent to pass step 3200")
+        # The agent is killed only once an agent.pt holds the resync (checkpoints every CHECKPOINT_INTERVAL
+        # steps): counters after the last checkpoint die with a SIGKILLed agent, by design.
+        kill_after = min(max(3200, resynced_at + 2 * CHECKPOINT_INTERVAL), TOTAL_STEPS - 100)
+        watcher.wait_until(lambda: watcher.agent_step() > kill_after, 120, f"the agent to pass step {kill_after}")
         node_process(tree, "agent_node").send_signal(signal.SIGKILL)
         watcher.wait_until(
             lambda: int(watcher.values.get("fear_ros/env_node", {}).get("agent_restarts", 0)) >= 1,
