@@ -1,11 +1,11 @@
-"""Start the three nodes — as separate processes (default) or composed in one — and see a run through.
+"""Start a run plan's nodes — as separate processes (default) or composed in one — and see the run through.
 
-With ``record`` set, recorder_node runs as a fourth process (or fourth composed node) and writes the
-run to a rosbag2 bag; env_node then also waits for the recorder's subscriptions before the first
+The nodes and their parameter file come from :func:`fear_ros.run_plan.plan_run`, as for
+``launch/fear_pipeline.launch.py``. With ``record`` set, recorder_node runs too and writes the run
+to a rosbag2 bag; env_node then also waits for the recorder's subscriptions before the first
 episode, and the recorder is stopped last, so the bag holds the whole run.
 
-For machines without ``ros2 launch``; users with a full ROS 2 install can use
-``launch/fear_pipeline.launch.py`` instead. Both read the same experiment parameter file.
+For machines without ``ros2 launch``; users with a full ROS 2 install can use the launch file.
 """
 
 from __future__ import annotations
