@@ -18,7 +18,7 @@ import sys
 import time
 from typing import Any
 
-from fear_ros.run_plan import NodeSpec, RunPlan, RunRequest, plan_run
+from fear_ros.run_plan import RunPlan, RunRequest, plan_run
 
 #: How long nodes get after SIGINT before they are killed. Their checkpoints take well under a second;
 #: the rest is Python tearing torch down, ~2-4 s per process when 10 of them share 2 cores.
@@ -70,18 +70,10 @@ def read_summary(plan: RunPlan) -> dict[str, Any] | None:
 def _run_composed(plan: RunPlan, progress: bool) -> int:
     """The plan's nodes in this process on one executor (``node_main.make_executor``); returns the stop signal."""
     from fear_ros.core.progress import PROGRESS_INTERVAL, TrainingProgress
-    from fear_ros.nodes.node_main import StopRequest, run_nodes
+    from fear_ros.nodes.node_main import StopRequest, run_composed
 
     bar = TrainingProgress(plan.experiment.agent.total_steps, enabled=progress, description="composed")
     nodes: dict[str, Any] = {}
-
-    def build(spec: NodeSpec):
-        def factory():
-            nodes[spec.executable] = spec.node_class()()
-            return nodes[spec.executable]
-
-        return factory
-
     reported_step = 0
 
     def report(final: bool = False) -> bool:
@@ -98,11 +90,8 @@ def _run_composed(plan: RunPlan, progress: bool) -> int:
             )
         return False
 
-    # One parameter file for every node (composed runs have one robot); run_nodes closes in reverse
-    # order, so the recorder, first in the plan, is closed last and has everything the others sent.
-    ros_args = ["fear_ros", "--ros-args", "--params-file", str(plan.params_path)]
     try:
-        code = run_nodes([build(spec) for spec in plan.nodes], ros_args, stop_when=report)
+        code, _ = run_composed(plan, "fear_ros", stop_when=report, built=nodes)
     finally:  # run_nodes turns SIGTERM and Ctrl-C into a clean stop
         report(final=True)
         bar.close()

@@ -25,7 +25,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +39,7 @@ from fear_ros.config import BagEnvNodeOptions, ConfigError, ExperimentConfig, ex
 from fear_ros.core.checkpoint import load_checkpoint
 from fear_ros.core.stepping import StepEvent
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
-from fear_ros.nodes.node_main import FearRosNode, run_nodes
+from fear_ros.nodes.node_main import FearRosNode, run_composed, run_nodes
 from fear_ros.nodes.parameters import declare_config
 from fear_ros.nodes.qos import DANGER_QOS
 from fear_ros.nodes.record_publisher import RecordPublisher
@@ -198,7 +197,7 @@ def replay_with_fear_node(
     """
     from fear_ros.bag.offline import load_config
     from fear_ros.bag.plots import plot_danger
-    from fear_ros.run_plan import NodeSpec, ReplayRequest, plan_replay
+    from fear_ros.run_plan import ReplayRequest, plan_replay
 
     check_readable(bag)  # one clear line now, rather than a node's fatal error and a failed replay
     if fear_checkpoint:
@@ -218,17 +217,7 @@ def replay_with_fear_node(
         )
     )
     plan.write()
-    nodes: dict[str, FearRosNode] = {}
-
-    def build(spec: NodeSpec) -> Callable[[], FearRosNode]:
-        def factory() -> FearRosNode:
-            nodes[spec.executable] = spec.node_class()()
-            return nodes[spec.executable]
-
-        return factory
-
-    ros_args = ["fear_ros_replay", "--ros-args", "--params-file", str(plan.params_path)]
-    code = run_nodes([build(spec) for spec in plan.nodes], ros_args)
+    code, nodes = run_composed(plan, "fear_ros_replay")
     if code or "bag_env_node" not in nodes:
         raise RuntimeError(f"replay failed (exit code {code}); see the log above")
     replay: BagEnvNode = nodes["bag_env_node"]  # type: ignore[assignment]

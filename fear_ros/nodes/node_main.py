@@ -9,6 +9,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import rclpy
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
@@ -19,6 +20,9 @@ from fear_ros.config import ConfigError
 from fear_ros.core.checkpoint import CheckpointError, load_checkpoint
 from fear_ros.nodes.parameters import warn_unknown_parameters
 from fear_ros.ros_domain import apply_training_defaults
+
+if TYPE_CHECKING:
+    from fear_ros.run_plan import NodeSpec, RunPlan
 
 #: Environment variable choosing the executor: ``events`` (default) or ``single``.
 EXECUTOR_ENV = "FEAR_ROS_EXECUTOR"
@@ -193,3 +197,27 @@ def run_nodes(
         signal.signal(signal.SIGTERM, previous_sigterm)
         signal.signal(signal.SIGINT, previous_sigint)
     return code
+
+
+def run_composed(
+    plan: RunPlan,
+    program: str,
+    stop_when: Callable[[], bool] | None = None,
+    built: dict[str, FearRosNode] | None = None,
+) -> tuple[int, dict[str, FearRosNode]]:
+    """A run plan's nodes in this process on one executor, on its one parameter file (:func:`run_nodes`).
+
+    ``built`` (executable -> node) is filled as the nodes start, so ``stop_when`` can watch them;
+    the plan lists the recorder first, and :func:`run_nodes` closes in reverse order, so it closes last.
+    """
+    built = {} if built is None else built
+
+    def factory(spec: NodeSpec) -> Callable[[], FearRosNode]:
+        def build() -> FearRosNode:
+            built[spec.executable] = spec.node_class()()
+            return built[spec.executable]
+
+        return build
+
+    ros_args = [program, "--ros-args", "--params-file", str(plan.params_path)]
+    return run_nodes([factory(spec) for spec in plan.nodes], ros_args, stop_when), built
