@@ -187,8 +187,12 @@ def plan_run(request: RunRequest) -> RunPlan:
         bag_path = Path(request.record).resolve()
         if bag_path.exists():
             raise ConfigError(f"--record: {bag_path} exists already; a bag is never overwritten")
+    requested = parameters
     parameters = _run_parameters(request, parameters, output_dir, bag_path)
     nodes, files = _nodes_and_files(request, parameters, output_dir, bag_path is not None)
+    # What --resume continues: the experiment as requested, without this launch's own additions (the
+    # recorder, its extra subscriber to wait for, the step log), which a resumed run gets only if asked.
+    files[output_dir / EXPERIMENT_FILE] = requested.to_dict()
     if realtime and not any(spec.executable == "robot_sim_node" for spec in nodes):
         notes.append(
             "real-time config without a robot_sim_node section: no env node is started; your robot stack "
@@ -331,11 +335,8 @@ def _nodes_and_files(
     """The node list (recorder first, the env side, fear_node, agent_node) and the files they read."""
     params_path = output_dir / PARAMS_FILE
     document = parameters.to_dict()
-    experiment_document = dict(document)
-    experiment_document.pop(node_section("recorder_node"), None)  # a resumed run does not record unasked
     files: dict[Path, dict[str, Any]] = {
         params_path: document,
-        output_dir / EXPERIMENT_FILE: experiment_document,
         output_dir / RESUME_PARAMS_FILE: {
             node_section(name): {"ros__parameters": {"resume": True}} for name in ("fear_node", "agent_node")
         },

@@ -162,3 +162,16 @@ def test_a_corrupt_checkpoint_is_not_respawned_into_a_fresh_start(tmp_path, ros_
     assert resumed.returncode != 0
     assert "agent_node exited with 2: respawn" not in resumed.stderr  # a load failure is final
     assert checkpoint.read_bytes() == corrupt and (out / "summary.json").read_bytes() == summary
+
+
+def test_the_experiment_a_resume_continues_has_none_of_this_launchs_additions(tmp_path):
+    out = tmp_path / "run"
+    plan = plan_run(RunRequest(str(SEEKER), str(out), record=str(tmp_path / "bag"), step_log=True))
+    plan.write()
+    launched = yaml.safe_load(plan.params_path.read_text())["/**/env_node"]["ros__parameters"]
+    assert launched["wait_for_subscribers"] == 3 and launched["step_log_path"]  # the recorder is waited for
+    (out / "agent.pt").write_bytes(b"stands for a checkpoint")
+    resumed = plan_run(RunRequest(None, str(out), resume=True))  # no --record this time
+    env = resumed.experiment.env_node
+    assert env.wait_for_subscribers == 2 and env.step_log_path == ""  # else env_node would wait forever
+    assert [spec.executable for spec in resumed.nodes] == ["env_node", "fear_node", "agent_node"]
