@@ -203,7 +203,7 @@ class PipelineObserver:
         from std_msgs.msg import UInt8
 
         from fear_ros import topics
-        from fear_ros.nodes.qos import DIAGNOSTICS_QOS
+        from fear_ros.qos import DIAGNOSTICS_QOS
 
         self.rclpy = rclpy
         self.clock = clock

@@ -117,7 +117,7 @@ class _ProgressListener:
         from fear_ros import topics
         from fear_ros.core.progress import TrainingProgress
         from fear_ros.nodes.diagnostics import status_values
-        from fear_ros.nodes.qos import DIAGNOSTICS_QOS
+        from fear_ros.qos import DIAGNOSTICS_QOS
 
         self.bar = TrainingProgress(total_steps, enabled=progress, description="multi-process")
         rclpy.init(args=["fear_ros_launcher"], signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)

@@ -19,7 +19,7 @@ from std_msgs.msg import Float32
 from fear_ros.bag.records import read_bag
 from fear_ros.core.checkpoint import FEAR_CHECKPOINT, load_checkpoint
 from fear_ros.launcher import launch
-from fear_ros.nodes.qos import STEP_QOS
+from fear_ros.qos import STEP_QOS
 from fear_ros.run_plan import RunRequest
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "adventure_seeker.yaml"

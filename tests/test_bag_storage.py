@@ -10,7 +10,7 @@ from std_msgs.msg import Float32
 
 from fear_ros.bag.adapters import serialize
 from fear_ros.bag.storage import SEQUENCE_KEY, BagError, BagWriter, SequenceRanges, qos_to_rosbags
-from fear_ros.nodes.qos import STEP_QOS
+from fear_ros.qos import STEP_QOS
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 

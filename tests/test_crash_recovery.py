@@ -22,7 +22,7 @@ from fear_ros import topics
 from fear_ros.core.checkpoint import FEAR_CHECKPOINT, FEAR_FORMAT, load_checkpoint
 from fear_ros.core.danger_log import DANGER_LOG, DangerLog
 from fear_ros.core.stepping import StepEvent
-from fear_ros.nodes.qos import LATCHED_QOS
+from fear_ros.qos import LATCHED_QOS
 from fear_ros.nodes.record_publisher import RecordPublisher
 from fear_ros.nodes.record_subscriber import EnvInfo
 

@@ -423,7 +423,7 @@ def test_hostile_first_env_info_builds_nothing(ros, node_name, text, kind):
 def test_labelled_record_acknowledgements_survive_fuzzing(ros):
     """Any UInt64 is a valid acknowledgement; it only decides when a stopping agent stops waiting for fear_node."""
     from fear_ros.nodes.agent_node import AgentNode
-    from fear_ros.nodes.qos import LATCHED_QOS
+    from fear_ros.qos import LATCHED_QOS
 
     ros()
     rng = np.random.default_rng([SEED, 6])
@@ -904,7 +904,7 @@ def test_bag_env_node_danger_scores_survive_fuzzing(ros, tmp_path):
 
 def test_rejections_reach_the_diagnostics_topic_over_dds(ros):
     from fear_ros.nodes.env_node import EnvNode
-    from fear_ros.nodes.qos import ACTION_QOS, DIAGNOSTICS_QOS
+    from fear_ros.qos import ACTION_QOS, DIAGNOSTICS_QOS
 
     ros()
     env = EnvNode()

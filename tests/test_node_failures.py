@@ -28,7 +28,7 @@ from fear_ros import topics
 from fear_ros.core.checkpoint import FEAR_CHECKPOINT, FEAR_FORMAT, load_checkpoint
 from fear_ros.core.danger_log import DANGER_LOG, DangerLog
 from fear_ros.nodes.diagnostics import status_values
-from fear_ros.nodes.qos import DIAGNOSTICS_QOS
+from fear_ros.qos import DIAGNOSTICS_QOS
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "adventure_seeker.yaml"
 TOTAL_STEPS = 5000

@@ -28,7 +28,7 @@ from fear_ros.nodes.publisher_guard import (
     pipeline_topics,
     unexpected_publishers,
 )
-from fear_ros.nodes.qos import DANGER_QOS, LATCHED_QOS, STEP_QOS
+from fear_ros.qos import DANGER_QOS, LATCHED_QOS, STEP_QOS
 from fear_ros.nodes.record_publisher import RecordPublisher
 from fear_ros.nodes.record_subscriber import EnvInfo
 from msg_adapters.arrays import flat_parameters_to_msg

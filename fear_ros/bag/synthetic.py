@@ -21,7 +21,7 @@ from fear_ros.bag.storage import BagWriter, qos_to_rosbags
 from fear_ros.config import EnvConfig
 from fear_ros.core.stepping import StepEvent
 from fear_ros.envs.factory import describe_env, make_env
-from fear_ros.nodes.qos import LATCHED_QOS, STEP_QOS
+from fear_ros.qos import LATCHED_QOS, STEP_QOS
 from fear_ros.nodes.record_subscriber import EnvInfo
 from msg_adapters.observation import observation_message_type, observation_to_msg
 from msg_adapters.scalars import event_to_msg, flag_to_msg, reward_to_msg

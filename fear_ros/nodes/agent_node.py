@@ -50,7 +50,7 @@ from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
 from fear_ros.nodes.parameters import declare_config
 from fear_ros.nodes.publisher_guard import PublisherGuard
-from fear_ros.nodes.qos import ACTION_QOS, LATCHED_QOS
+from fear_ros.qos import ACTION_QOS, LATCHED_QOS
 from fear_ros.nodes.record_subscriber import EnvInfo, RecordSubscriber
 from fear_ros.nodes.run_log import RunLog
 from msg_adapters import MessageRejected

@@ -41,7 +41,7 @@ from fear_ros.core.stepping import StepEvent
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_composed, run_nodes
 from fear_ros.nodes.parameters import declare_config
-from fear_ros.nodes.qos import DANGER_QOS
+from fear_ros.qos import DANGER_QOS
 from fear_ros.nodes.record_publisher import RecordPublisher
 from fear_ros.nodes.record_subscriber import EnvInfo
 

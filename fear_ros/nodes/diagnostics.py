@@ -9,7 +9,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 
 from fear_ros import topics
-from fear_ros.nodes.qos import DIAGNOSTICS_QOS
+from fear_ros.qos import DIAGNOSTICS_QOS
 
 #: Diagnostics keys of rejection counts: ``rejected/<topic>/<kind>`` (the topic as the node names it).
 REJECTED_PREFIX = "rejected/"

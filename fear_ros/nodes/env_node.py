@@ -24,7 +24,7 @@ from fear_ros.nodes import graph
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
 from fear_ros.nodes.parameters import declare_config
-from fear_ros.nodes.qos import ACTION_QOS
+from fear_ros.qos import ACTION_QOS
 from fear_ros.nodes.record_publisher import RecordPublisher
 from fear_ros.nodes.record_subscriber import EnvInfo
 from fear_ros.nodes.run_log import RunLog

@@ -18,7 +18,7 @@ from std_srvs.srv import Empty as EmptyService
 
 from fear_ros.config import ConfigError
 from fear_ros.core.realtime import RealtimeStepper, TickAction, TickOutcome
-from fear_ros.nodes.qos import ACTION_QOS, ROBOT_INPUT_QOS
+from fear_ros.qos import ACTION_QOS, ROBOT_INPUT_QOS
 from fear_ros.nodes.record_publisher import RecordPublisher
 from fear_ros.nodes.record_subscriber import EnvInfo
 from msg_adapters import MessageRejected

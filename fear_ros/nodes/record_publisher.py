@@ -17,7 +17,7 @@ from std_msgs.msg import Bool, Float32, String, UInt8, UInt8MultiArray
 
 from fear_ros import topics
 from fear_ros.core.stepping import StepEvent
-from fear_ros.nodes.qos import LATCHED_QOS, STEP_QOS
+from fear_ros.qos import LATCHED_QOS, STEP_QOS
 from fear_ros.nodes.record_subscriber import EnvInfo
 from msg_adapters.observation import observation_message_type, observation_to_msg
 from msg_adapters.scalars import event_to_msg, flag_to_msg, reward_to_msg

@@ -21,7 +21,7 @@ from fear_ros.core.spaces import is_image_observation
 from fear_ros.core.stepping import StepAssembler, StepEvent, StepRecord
 from fear_ros.nodes import graph
 from fear_ros.nodes.diagnostics import RejectionCounter
-from fear_ros.nodes.qos import LATCHED_QOS, STEP_QOS
+from fear_ros.qos import LATCHED_QOS, STEP_QOS
 from msg_adapters import MessageRejected
 from msg_adapters.step_record import msg_to_record
 

@@ -47,7 +47,7 @@ from fear_ros.config import ConfigError, RecorderOptions
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
 from fear_ros.nodes.parameters import declare_config
-from fear_ros.nodes.qos import ACTION_QOS, DANGER_QOS, DIAGNOSTICS_QOS, LATCHED_QOS, STEP_QOS
+from fear_ros.qos import ACTION_QOS, DANGER_QOS, DIAGNOSTICS_QOS, LATCHED_QOS, STEP_QOS
 from msg_adapters import MessageRejected
 
 #: Pipeline topics whose type and QoS are fixed (``observation`` depends on the env).
