@@ -13,7 +13,7 @@ BIN    := $(VENV)/bin
 # Folders that may not exist yet in a fresh clone (git keeps no empty folders).
 SOURCES := $(wildcard fear_ros msg_adapters tests bench launch setup.py)
 
-.PHONY: help venv run train test lint format bench clean distclean
+.PHONY: help venv run train test lint format bench docs clean distclean
 
 help:  ## list the targets
 	@grep -E '^[a-z]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/'
@@ -40,6 +40,9 @@ format: venv  ## apply ruff's formatting and safe fixes
 
 bench: venv  ## reproduce the paper's experiments (long)
 	$(BIN)/python bench/learning.py
+
+docs: venv  ## regenerate the parameter tables in docs/parameters.md from fear_ros/config
+	$(BIN)/python -m fear_ros.config.reference
 
 clean:  ## remove build outputs and caches (keeps .venv and runs/)
 	rm -rf build install log .pytest_cache .ruff_cache *.egg-info
