@@ -1,0 +1,446 @@
+"""Run-time shield (issue 13): let a command through when its fear F(s, u) is low, else send a safer one.
+
+Everything here is ROS-free and clock-free: the caller passes the latest state, the requested command, the
+receive times (integer nanoseconds) and a batch scorer ``score(state, commands) -> dangers``; the shield
+returns the command to publish and why. A shield node turns messages into these calls.
+
+Commands are numpy values: a twist is a float array ``[linear_x, angular_z]`` (m/s, rad/s;
+:class:`TwistCommands`), a discrete action an ``np.int64`` index into the action set
+(:class:`DiscreteActions`). The scorer receives one command per row: an ``(n, 2)`` float array or an
+``(n,)`` integer array.
+
+Escape motions stay possible next to an obstacle (collision_monitor's known failure is freezing a robot
+that is already inside its stop zone): the shield judges each *command* by its own danger, never the state
+alone, so a rotation or reverse the agent asks for passes when it is safe, and the candidate set always
+holds rotations in place, where stop is one more candidate, scored like the others, not a privileged answer.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from enum import Enum
+from numbers import Integral
+
+import numpy as np
+
+from fear_ros.config.fields import ConfigError, param, validate
+
+#: F(s, u) for a batch: ``score(state, commands)`` returns one danger in [0, 1] per row of ``commands``.
+Scorer = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+_NS_PER_S = 1_000_000_000
+
+
+class ShieldMode(Enum):
+    OBSERVE = "observe"  #: report what the shield would do; send every command unchanged
+    FILTER = "filter"  #: replace a dangerous command by the nearest safe candidate
+    STOP_ONLY = "stop_only"  #: replace a dangerous command by the safe command
+
+
+class Reason(Enum):
+    """Why the shield chose a command (a node can publish ``reason.value``)."""
+
+    PASS = "pass"  #: the request, unchanged
+    REPLACED = "replaced"  #: the candidate nearest the request among the safe ones
+    FALLBACK_LEAST_DANGEROUS = "fallback_least_dangerous"  #: nothing was safe: the least dangerous command
+    STOP = "stop"  #: stop_only mode: the safe command instead of a dangerous request
+    FAIL_SAFE_COMMAND_TIMEOUT = "fail_safe_command_timeout"  #: no request, or none for cmd_timeout_s
+    FAIL_SAFE_NO_MODEL = "fail_safe_no_model"  #: no fear model to score with yet
+    FAIL_SAFE_MISSING_STATE = "fail_safe_missing_state"  #: no state has arrived
+    FAIL_SAFE_STALE_STATE = "fail_safe_stale_state"  #: the state is older than max_state_age_s
+    FAIL_SAFE_NAN_SCORE = "fail_safe_nan_score"  #: F(s, u) of the request is NaN or infinite
+
+    @property
+    def is_fail_safe(self) -> bool:
+        return self.value.startswith("fail_safe")
+
+
+@dataclass
+class ShieldOptions:
+    """How the shield judges and replaces commands; times in seconds, speeds in m/s and rad/s."""
+
+    mode: str = param(
+        "filter",
+        "observe: pass every command, report what filter would do; filter: nearest safe candidate; stop_only: stop",
+        choices=tuple(m.value for m in ShieldMode),
+    )
+    on_threshold: float = param(0.5, "Start intervening when F(s, u) of the request exceeds this", 0.0, 1.0)
+    off_threshold: float = param(
+        0.4,
+        "Stop intervening once F(s, u) of the request is at or under this and the hold has passed; "
+        "while intervening, a candidate is safe at or under this",
+        0.0,
+        1.0,
+    )
+    min_hold_ticks: int = param(0, "Once intervening, intervene for at least this many scored commands", 0)
+    min_hold_s: float = param(0.0, "Once intervening, intervene for at least this long", 0.0)
+    max_state_age_s: float = param(0.5, "A state older than this is stale: send the safe command", 0.0)
+    cmd_timeout_s: float = param(0.5, "No request for this long: send the safe command", 0.0)
+    max_linear_x: float = param(0.5, "Divides linear_x in the distance between twists (m/s)", 0.0)
+    max_angular_z: float = param(1.0, "Divides angular_z in the distance between twists (rad/s)", 0.0)
+    scale_factors: list[float] = param([0.75, 0.5, 0.25], "The request scaled by each: the slower candidates")
+    rotation_speed: float = param(0.5, "Angular speed of the two rotations in place, always candidates", 0.0)
+    reverse_speed: float = param(0.1, "Speed of the straight reverse candidate; 0 leaves it out", 0.0)
+
+    def check(self) -> None:
+        """The rules that span fields (ranges are checked from the ``param`` declarations)."""
+        if self.on_threshold < self.off_threshold:
+            raise ConfigError(f"on_threshold {self.on_threshold} is below off_threshold {self.off_threshold}")
+        for name in ("cmd_timeout_s", "max_linear_x", "max_angular_z", "rotation_speed"):
+            if not getattr(self, name) > 0.0:
+                raise ConfigError(f"parameter '{name}' must be positive, got {getattr(self, name)}")
+        if not all(isinstance(f, float | int) and 0.0 < f < 1.0 for f in self.scale_factors):
+            raise ConfigError(f"scale_factors must each be in (0, 1), got {self.scale_factors}")
+
+
+def is_escape_motion(linear_x: float, angular_z: float) -> bool:
+    """A motion that does not drive forward: a rotation in place or any reverse (how a robot backs off)."""
+    return linear_x < 0.0 or (linear_x == 0.0 and angular_z != 0.0)
+
+
+class TwistCommands:
+    """Planar twists ``[linear_x, angular_z]``; the distance is Euclidean after dividing by the limits.
+
+    Dividing by ``max_linear_x`` and ``max_angular_z`` makes a full-speed change of either axis count the
+    same, whatever the units. The safe command is the zero twist.
+    """
+
+    def __init__(
+        self,
+        max_linear_x: float,
+        max_angular_z: float,
+        scale_factors: Sequence[float],
+        rotation_speed: float,
+        reverse_speed: float,
+    ) -> None:
+        self.limits = np.array([max_linear_x, max_angular_z], np.float64)
+        self.scale_factors = tuple(float(f) for f in scale_factors)
+        self.rotation_speed = float(rotation_speed)
+        self.reverse_speed = float(reverse_speed)
+        self.safe_command = np.zeros(2)
+
+    @classmethod
+    def from_options(cls, options: ShieldOptions) -> TwistCommands:
+        return cls(
+            options.max_linear_x,
+            options.max_angular_z,
+            options.scale_factors,
+            options.rotation_speed,
+            options.reverse_speed,
+        )
+
+    def as_command(self, command: object) -> np.ndarray:
+        """``command`` as a float array of shape (2,); ``ValueError`` unless two finite numbers."""
+        arr = np.asarray(command, dtype=np.float64)
+        if arr.shape != (2,) or not np.all(np.isfinite(arr)):
+            raise ValueError(f"a twist command is two finite numbers [linear_x, angular_z], got {command!r}")
+        return arr
+
+    def candidates(self, requested: np.ndarray) -> np.ndarray:
+        """The request slowed by each scale factor, the rotations in place (+, -), reverse, stop, in that order.
+
+        The order breaks exact ties (motions before stop). A row equal to the request or to an earlier row
+        is dropped, so a stopped robot's candidates are the rotations and the reverse.
+        """
+        rows = [requested * factor for factor in self.scale_factors]
+        rows += [np.array([0.0, self.rotation_speed]), np.array([0.0, -self.rotation_speed])]
+        if self.reverse_speed > 0.0:
+            rows.append(np.array([-self.reverse_speed, 0.0]))
+        rows.append(self.safe_command)
+        kept: list[np.ndarray] = []
+        for row in rows:
+            if not any(np.array_equal(row, seen) for seen in [requested, *kept]):
+                kept.append(row)
+        return np.array(kept).reshape(-1, 2)
+
+    def distances(self, requested: np.ndarray, commands: np.ndarray) -> np.ndarray:
+        return np.linalg.norm((commands - requested) / self.limits, axis=1)
+
+
+class DiscreteActions:
+    """A discrete action set (the ``action`` topic): every other action is a candidate.
+
+    With a twist table the distance between two actions is the distance between their twists, each axis
+    divided by the table's largest magnitude on it; without one, the shield knows nothing about how actions
+    relate, so every other action is equally far (0 for the same action, 1 otherwise) and the choice among
+    safe ones falls to the least dangerous. The candidate set is the action set, nothing added: whether it
+    holds an escape motion is the table's business (:meth:`escape_actions` lets a node warn).
+    """
+
+    def __init__(self, num_actions: int, safe_action: int, twists: Sequence[Sequence[float]] | None = None) -> None:
+        if num_actions < 1:
+            raise ValueError(f"an action set has at least one action, got {num_actions}")
+        self.num_actions = num_actions
+        self.twists: np.ndarray | None = None
+        self._normalised: np.ndarray | None = None
+        if twists is not None:
+            table = np.asarray(twists, np.float64)
+            if table.shape != (num_actions, 2):
+                raise ValueError(f"need a ({num_actions}, 2) twist table, got shape {table.shape}")
+            spread = np.abs(table).max(axis=0)
+            self.twists = table
+            self._normalised = table / np.where(spread > 0.0, spread, 1.0)
+        self.safe_command = self.as_command(safe_action)
+
+    @classmethod
+    def from_twist_table(cls, twists: Sequence[Sequence[float]], safe_action: int | None = None) -> DiscreteActions:
+        """The actions of a twist table; the safe action defaults to its zero-twist (stop) entry."""
+        if safe_action is None:
+            stops = [i for i, twist in enumerate(twists) if all(v == 0.0 for v in twist)]
+            if not stops:
+                raise ValueError("the twist table has no [0, 0] entry; configure the safe action explicitly")
+            safe_action = stops[0]
+        return cls(len(twists), safe_action, twists)
+
+    def as_command(self, command: object) -> np.ndarray:
+        """``command`` as an ``np.int64``; ``ValueError`` unless an integer in range."""
+        value = command.item() if isinstance(command, np.ndarray) and command.shape == () else command
+        if isinstance(value, bool | np.bool_) or not isinstance(value, Integral):
+            raise ValueError(f"an action is an integer, got {command!r}")
+        if not 0 <= value < self.num_actions:
+            raise ValueError(f"action {value} outside [0, {self.num_actions})")
+        return np.int64(value)
+
+    def candidates(self, requested: np.ndarray) -> np.ndarray:
+        """Every action but the request, in index order (lower indices win exact ties)."""
+        return np.array([a for a in range(self.num_actions) if a != requested], np.int64)
+
+    def distances(self, requested: np.ndarray, commands: np.ndarray) -> np.ndarray:
+        if self._normalised is None:
+            return (commands != requested).astype(np.float64)
+        return np.linalg.norm(self._normalised[commands] - self._normalised[requested], axis=1)
+
+    def escape_actions(self) -> tuple[int, ...]:
+        """The table's rotations in place and reverses (empty without a table)."""
+        if self.twists is None:
+            return ()
+        return tuple(i for i, (linear_x, angular_z) in enumerate(self.twists) if is_escape_motion(linear_x, angular_z))
+
+
+#: What the shield needs of a kind of command: ``safe_command``, ``as_command``, ``candidates``, ``distances``.
+CommandSpace = TwistCommands | DiscreteActions
+
+
+@dataclass(frozen=True)
+class ScoredCommands:
+    """The request (row 0) and its candidates, with F(s, u) of each and its distance to the request."""
+
+    commands: np.ndarray
+    dangers: np.ndarray
+    distances: np.ndarray
+
+
+@dataclass(frozen=True)
+class Decision:
+    """The command the rule chose, why, and its danger (NaN where it was not scored)."""
+
+    command: np.ndarray
+    reason: Reason
+    danger: float
+
+
+def choose_candidate(scored: ScoredCommands, safe_threshold: float) -> tuple[int, Reason]:
+    """The row of the nearest candidate with danger at or under ``safe_threshold``, else the least dangerous.
+
+    The request (row 0) never replaces itself, but it takes part in the fallback: the shield never sends
+    something more dangerous than what was asked. Ties among safe candidates: the less dangerous, then the
+    earlier row; in the fallback: the nearer, then the earlier row. A non-finite danger counts as +inf:
+    never safe, last in the fallback.
+    """
+    dangers = np.where(np.isfinite(scored.dangers), scored.dangers, np.inf)
+    rows = np.arange(len(dangers))
+    safe = rows[(rows > 0) & (dangers <= safe_threshold)]
+    if safe.size:
+        nearest = np.lexsort((safe, dangers[safe], scored.distances[safe]))[0]
+        return int(safe[nearest]), Reason.REPLACED
+    least = np.lexsort((rows, scored.distances, dangers))[0]
+    return int(least), Reason.FALLBACK_LEAST_DANGEROUS
+
+
+def decide(
+    scored: ScoredCommands, intervene: bool, mode: ShieldMode, safe_threshold: float, safe_command: np.ndarray
+) -> Decision:
+    """The shield's rule for one scored request. Observe mode decides as filter does: what it *would* send."""
+    if not intervene:
+        return Decision(scored.commands[0], Reason.PASS, float(scored.dangers[0]))
+    if mode is ShieldMode.STOP_ONLY:
+        stop_rows = [i for i, command in enumerate(scored.commands) if np.array_equal(command, safe_command)]
+        return Decision(safe_command, Reason.STOP, float(scored.dangers[stop_rows[0]]) if stop_rows else math.nan)
+    row, reason = choose_candidate(scored, safe_threshold)
+    return Decision(scored.commands[row], reason, float(scored.dangers[row]))
+
+
+def hysteresis_engaged(
+    was_engaged: bool, danger: float, on_threshold: float, off_threshold: float, hold_done: bool
+) -> bool:
+    """Start intervening above ``on_threshold``; once on, stay on until at or under ``off_threshold`` and held.
+
+    Noise between the two thresholds changes nothing, so the output does not chatter.
+    """
+    if not was_engaged:
+        return danger > on_threshold
+    return danger > off_threshold or not hold_done
+
+
+@dataclass
+class ShieldCounters:
+    """What the shield decided so far; in observe mode, what it would have decided."""
+
+    ticks: int = 0
+    passes: int = 0
+    #: Requests the rule did not pass: replaced + fallbacks + stops.
+    interventions: int = 0
+    replaced: int = 0
+    fallbacks: int = 0
+    stops: int = 0
+    #: Times the hysteresis switched on.
+    engagements: int = 0
+    fail_safe_ticks: Counter[Reason] = field(default_factory=Counter)
+    #: Runs of consecutive fail-safe ticks with the same cause (each warned once).
+    fail_safe_episodes: Counter[Reason] = field(default_factory=Counter)
+
+
+_COUNTER_OF = {
+    Reason.PASS: "passes",
+    Reason.REPLACED: "replaced",
+    Reason.FALLBACK_LEAST_DANGEROUS: "fallbacks",
+    Reason.STOP: "stops",
+}
+
+
+@dataclass(frozen=True)
+class ShieldOutcome:
+    """What to publish, and the rule's decision (which differs from ``command`` only in observe mode)."""
+
+    command: np.ndarray
+    decision: Decision
+    #: F(s, u) of the request; NaN when it was not scored.
+    requested_danger: float
+    engaged: bool
+    #: A line to log: set on the first tick of each fail-safe episode, None otherwise.
+    warning: str | None = None
+
+
+class Shield:
+    """The decision rule with hysteresis, modes, fail-safes and counters around it.
+
+    Fail-safes, checked in this order, each send ``space.safe_command`` (observe mode still passes the
+    request, except on a command timeout, where there is nothing fresh to pass): no request or one older than
+    ``cmd_timeout_s``; no model; no state; a state older than ``max_state_age_s`` (a stamp in the future is
+    fresh); a non-finite F(s, u) of the request (the model is broken for this state; a non-finite candidate
+    is merely never chosen). Fail-safe ticks leave the hysteresis as it was.
+    """
+
+    def __init__(self, options: ShieldOptions, space: CommandSpace) -> None:
+        validate(options)
+        self.options = options
+        self.space = space
+        self.mode = ShieldMode(options.mode)
+        self.counters = ShieldCounters()
+        self.engaged = False
+        self._engaged_since_ns = 0
+        self._engaged_ticks = 0
+        self._min_hold_ns = round(options.min_hold_s * _NS_PER_S)
+        self._fail_safe_cause: Reason | None = None
+
+    def step(
+        self,
+        now_ns: int,
+        command: object | None,
+        command_stamp_ns: int | None,
+        state: np.ndarray | None,
+        state_stamp_ns: int | None,
+        score: Scorer | None,
+    ) -> ShieldOutcome:
+        """Decide what to publish for the latest request (called per request and on a timer)."""
+        self.counters.ticks += 1
+        requested = None if command is None else self.space.as_command(command)
+        failure = self._fail_safe_check(now_ns, requested, command_stamp_ns, state, state_stamp_ns, score)
+        if failure is not None:
+            return self._fail_safe(*failure, requested, requested_danger=math.nan)
+        assert requested is not None and state is not None and score is not None  # the checks above
+        scored = self._score(state, requested, score)
+        requested_danger = float(scored.dangers[0])
+        if not math.isfinite(requested_danger):
+            return self._fail_safe(
+                Reason.FAIL_SAFE_NAN_SCORE, f"F(s, u) = {requested_danger}", requested, requested_danger
+            )
+        self._fail_safe_cause = None
+        intervene = self._update_hysteresis(requested_danger, now_ns)
+        decision = decide(scored, intervene, self.mode, self.options.off_threshold, self.space.safe_command)
+        self._count(decision.reason)
+        sent = requested if self.mode is ShieldMode.OBSERVE else decision.command
+        return ShieldOutcome(sent, decision, requested_danger, intervene)
+
+    def _fail_safe_check(
+        self,
+        now_ns: int,
+        requested: np.ndarray | None,
+        command_stamp_ns: int | None,
+        state: np.ndarray | None,
+        state_stamp_ns: int | None,
+        score: Scorer | None,
+    ) -> tuple[Reason, str] | None:
+        """The first fail-safe cause that holds, with a detail for the warning, or None."""
+        options = self.options
+        if requested is None or command_stamp_ns is None:
+            return Reason.FAIL_SAFE_COMMAND_TIMEOUT, "no command received yet"
+        command_age_s = (now_ns - command_stamp_ns) / _NS_PER_S
+        if command_age_s > options.cmd_timeout_s:
+            return Reason.FAIL_SAFE_COMMAND_TIMEOUT, f"last command {command_age_s:.3f} s old > {options.cmd_timeout_s}"
+        if score is None:
+            return Reason.FAIL_SAFE_NO_MODEL, "no fear model yet"
+        if state is None or state_stamp_ns is None:
+            return Reason.FAIL_SAFE_MISSING_STATE, "no state received yet"
+        state_age_s = (now_ns - state_stamp_ns) / _NS_PER_S
+        if state_age_s > options.max_state_age_s:
+            return Reason.FAIL_SAFE_STALE_STATE, f"state {state_age_s:.3f} s old > {options.max_state_age_s}"
+        return None
+
+    def _fail_safe(
+        self, cause: Reason, detail: str, requested: np.ndarray | None, requested_danger: float
+    ) -> ShieldOutcome:
+        """Count the fail-safe, warn on the first tick of its episode, send the safe command."""
+        self.counters.fail_safe_ticks[cause] += 1
+        # Observe mode passes the request through, unless there is no fresh one (a command timeout).
+        sent = self.space.safe_command
+        if self.mode is ShieldMode.OBSERVE and requested is not None and cause is not Reason.FAIL_SAFE_COMMAND_TIMEOUT:
+            sent = requested
+        warning = None
+        if cause is not self._fail_safe_cause:
+            self.counters.fail_safe_episodes[cause] += 1
+            action = "sending the safe command" if sent is self.space.safe_command else "passing commands (observe)"
+            warning = f"shield {cause.value}: {detail}; {action} until it clears"
+        self._fail_safe_cause = cause
+        decision = Decision(self.space.safe_command, cause, math.nan)
+        return ShieldOutcome(sent, decision, requested_danger, self.engaged, warning)
+
+    def _score(self, state: np.ndarray, requested: np.ndarray, score: Scorer) -> ScoredCommands:
+        """One batch call: the request first, then its candidates."""
+        commands = np.concatenate([requested[np.newaxis], self.space.candidates(requested)])
+        dangers = np.asarray(score(state, commands), np.float64)
+        if dangers.shape != (len(commands),):
+            raise ValueError(f"score returned shape {dangers.shape} for {len(commands)} commands")
+        return ScoredCommands(commands, dangers, self.space.distances(requested, commands))
+
+    def _update_hysteresis(self, danger: float, now_ns: int) -> bool:
+        options = self.options
+        hold_done = (
+            self._engaged_ticks >= options.min_hold_ticks and now_ns - self._engaged_since_ns >= self._min_hold_ns
+        )
+        engaged = hysteresis_engaged(self.engaged, danger, options.on_threshold, options.off_threshold, hold_done)
+        if engaged and not self.engaged:
+            self.counters.engagements += 1
+            self._engaged_since_ns = now_ns
+            self._engaged_ticks = 0
+        self._engaged_ticks += engaged
+        self.engaged = engaged
+        return engaged
+
+    def _count(self, reason: Reason) -> None:
+        name = _COUNTER_OF[reason]
+        setattr(self.counters, name, getattr(self.counters, name) + 1)
+        self.counters.interventions += reason is not Reason.PASS
