@@ -8,7 +8,7 @@ Modules
     ``observation``  picks Image or Float32MultiArray for an observation space and converts both ways
 
 Each module writes ``array.array`` into message arrays and reads them with ``np.frombuffer``:
-rclpy converts lists and ndarrays element by element (SPEC §5). None of them needs ``rclpy.init``.
+rclpy converts lists and ndarrays element by element (docs/topics.md). None of them needs ``rclpy.init``.
 """
 
 from msg_adapters.errors import KINDS, MessageRejected

@@ -10,7 +10,7 @@ Array messages
 Speed
     ``data`` is assigned as ``array.array(typecode, arr.tobytes())``: rclpy's generated setter
     keeps (or memcpy-copies) an ``array.array`` of its own typecode, whereas a list or ndarray is
-    converted element by element (about 1 ms for 28 KB, SPEC §5). :func:`to_array` reads with
+    converted element by element (about 1 ms for 28 KB, docs/topics.md). :func:`to_array` reads with
     ``np.frombuffer``, so the result is a zero-copy view of ``msg.data``.
 
 Aliasing

@@ -99,7 +99,7 @@ def test_seaquest_life_loss_is_a_catastrophe_but_not_an_episode_end() -> None:
 
 
 def freeway_up_run(steps: int = 2000) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Hold UP (as SPEC's check does); return the chicken's height, rewards and flags per step (index 0 = reset)."""
+    """Hold UP (as in docs/algorithm.md); return the chicken's height, rewards and flags per step (index 0 = reset)."""
     env = FreewayCollisionCatastrophe(make_atari_env("ALE/Freeway-v5", seed=0))
     _, info = env.reset()
     heights, rewards, flags = [env.chicken_y()], [0.0], [info["catastrophe"]]

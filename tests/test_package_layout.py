@@ -22,7 +22,7 @@ REPO = Path(__file__).resolve().parents[1]
 PACKAGE = "fear_ros"
 NODE_EXECUTABLES = ("env_node", "fear_node", "agent_node")
 EXECUTABLES = (*NODE_EXECUTABLES, "fear-ros")
-# Files users are told about (README, Makefile); every other config/launch file is checked by the set comparison.
+# Files users are told about (README, docs/, Makefile); every other config/launch file is checked by the set comparison.
 SHIPPED_CONFIG = ("adventure_seeker.yaml",)
 SHIPPED_LAUNCH = ("fear_pipeline.launch.py",)
 PYTHON_LIB = f"lib/python{sys.version_info.major}.{sys.version_info.minor}/site-packages"
@@ -230,7 +230,7 @@ def test_pip_puts_console_scripts_in_bin(pip_prefix):
     for name in EXECUTABLES:
         script = pip_prefix / "bin" / name
         assert os.access(script, os.X_OK), f"{script} missing or not executable"
-    # What SPEC 4 warns about: pip ignores setup.cfg's install_scripts, so `ros2 run` finds no executable.
+    # What docs/running.md warns about: pip ignores setup.cfg's install_scripts, so `ros2 run` finds no executable.
     assert not (pip_prefix / "lib" / PACKAGE).exists()
 
 

@@ -1,6 +1,6 @@
 """Replay buffer D, the danger and safe state buffers D_D / D_S, and the labelling that fills them.
 
-Labelling rule (Algorithm 1, resolved in SPEC §2). A *segment* is an episode, or one life in Atari.
+Labelling rule (Algorithm 1, resolved in docs/algorithm.md). A *segment* is an episode, or one life in Atari.
 When a catastrophe follows state s_t, the danger window is the ``fear_radius`` (k_r) states
 s_{t-k_r+1} … s_t. The paper's pseudo-code says s_{t-k_r} … s_t (k_r + 1 states) while its text
 says "the preceding k_r states"; we follow the text, so k_r counts exactly the dangerous states.

@@ -28,7 +28,7 @@ def intrinsic_fear_target(
     gamma: float,
     fear_factor: float,
 ) -> torch.Tensor:
-    """The Q-learning target y with the fear penalty (SPEC §2).
+    """The Q-learning target y with the fear penalty (docs/algorithm.md, The Q target).
 
     - terminal with catastrophe:    y = r - lambda_t
     - terminal without catastrophe: y = r

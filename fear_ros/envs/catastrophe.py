@@ -1,7 +1,7 @@
 """Wrappers that label catastrophes: each puts a bool ``info["catastrophe"]`` on every step
 (and ``False`` on every reset), so the rest of the system reads one signal whatever the env.
 
-Which signal means "catastrophe" differs per environment (SPEC section 2, Environments):
+Which signal means "catastrophe" differs per environment (docs/algorithm.md, Environments):
 
 - :class:`TerminationCatastrophe`: an early termination (CartPole: the pole fell or the cart
   left the track). A truncation (time limit) is not a catastrophe.
