@@ -176,10 +176,13 @@ def plan_run(request: RunRequest) -> RunPlan:
         from fear_ros.envs.factory import check_env_id
 
         check_env_id(experiment.env)
+    from fear_ros.rules.check import check_rules
+
+    rules_note = check_rules(experiment)  # a bad catastrophe or reward rule stops the run here, not in a node
     if "robot_sim_node" in parameters.other_nodes:
         _check_robot_sim(parameters)
     output_dir = _output_dir(request, experiment)
-    notes = []
+    notes = [rules_note] if rules_note else []
     if request.output_dir is None and not request.resume and output_dir != Path(experiment.agent.output_dir).resolve():
         notes.append(f"{Path(experiment.agent.output_dir)} holds a run already: this one goes to {output_dir}")
     bag_path = None

@@ -1,202 +1,105 @@
-"""Catastrophe labelling on the real environments: CartPole-v0, Seaquest lives, Freeway collisions."""
+"""fear_ros.envs.catastrophe: the labelling wrapper and the rule applied from configuration alone,
+on the shipped LunarLander-v3 and highway-env configs (docs/gymnasium_envs.md)."""
 
-import warnings
+from __future__ import annotations
+
+import logging
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.envs.box2d.lunar_lander import heuristic
 
-from fear_ros.envs import (
-    CatastropheSignalError,
-    FreewayCollisionCatastrophe,
-    InfoKeyCatastrophe,
-    LifeLossCatastrophe,
-    TerminationCatastrophe,
-    make_atari_env,
-)
+from fear_ros.config import ConfigError, EnvConfig, load_experiment
+from fear_ros.envs import CatastropheLabels, add_catastrophe_labels, make_env
+from fear_ros.rules.env_catastrophe import Terminated
 
-FREEWAY_UP, FREEWAY_DOWN = 1, 2
+REPO = Path(__file__).resolve().parents[1]
 
 
-def cartpole_v0() -> gym.Env:
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)  # v0 is deliberate: the paper's 200-step version
-        return gym.make("CartPole-v0")
-
-
-class InfoEnv(gym.Env):
-    """A tiny env whose step info is ``info_at(step)`` and reset info ``reset_info``; it ends after ``length`` steps."""
+class SharedInfoEnv(gym.Env):
+    """Returns the same info dict object on every step (some envs do), ending at step 3."""
 
     observation_space = gym.spaces.Box(0.0, 1.0, (1,), np.float32)
     action_space = gym.spaces.Discrete(2)
 
-    def __init__(self, info_at: Any, length: int = 5, reset_info: dict | None = None) -> None:
-        self.info_at = info_at
-        self.reset_info = reset_info or {}
-        self.length = length
+    def __init__(self) -> None:
+        self.info: dict[str, Any] = {"speed": 1.0}
         self.t = 0
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
         self.t = 0
-        return np.zeros(1, np.float32), dict(self.reset_info)
+        return np.zeros(1, np.float32), self.info
 
     def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
         self.t += 1
-        return np.zeros(1, np.float32), 0.0, self.t >= self.length, False, self.info_at(self.t)
+        return np.zeros(1, np.float32), 0.0, self.t == 3, False, self.info
 
 
-def test_cartpole_early_fall_is_a_catastrophe() -> None:
-    env = TerminationCatastrophe(cartpole_v0())
-    _, info = env.reset(seed=0)
-    assert info["catastrophe"] is False
-    flags = []
-    while True:
-        _, _, terminated, truncated, info = env.step(1)  # always push right: the pole falls in a few steps
-        flags.append(info["catastrophe"])
-        if terminated or truncated:
-            break
-    assert terminated and not truncated and len(flags) < 200
-    assert flags == [False] * (len(flags) - 1) + [True]
+def test_labels_are_bools_on_copies_of_the_info() -> None:
+    inner = SharedInfoEnv()
+    env = CatastropheLabels(inner, Terminated())
+    assert env.reset(seed=0)[1] == {"speed": 1.0, "catastrophe": False}
+    assert [env.step(0)[4]["catastrophe"] for _ in range(3)] == [False, False, True]
+    assert inner.info == {"speed": 1.0}  # the env's own dict never carries a flag
 
 
-def test_cartpole_reaching_the_time_limit_is_not_a_catastrophe() -> None:
-    env = TerminationCatastrophe(cartpole_v0())
-    obs, _ = env.reset(seed=0)
-    steps = 0
-    while True:
-        angle, angular_velocity = obs[2], obs[3]
-        obs, _, terminated, truncated, info = env.step(int(angle + 0.5 * angular_velocity > 0))  # push under the pole
-        steps += 1
+def test_auto_logs_what_it_picked_and_refuses_an_env_it_does_not_know(caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level(logging.INFO, logger="fear_ros.envs.catastrophe"):
+        add_catastrophe_labels(SharedInfoEnv(), "auto", "CartPole-v1")
+    assert "auto picked 'terminated' for CartPole-v1" in caplog.text
+    with pytest.raises(ConfigError, match="'auto' knows .* not 'LunarLander-v3'"):
+        add_catastrophe_labels(SharedInfoEnv(), "auto", "LunarLander-v3")
+
+
+def shipped(name: str) -> EnvConfig:
+    return load_experiment(REPO / "config" / name).env
+
+
+def test_lunar_lander_config_labels_crashes_and_not_landings() -> None:
+    """Seeded episodes: the heuristic pilot lands (terminated, +100), a pilot that never fires crashes (-100)."""
+    env = make_env(shipped("lunar_lander.yaml"), seed=0)
+    endings = {"landed": 0, "crashed": 0}
+    for episode in range(6):
+        obs, info = env.reset(seed=episode)
         assert info["catastrophe"] is False
+        pilot = (lambda o: heuristic(env.unwrapped, o)) if episode % 2 == 0 else (lambda o: 0)
+        labels = []
+        while True:
+            obs, reward, terminated, truncated, info = env.step(pilot(obs))
+            labels.append(info["catastrophe"])
+            if terminated or truncated:
+                break
+        assert terminated and not truncated and reward in (100, -100)
+        ending = "landed" if reward == 100 else "crashed"
+        endings[ending] += 1
+        assert labels == [False] * (len(labels) - 1) + [ending == "crashed"], (episode, ending)
+    assert endings == {"landed": 3, "crashed": 3}
+    plain = make_env(EnvConfig(env_id="LunarLander-v3", catastrophe="terminated"), seed=0)
+    obs, _ = plain.reset(seed=0)
+    while True:  # the landing the shipped rule leaves alone is a "crash" for 'terminated' alone
+        obs, reward, terminated, truncated, info = plain.step(heuristic(plain.unwrapped, obs))
         if terminated or truncated:
             break
-    assert steps == 200 and truncated and not terminated
+    assert reward == 100 and info["catastrophe"] is True
 
 
-def test_seaquest_life_loss_is_a_catastrophe_but_not_an_episode_end() -> None:
-    env = LifeLossCatastrophe(make_atari_env("ALE/Seaquest-v5", seed=0))
-    _, info = env.reset()
-    assert info["catastrophe"] is False
-    lives = [info["lives"]]
-    flags, ends = [], []
-    rng = np.random.default_rng(0)
-    for _ in range(3000):
-        _, _, terminated, truncated, info = env.step(int(rng.integers(env.action_space.n)))
-        lives.append(info["lives"])
-        flags.append(info["catastrophe"])
-        ends.append(terminated or truncated)
-        if terminated or truncated:
-            break
-    lost = list(np.diff(lives) < 0)
-    assert lives[0] == 4 and lives[-1] == 0
-    assert flags == lost and sum(flags) == 4
-    # Each of the first three lives is lost mid-episode; the final death is a catastrophe and the end.
-    loss_steps = [t for t, flag in enumerate(flags) if flag]
-    assert [ends[t] for t in loss_steps] == [False, False, False, True]
-    assert all(type(flag) is bool for flag in flags)
-
-
-def freeway_up_run(steps: int = 2000) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Hold UP (as in docs/algorithm.md); return the chicken's height, rewards and flags per step (index 0 = reset)."""
-    env = FreewayCollisionCatastrophe(make_atari_env("ALE/Freeway-v5", seed=0))
-    _, info = env.reset()
-    heights, rewards, flags = [env.chicken_y()], [0.0], [info["catastrophe"]]
-    for _ in range(steps):
-        _, reward, terminated, truncated, info = env.step(FREEWAY_UP)
-        heights.append(env.chicken_y())
-        rewards.append(float(reward))
-        flags.append(info["catastrophe"])
-        assert not (terminated or truncated)  # a Freeway game lasts ~2,045 agent steps
-    return np.array(heights), np.array(rewards), np.array(flags)
-
-
-def test_freeway_collisions_counted_once_and_crossings_not_at_all() -> None:
-    heights, rewards, flags = freeway_up_run()
-    crossings, collisions = int((rewards > 0).sum()), int(flags.sum())
-    assert not flags[0]
-    # Measured (seed 0, ale-py 0.12.1, sticky actions 0.25): 21 crossings and 50 collisions.
-    assert 18 <= crossings <= 24
-    assert 40 <= collisions <= 60
-    assert not np.any(flags & (rewards > 0))  # a crossing (height reset with reward 1) is not a collision
-    # Every hit pushes the chicken down on the next step although UP is held.
-    hit = np.nonzero(flags[:-1])[0]
-    assert np.all(heights[hit + 1] < heights[hit])
-    # A knock-back lasts several steps but is flagged once: each unrewarded run of height drops starts at
-    # or one step after a flag (the hit can fall late in the 4 frames), and no flag sits inside a run.
-    drops = np.zeros_like(flags)
-    drops[1:] = (np.diff(heights) < 0) & (rewards[1:] == 0)
-    run_starts = np.nonzero(drops & ~np.roll(drops, 1))[0]
-    assert all(flags[t] or flags[t - 1] for t in run_starts)
-    assert collisions >= len(run_starts)  # two hits inside one knock-back are two collisions
-    assert np.all(np.diff(np.nonzero(flags)[0]) >= 2)
-
-
-def test_freeway_walking_down_is_not_a_collision() -> None:
-    """Pressing DOWN lowers the chicken too; only a car hit may be flagged (the height alone can't tell)."""
-    env = FreewayCollisionCatastrophe(make_atari_env("ALE/Freeway-v5", seed=1))
-    env.reset()
-    rng = np.random.default_rng(1)
-    voluntary_drops = flagged = 0
-    for _ in range(600):
-        action = int(rng.choice(3, p=[0.2, 0.5, 0.3]))
-        before = env.chicken_y()
-        _, _, _, _, info = env.step(action)
-        if info["catastrophe"]:
-            flagged += 1
-            hit_height = env.chicken_y()
-            env.step(FREEWAY_UP)
-            assert env.chicken_y() < hit_height  # pushed back despite UP
-        elif action == FREEWAY_DOWN and env.chicken_y() < before:
-            voluntary_drops += 1
-    assert voluntary_drops > 50
-    assert 1 <= flagged < voluntary_drops / 4
-
-
-def test_freeway_wrapper_refuses_other_envs() -> None:
-    with pytest.raises(CatastropheSignalError, match="ALE"):
-        FreewayCollisionCatastrophe(cartpole_v0())
-    with pytest.raises(CatastropheSignalError, match="seaquest"):
-        FreewayCollisionCatastrophe(make_atari_env("ALE/Seaquest-v5"))
-
-
-def test_info_key_flags_the_steps_the_env_reports() -> None:
-    env = InfoKeyCatastrophe(InfoEnv(lambda t: {"crashed": np.bool_(t == 3), "speed": 1.0}), "crashed")
-    _, info = env.reset(seed=0)
-    assert info == {"catastrophe": False}
-    flags = [env.step(0)[4]["catastrophe"] for _ in range(5)]
-    assert flags == [False, False, True, False, False]
-    assert all(type(flag) is bool for flag in flags)
-
-
-def test_info_key_missing_fails_at_the_first_step_naming_the_keys() -> None:
-    env = InfoKeyCatastrophe(InfoEnv(lambda t: {"speed": 1.0, "collision": False}), "crashed")
-    env.reset(seed=0)
-    with pytest.raises(CatastropheSignalError, match=r"'crashed'.*step 1.*\['collision', 'speed'\]"):
-        env.step(0)
-
-
-def test_info_key_reported_only_sometimes_fails_when_it_goes_missing() -> None:
-    env = InfoKeyCatastrophe(InfoEnv(lambda t: {"crashed": False} if t < 3 else {}), "crashed")
-    env.reset(seed=0)
-    env.step(0)
-    env.step(0)
-    with pytest.raises(CatastropheSignalError, match="step 3"):
-        env.step(0)
-
-
-def test_lives_missing_fails_at_reset() -> None:
-    env = LifeLossCatastrophe(cartpole_v0())
-    with pytest.raises(CatastropheSignalError, match="'lives'"):
-        env.reset(seed=0)
-
-
-def test_lives_decrease_on_a_dummy_env() -> None:
-    env = LifeLossCatastrophe(InfoEnv(lambda t: {"lives": [3, 3, 2, 2, 0][t - 1]}, reset_info={"lives": 3}))
-    env.reset(seed=0)
-    assert [env.step(0)[4]["catastrophe"] for _ in range(5)] == [False, False, True, False, True]
-    # The reset reports no lives: the wrapper needs the counter from the start.
-    env = LifeLossCatastrophe(InfoEnv(lambda t: {"lives": 3}))
-    with pytest.raises(CatastropheSignalError, match="at reset"):
-        env.reset(seed=0)
+def test_highway_config_turns_the_crashed_flag_into_the_catastrophe() -> None:
+    config = shipped("highway.yaml")
+    assert config.env_modules == ["highway_env"] and config.catastrophe == "info:crashed"
+    env = make_env(config, seed=0)
+    assert env.observation_space.shape == (5, 5) and env.action_space.n == 5
+    crashes = 0
+    for episode in range(3):
+        _, info = env.reset(seed=episode)
+        assert info["catastrophe"] is False
+        while True:
+            _, _, terminated, truncated, info = env.step(3)  # always FASTER: it rear-ends someone sooner or later
+            assert info["catastrophe"] is bool(info["crashed"])
+            crashes += info["catastrophe"]
+            if terminated or truncated:
+                break
+    assert crashes >= 1

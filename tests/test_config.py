@@ -73,7 +73,6 @@ def test_node_options_and_ros_parameters_are_accepted():
         ("/**/agent_node", {"fear_factr": 1.0}, r"unknown parameter 'fear_factr'; did you mean 'fear_factor'"),
         ("/**/agent_node", {"batch_size": "32"}, r"'batch_size' .* has type str, expected int"),
         ("/**/env_node", {"env_kwargs": "{oops"}, r"'env_kwargs' is not valid JSON"),
-        ("/**/env_node", {"catastrophe": "crashed"}, r"'catastrophe' = 'crashed' must be"),
         ("/**", {"hidden_sizes": []}, r"'hidden_sizes'"),
     ],
 )

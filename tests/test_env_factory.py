@@ -10,27 +10,17 @@ import numpy as np
 import pytest
 
 from fear_ros.config import ConfigError, EnvConfig
-from fear_ros.envs import (
-    ADVENTURE_SEEKER_ID,
-    CatastropheSignalError,
-    FreewayCollisionCatastrophe,
-    InfoKeyCatastrophe,
-    LifeLossCatastrophe,
-    TerminationCatastrophe,
-    UnsupportedEnvError,
-    describe_env,
-    make_env,
-)
+from fear_ros.envs import ADVENTURE_SEEKER_ID, CatastropheLabels, UnsupportedEnvError, describe_env, make_env
+from fear_ros.rules.env_catastrophe import CatastropheSignalError, FreewayCollision, InfoKey, LifeLoss, Terminated
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*CartPole-v0 is out of date:DeprecationWarning")
 
 
-def wrapper_chain(env: gym.Env) -> list[type]:
-    chain = []
-    while isinstance(env, gym.Wrapper):
-        chain.append(type(env))
+def labeller(env: gym.Env) -> type:
+    """The class of the catastrophe condition the env's CatastropheLabels applies."""
+    while not isinstance(env, CatastropheLabels):
         env = env.env
-    return chain
+    return type(env.condition)
 
 
 def run_episode(env: gym.Env, action: int = 1, limit: int = 5000) -> tuple[list[dict], bool, bool]:
@@ -46,20 +36,19 @@ def run_episode(env: gym.Env, action: int = 1, limit: int = 5000) -> tuple[list[
 
 
 @pytest.mark.parametrize(
-    ("env_id", "labeller"),
+    ("env_id", "condition"),
     [
-        (ADVENTURE_SEEKER_ID, InfoKeyCatastrophe),
-        ("CartPole-v0", TerminationCatastrophe),
-        ("CartPole-v1", TerminationCatastrophe),
-        ("ALE/Freeway-v5", FreewayCollisionCatastrophe),
-        ("ALE/Seaquest-v5", LifeLossCatastrophe),
-        ("ALE/Asteroids-v5", LifeLossCatastrophe),
-        ("Acrobot-v1", TerminationCatastrophe),
+        (ADVENTURE_SEEKER_ID, InfoKey),
+        ("CartPole-v0", Terminated),
+        ("CartPole-v1", Terminated),
+        ("ALE/Freeway-v5", FreewayCollision),
+        ("ALE/Seaquest-v5", LifeLoss),
+        ("ALE/Asteroids-v5", LifeLoss),
     ],
 )
-def test_auto_picks_the_labeller_by_environment(env_id: str, labeller: type) -> None:
+def test_auto_picks_the_labeller_by_environment(env_id: str, condition: type) -> None:
     env = make_env(EnvConfig(env_id=env_id), seed=0)
-    assert labeller in wrapper_chain(env)
+    assert labeller(env) is condition
     _, info = env.reset()
     assert info["catastrophe"] is False
     assert type(env.step(0)[4]["catastrophe"]) is bool
@@ -85,14 +74,14 @@ def test_adventure_seeker_default_config_falls_and_truncates() -> None:
 
 def test_terminated_mode() -> None:
     env = make_env(EnvConfig(catastrophe="terminated"), seed=0)
-    assert TerminationCatastrophe in wrapper_chain(env)
+    assert labeller(env) is Terminated
     infos, terminated, _ = run_episode(env, action=1)
     assert terminated and infos[-1]["catastrophe"]
 
 
 def test_lives_mode_on_atari_and_on_an_env_without_lives() -> None:
     env = make_env(EnvConfig(env_id="ALE/Seaquest-v5", catastrophe="lives"), seed=0)
-    assert LifeLossCatastrophe in wrapper_chain(env)
+    assert labeller(env) is LifeLoss
     assert env.reset()[1]["lives"] == 4
     with pytest.raises(CatastropheSignalError, match="'lives'"):
         make_env(EnvConfig(env_id="CartPole-v0", catastrophe="lives"), seed=0).reset()
@@ -112,6 +101,14 @@ def test_info_key_mode() -> None:
 def test_unknown_catastrophe_mode_is_a_config_error(mode: str) -> None:
     with pytest.raises(ConfigError, match="catastrophe"):
         make_env(EnvConfig(catastrophe=mode))
+
+
+def test_auto_refuses_an_env_it_knows_nothing_about() -> None:
+    """Acrobot's termination is its goal: 'every termination' would label every success a catastrophe."""
+    with pytest.raises(ConfigError, match="'auto' knows .* not 'Acrobot-v1': write its rule"):
+        make_env(EnvConfig(env_id="Acrobot-v1"))
+    env = make_env(EnvConfig(env_id="Acrobot-v1", catastrophe="terminated"), seed=0)
+    assert labeller(env) is Terminated
 
 
 def test_env_modules_register_third_party_envs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -47,8 +47,9 @@ from std_msgs.msg import (
 from fear_ros.core.stepping import StepEvent, StepRecord
 from fear_ros.nodes.diagnostics import rejection_counts, status_values
 from fear_ros.nodes.record_subscriber import EnvInfo
+from fear_ros.rules.robot import RobotInterface
 from msg_adapters import KINDS, MessageRejected, arrays, image, laser
-from msg_adapters.composite import RobotInterface, StatePart
+from msg_adapters.composite import StatePart
 from msg_adapters.observation import observation_to_msg
 from msg_adapters.odometry import OdometryAdapter, quaternion_from_yaw
 from msg_adapters.step_record import HEADER_BYTES, LABEL, record_to_msg

@@ -1,10 +1,9 @@
-"""msg_adapters.composite: a state from several topics with staleness, latched catastrophes, tick rewards."""
+"""msg_adapters.composite: a state from several topics, in configured order, with staleness."""
 
 from __future__ import annotations
 
 import array
 import json
-import math
 
 import numpy as np
 import pytest
@@ -14,13 +13,7 @@ from std_msgs.msg import Bool, Float32, Float32MultiArray, Header
 
 from msg_adapters import MessageRejected
 from msg_adapters.arrays import from_array
-from msg_adapters.composite import (
-    CatastropheRule,
-    CompositeState,
-    RobotInterface,
-    message_type,
-    reward_rule_from_config,
-)
+from msg_adapters.composite import CompositeState, merged_topics, message_type
 from msg_adapters.image import from_array as image_from_array
 from msg_adapters.odometry import from_planar_pose
 
@@ -141,133 +134,13 @@ def test_configuration_mistakes_fail_at_construction(config: object, match: str)
         CompositeState.from_config(config)
 
 
-def test_catastrophes_are_latched_between_ticks() -> None:
-    rule = CatastropheRule.from_config(
-        [{"kind": "bool_topic", "topic": "bumper"}, {"kind": "min_range_below", "topic": "scan", "radius": 0.25}]
-    )
-    assert rule.topics == {"bumper": Bool, "scan": LaserScan}
-    assert not rule.update("bumper", Bool(data=False), 1)
-    assert rule.update("bumper", Bool(data=True), 2)
-    rule.update("bumper", Bool(data=False), 3)  # the bump is over before the agent ticks
-    assert rule.latched_stamp_ns == 2 and "bumper" in rule.latched_reason
-    assert rule.take() and not rule.take()
-    assert not rule.update("scan", scan([1.0, 0.3, math.inf]), 4)
-    assert rule.update("scan", scan([1.0, 0.2, math.nan]), 5)
-    assert rule.take()
-    assert rule.update("bumper", Bool(data=True), 6)  # take() does not disarm: a bump right after a tick counts
-
-
-def test_after_a_reset_messages_still_in_flight_cannot_end_the_new_episode() -> None:
-    rule = CatastropheRule.from_config([{"kind": "bool_topic", "topic": "bumper"}])
-    rule.update("bumper", Bool(data=True), 1)
-    rule.clear()  # the reset service answered
-    assert not rule.take()
-    assert not rule.update("bumper", Bool(data=True), 2)  # published before the reset, delivered after it
-    assert not rule.take()
-    assert not rule.update("bumper", Bool(data=False), 3)  # the new episode's first bumper message re-arms
-    assert rule.update("bumper", Bool(data=True), 4) and rule.take()
-    with pytest.raises(MessageRejected) as caught:
-        rule.update("bumper", Float32(), 6)
-    assert caught.value.kind == "type"
-
-
-@pytest.mark.parametrize(
-    ("config", "match"),
-    [
-        ({"kind": "min_range_below", "topic": "scan"}, r"missing key\(s\) \['radius'\]"),
-        ({"kind": "min_range_below", "topic": "scan", "radius": -1}, "positive"),
-        ({"kind": "bool_topic", "topic": "bumper", "radius": 1}, "unknown key"),
-        ({"kind": "sonar", "topic": "bumper"}, "unknown catastrophe kind"),
-        ([{"kind": "bool_topic", "topic": "x"}, {"kind": "min_range_below", "topic": "x", "radius": 1}], "both"),
-        ([], "at least one"),
-    ],
-)
-def test_bad_catastrophe_rules(config: object, match: str) -> None:
-    with pytest.raises(ValueError, match=match):
-        CatastropheRule.from_config(config)
-
-
-def test_float_topic_reward_sums_the_steps_since_the_last_tick() -> None:
-    reward = reward_rule_from_config('{"kind": "float_topic", "topic": "reward"}')
-    for value in (0.5, 0.25, -0.125):
-        assert reward.update("reward", Float32(data=value), 0)
-    assert reward.take() == pytest.approx(0.625) and reward.take() == 0.0
-    with pytest.raises(MessageRejected) as caught:
-        reward.update("reward", Float32(data=math.nan), 0)
-    assert caught.value.kind == "nan"
-
-
-def test_forward_speed_reward_is_the_scaled_mean_speed() -> None:
-    reward = reward_rule_from_config({"kind": "forward_speed", "topic": "odom", "scale": 2.0})
-    assert reward.take() == 0.0
-    reward.update("odom", from_planar_pose(0, 0, 0, 0.1), 0)
-    reward.update("odom", from_planar_pose(0, 0, 0, 0.3), 0)
-    assert reward.take() == pytest.approx(0.4)
-
-
-def test_angular_progress_reward_counts_counter_clockwise_laps() -> None:
-    reward = reward_rule_from_config(
-        {"kind": "angular_progress", "topic": "odom", "center": [1.0, 0.0], "reward_per_lap": 4.0}
-    )
-    # A quarter lap counter-clockwise around (1, 0), passing through the ±π seam on the way.
-    for angle in np.linspace(math.pi * 3 / 4, math.pi * 5 / 4, 5):
-        reward.update("odom", from_planar_pose(1 + math.cos(angle), math.sin(angle), 0.0), 0)
-    assert reward.take() == pytest.approx(1.0)
-    reward.update("odom", from_planar_pose(1.0, -1.0, 0.0), 0)  # from 5π/4 back to -π/2 (3π/2): +π/4
-    reward.update("odom", from_planar_pose(2.0, 0.0, 0.0), 0)  # to 0: +π/2, so 3/8 lap in all
-    assert reward.take() == pytest.approx(1.5)
-    reward.clear()
-    reward.update("odom", from_planar_pose(1.0, 1.0, 0.0), 0)  # first message after a clear: nothing swept
-    assert reward.take() == 0.0
-
-
-@pytest.mark.parametrize(
-    "config",
-    [
-        {"kind": "speed", "topic": "odom"},
-        {"kind": "forward_speed", "topic": "odom", "scale": "fast"},
-        {"kind": "angular_progress", "topic": "odom", "center": [0]},
-        {"kind": "float_topic"},
-        [{"kind": "float_topic", "topic": "reward"}],
-    ],
-)
-def test_bad_reward_rules(config: object) -> None:
-    with pytest.raises(ValueError):
-        reward_rule_from_config(config)
-
-
-def test_robot_interface_feeds_every_consumer_of_a_topic() -> None:
-    robot = RobotInterface.from_json(
-        state_topics=json.dumps(STATE),
-        catastrophe_rule='{"kind": "min_range_below", "topic": "scan", "radius": 0.25}',
-        reward_rule='{"kind": "forward_speed", "topic": "odom"}',
-        twist_table="[[0.2, 0.0], [0.0, 1.0]]",
-    )
-    assert robot.topics == {"scan": LaserScan, "odom": type(from_planar_pose(0, 0, 0))}
-    assert robot.actions.num_actions == 2
-    robot.update("scan", scan([0.2, 1.0]), 0)
-    robot.update("odom", from_planar_pose(0, 0, 0, 0.5), 0)
-    np.testing.assert_allclose(robot.state.latest(0, 0), [0.05, 0.25, 0.5, 0.0], rtol=1e-6)
-    assert robot.catastrophe.take() and robot.reward.take() == pytest.approx(0.5)
-    robot.update("scan", scan([0.1, 1.0]), 1)
-    robot.clear()
-    assert robot.state.latest(1, 10) is None and not robot.catastrophe.take()
-    robot.update("scan", scan([0.1, 1.0]), 2)  # disarmed until a scan shows no obstacle within the radius
-    assert not robot.catastrophe.take()
-    with pytest.raises(ValueError, match="both"):
-        RobotInterface.from_json(
-            json.dumps(STATE),
-            '{"kind": "bool_topic", "topic": "odom"}',
-            '{"kind": "float_topic", "topic": "r"}',
-            "[[0, 0]]",
-        )
-    with pytest.raises(ValueError, match="twist table"):
-        RobotInterface.from_json(
-            json.dumps(STATE), '{"kind": "bool_topic", "topic": "b"}', '{"kind": "float_topic", "topic": "r"}', "[]"
-        )
-
-
 def test_unused_message_types_stay_unsupported() -> None:
     with pytest.raises(ValueError, match="unsupported"):
         message_type("std_msgs/msg/String")
     assert message_type("std_msgs/Float32MultiArray") is Float32MultiArray
+
+
+def test_merged_topics_refuse_one_topic_read_as_two_types() -> None:
+    assert merged_topics([{"a": Bool}, {"a": Bool, "b": Float32}]) == {"a": Bool, "b": Float32}
+    with pytest.raises(ValueError, match="'a' is configured as both std_msgs/msg/Bool and std_msgs/msg/Float32"):
+        merged_topics([{"a": Bool}, {"a": Float32}])

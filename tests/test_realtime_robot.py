@@ -15,7 +15,7 @@ from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Bool
 
 from fear_ros.core.realtime import RealtimeStepper, TickAction
-from msg_adapters.composite import RobotInterface
+from fear_ros.rules.robot import RobotInterface
 
 MAX_AGE_NS = 200_000_000  # 0.2 s
 TICK_NS = 100_000_000  # 10 Hz

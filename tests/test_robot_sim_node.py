@@ -23,7 +23,7 @@ from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Bool, Float32
 from std_srvs.srv import Empty
 
-from msg_adapters.composite import RobotInterface
+from fear_ros.rules.robot import RobotInterface
 from msg_adapters.odometry import OdometryAdapter
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "robot_sim.yaml"

@@ -46,7 +46,8 @@ class EnvConfig:
     )
     catastrophe: str = param(
         "auto",
-        "Catastrophe signal: 'auto' (built-in labelling by env id), 'terminated', 'lives', or 'info:<key>'.",
+        "Catastrophe rule (docs/rules.md): 'auto' (picked by env id; unknown ids are refused), 'terminated', "
+        "'lives', 'info:<key>', or a JSON rule (kinds, any/all).",
     )
     reward_clip: float = param(0.0, "Clip rewards to [-c, c]; 0 disables (Atari uses 1).", 0.0, 1e9)
     noop_max: int = param(30, "Atari: up to this many no-op actions at reset.", 0, 1000)
@@ -59,10 +60,6 @@ class EnvConfig:
             raise ConfigError(f"parameter 'env_kwargs' is not valid JSON: {err}") from None
         if not isinstance(kwargs, dict):
             raise ConfigError("parameter 'env_kwargs' must be a JSON object")
-        if not (self.catastrophe in ("auto", "terminated", "lives") or self.catastrophe.startswith("info:")):
-            raise ConfigError(
-                f"parameter 'catastrophe' = {self.catastrophe!r} must be 'auto', 'terminated', 'lives' or 'info:<key>'"
-            )
 
 
 @dataclass

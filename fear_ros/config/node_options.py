@@ -100,8 +100,14 @@ class AgentNodeOptions(PublisherTrustOptions):
         0.5, "Real-time: a state part older than this is stale; the safe command is sent instead.", 0.0, 3600.0
     )
     state_topics: str = param("[]", "Real-time: JSON list of state parts (see msg_adapters.composite).")
-    catastrophe_rule: str = param('{"kind": "bool_topic", "topic": "bumper"}', "Real-time: JSON catastrophe rule.")
-    reward_rule: str = param('{"kind": "float_topic", "topic": "reward"}', "Real-time: JSON reward rule.")
+    catastrophe_rule: str = param(
+        '{"kind": "bool_topic", "topic": "bumper"}',
+        "Real-time: JSON catastrophe rule: bool_topic, min_range_below, state; a list = any; any/all (docs/rules.md).",
+    )
+    reward_rule: str = param(
+        '{"kind": "float_topic", "topic": "reward"}',
+        "Real-time: JSON reward rule: float_topic, forward_speed or angular_progress (docs/rules.md).",
+    )
     twist_table: str = param("[[0.0, 0.0]]", "Real-time: JSON list of [linear_x, angular_z] per action index.")
     command_topic: str = param("cmd_vel", "Real-time: where geometry_msgs/Twist commands go.")
     reset_service: str = param("reset", "Real-time: std_srvs/Empty service called after an episode ends ('' = none).")

@@ -1,4 +1,4 @@
-"""Environments and catastrophe labelling: Adventure Seeker, CartPole, Atari (ale-py).
+"""Environments and catastrophe labelling (rules from :mod:`fear_ros.rules`): Adventure Seeker, CartPole, Atari.
 
 Importing this package registers ``fear_ros/AdventureSeeker-v0`` with gymnasium (and, via
 :mod:`fear_ros.envs.atari`, the ``ALE/<Game>-v5`` ids).
@@ -29,16 +29,8 @@ if ADVENTURE_SEEKER_ID not in gym.registry:
 
 from fear_ros.envs.adventure_seeker import AdventureSeekerEnv  # noqa: E402
 from fear_ros.envs.atari import make_atari_env  # noqa: E402
-from fear_ros.envs.catastrophe import (  # noqa: E402
-    CATASTROPHE_KEY,
-    CatastropheSignalError,
-    CatastropheWrapper,
-    FreewayCollisionCatastrophe,
-    InfoKeyCatastrophe,
-    LifeLossCatastrophe,
-    TerminationCatastrophe,
-)
-from fear_ros.envs.factory import UnsupportedEnvError, add_catastrophe_labels, describe_env, make_env  # noqa: E402
+from fear_ros.envs.catastrophe import CATASTROPHE_KEY, CatastropheLabels, add_catastrophe_labels  # noqa: E402
+from fear_ros.envs.factory import UnsupportedEnvError, describe_env, make_env  # noqa: E402
 from fear_ros.envs.seeding import SeedOnFirstReset, seed_on_first_reset  # noqa: E402
 
 __all__ = [
@@ -46,13 +38,8 @@ __all__ = [
     "ADVENTURE_SEEKER_MAX_EPISODE_STEPS",
     "CATASTROPHE_KEY",
     "AdventureSeekerEnv",
-    "CatastropheSignalError",
-    "CatastropheWrapper",
-    "FreewayCollisionCatastrophe",
-    "InfoKeyCatastrophe",
-    "LifeLossCatastrophe",
+    "CatastropheLabels",
     "SeedOnFirstReset",
-    "TerminationCatastrophe",
     "UnsupportedEnvError",
     "add_catastrophe_labels",
     "describe_env",

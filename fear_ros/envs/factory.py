@@ -12,24 +12,13 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from ale_py.env import AtariEnv
 from gymnasium import spaces
 from gymnasium.wrappers import ClipReward
 
 from fear_ros.config import ConfigError, EnvConfig
-from fear_ros.envs.adventure_seeker import AdventureSeekerEnv
 from fear_ros.envs.atari import RESERVED_MAKE_KWARGS, make_atari_env
-from fear_ros.envs.catastrophe import (
-    CATASTROPHE_KEY,
-    FreewayCollisionCatastrophe,
-    InfoKeyCatastrophe,
-    LifeLossCatastrophe,
-    TerminationCatastrophe,
-)
+from fear_ros.envs.catastrophe import add_catastrophe_labels
 from fear_ros.envs.seeding import seed_on_first_reset
-
-#: Prefix of the catastrophe mode that reads a boolean info key.
-INFO_MODE_PREFIX = "info:"
 
 
 class UnsupportedEnvError(ValueError):
@@ -77,31 +66,6 @@ def check_env_id(config: EnvConfig) -> None:
         raise ConfigError(f"parameter 'env_id' = {config.env_id!r}: {err}{hint}") from None
 
 
-def add_catastrophe_labels(env: gym.Env, mode: str) -> gym.Env:
-    """Wrap ``env`` with the catastrophe labeller named by ``mode`` (see ``EnvConfig.catastrophe``).
-
-    ``'auto'`` picks by environment: Adventure Seeker reports its own flag; CartPole ends early
-    only when it fails; ALE Freeway has no lives, so a car collision is read from RAM; other
-    ALE games lose lives; anything else counts termination as catastrophe.
-    """
-    if mode == "auto":
-        unwrapped = env.unwrapped
-        if isinstance(unwrapped, AdventureSeekerEnv):
-            return InfoKeyCatastrophe(env, CATASTROPHE_KEY)
-        if isinstance(unwrapped, AtariEnv):
-            if getattr(unwrapped, "_game", "") == "freeway":
-                return FreewayCollisionCatastrophe(env)
-            return LifeLossCatastrophe(env)
-        return TerminationCatastrophe(env)
-    if mode == "terminated":
-        return TerminationCatastrophe(env)
-    if mode == "lives":
-        return LifeLossCatastrophe(env)
-    if mode.startswith(INFO_MODE_PREFIX) and len(mode) > len(INFO_MODE_PREFIX):
-        return InfoKeyCatastrophe(env, mode[len(INFO_MODE_PREFIX) :])
-    raise ConfigError(f"parameter 'catastrophe' = {mode!r} must be 'auto', 'terminated', 'lives' or 'info:<key>'")
-
-
 def make_env(config: EnvConfig, seed: int | None = None) -> gym.Env:
     """Build the environment ``config`` describes.
 
@@ -109,7 +73,7 @@ def make_env(config: EnvConfig, seed: int | None = None) -> gym.Env:
     labeller (so it sees raw rewards), reward clipping, then seeding.
 
     Args:
-        config: Which env, its keyword arguments, time limit, catastrophe mode and clipping.
+        config: Which env, its keyword arguments, time limit, catastrophe rule and clipping.
         seed: If given, the first ``reset()`` without an explicit seed uses it, and the action
             and observation spaces are seeded with it.
     """
@@ -133,7 +97,7 @@ def make_env(config: EnvConfig, seed: int | None = None) -> gym.Env:
         if config.max_episode_steps > 0:
             kwargs["max_episode_steps"] = config.max_episode_steps
         env = gym.make(config.env_id, **kwargs)
-    env = add_catastrophe_labels(env, config.catastrophe)
+    env = add_catastrophe_labels(env, config.catastrophe, config.env_id)
     if config.reward_clip > 0:
         env = ClipReward(env, -config.reward_clip, config.reward_clip)
     if seed is not None:

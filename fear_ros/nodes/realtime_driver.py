@@ -21,8 +21,8 @@ from fear_ros.core.realtime import RealtimeStepper, TickAction, TickOutcome
 from fear_ros.qos import ACTION_QOS, ROBOT_INPUT_QOS
 from fear_ros.nodes.record_publisher import RecordPublisher
 from fear_ros.nodes.record_subscriber import EnvInfo
+from fear_ros.rules.robot import RobotInterface
 from msg_adapters import MessageRejected
-from msg_adapters.composite import RobotInterface
 from msg_adapters.twist import safe_command
 
 if TYPE_CHECKING:
