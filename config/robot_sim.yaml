@@ -1,11 +1,12 @@
 # A simulated mobile robot (robot_sim_node) in place of env_node: fear_node and agent_node see only
 # robot topics (scan, odom, bumper, reward, cmd_vel, /clock, the reset service), as on a real robot.
 #
-# The robot interface keys in /**/agent_node are JSON strings read by msg_adapters.composite:
+# The robot interface keys in /**/agent_node are JSON strings read by fear_ros.rules.robot (docs/rules.md):
 #   state_topics      list of state parts {"topic", "type", <adapter options>}; the state vector is
 #                     their concatenation in this order (here 24 laser sectors + 6 odometry values = 30)
-#   catastrophe_rule  {"kind": "bool_topic", "topic": ...} or {"kind": "min_range_below", "topic": ...,
-#                     "radius": metres}, or a list of them (any); latched between agent ticks
+#   catastrophe_rule  {"kind": "bool_topic", "topic": ...}, {"kind": "min_range_below", "topic": ...,
+#                     "radius": metres} or {"kind": "state", "index": i, "above" | "below": x}; a list of
+#                     them (any) or {"all": [...]}; latched between agent ticks
 #   reward_rule       {"kind": "float_topic", "topic": ...} (sum since the last tick),
 #                     {"kind": "forward_speed", "topic": ..., "scale": s} or
 #                     {"kind": "angular_progress", "topic": ..., "center": [x, y], "reward_per_lap": r}
