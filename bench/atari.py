@@ -244,7 +244,7 @@ def worker_main(spec_path: Path) -> int:
     out = Path(spec["out"])
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     # Freeway's collisions do not end episodes: keep the exact step of every catastrophe for the plot.
-    (out / "catastrophe_steps.json").write_text(json.dumps(trainer.recorder.catastrophe_steps))
+    (out / "catastrophe_steps.json").write_text(json.dumps(trainer.learners.recorder.catastrophe_steps))
     return 0
 
 

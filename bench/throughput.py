@@ -542,9 +542,9 @@ def main(argv: list[str] | None = None) -> int:
     config_path = args.out / "config.yaml"
     write_parameter_file(experiment_to_dict(config), config_path)
     env = make_env(config.env, seed=0)
-    spec = describe_env(env)
+    info = describe_env(env, config.env.env_id)
     env.close()
-    observation_type = observation_message_type(tuple(spec["observation_shape"]), spec["observation_dtype"])
+    observation_type = observation_message_type(info.observation_shape, info.observation_dtype)
 
     sb3_python, sb3_note = (None, "not requested")
     modes = list(args.modes)

@@ -8,24 +8,15 @@ and a bad message is refused at the subscriber, where it may come from any node.
 from __future__ import annotations
 
 import math
-from enum import IntEnum
 from numbers import Integral, Real
 
 import numpy as np
 from std_msgs.msg import Bool, Float32, Int32, Int64, UInt8
 
+from fear_ros.records import StepEvent
 from msg_adapters.errors import MessageRejected, require_type
 
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
-
-
-class StepEvent(IntEnum):
-    """What an environment step was, carried as a UInt8 next to the observation."""
-
-    STEP = 0  # an ordinary transition inside an episode
-    RESET = 1  # the first observation of a new episode (no transition leads to it)
-    TERMINATED = 2  # the episode ended in a terminal state (catastrophe or goal)
-    TRUNCATED = 3  # the episode was cut off (time limit); the last state is not terminal
 
 
 def reward_to_msg(reward: float) -> Float32:

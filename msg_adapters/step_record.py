@@ -31,15 +31,15 @@ import array
 import math
 import struct
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 from std_msgs.msg import MultiArrayDimension, MultiArrayLayout, UInt8MultiArray
 
+from fear_ros.records import StepEvent, StepRecord
 from msg_adapters.arrays import cast_exactly, numeric_array, require_finite
 from msg_adapters.errors import MessageRejected, require_type
-from msg_adapters.scalars import StepEvent, finite_reward, step_event
+from msg_adapters.scalars import finite_reward, step_event
 
 LABEL = "fear_ros/step_record/1"
 #: The header of the table above (struct, not a numpy dtype: ~100x faster to pack and unpack).
@@ -47,17 +47,6 @@ HEADER = struct.Struct("<QfBB2x")
 HEADER_BYTES = HEADER.size
 _EVENTS = frozenset(int(event) for event in StepEvent)
 _UINT32_MAX = 2**32 - 1
-
-
-@dataclass(frozen=True)
-class PackedStep:
-    """The contents of one ``step_record`` message."""
-
-    index: int
-    observation: np.ndarray
-    reward: float
-    catastrophe: bool
-    event: StepEvent
 
 
 def record_to_msg(
@@ -79,7 +68,7 @@ def record_to_msg(
     return UInt8MultiArray(layout=layout, data=array.array("B", payload))
 
 
-def msg_to_record(msg: UInt8MultiArray, expected_shape: Sequence[int], expected_dtype: npt.DTypeLike) -> PackedStep:
+def msg_to_record(msg: UInt8MultiArray, expected_shape: Sequence[int], expected_dtype: npt.DTypeLike) -> StepRecord:
     """Unpack one step, validating everything a buffer could be poisoned with.
 
     Rejects another message class (``"type"``), a foreign or inconsistent layout (``"layout"``), a
@@ -113,7 +102,7 @@ def msg_to_record(msg: UInt8MultiArray, expected_shape: Sequence[int], expected_
     observation = np.frombuffer(data, dtype, offset=HEADER_BYTES).reshape(shape)
     observation.flags.writeable = False  # a view of the message: nobody mutates it by accident
     require_finite(observation, "observation")
-    return PackedStep(index, observation, reward, bool(catastrophe), StepEvent(event))
+    return StepRecord(index, observation, reward, bool(catastrophe), StepEvent(event))
 
 
 def _index(index: object) -> int:

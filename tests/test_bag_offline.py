@@ -19,7 +19,7 @@ from fear_ros.config import load_bag_input, load_experiment
 from fear_ros.core.buffers import FearBuffers
 from fear_ros.core.checkpoint import load_checkpoint
 from fear_ros.core.fear import FearLearner
-from fear_ros.core.stepping import StepEvent
+from fear_ros.records import StepEvent
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "adventure_seeker.yaml"
 

@@ -2,16 +2,16 @@
 
 import numpy as np
 import pytest
-from std_msgs.msg import Bool, Float32MultiArray, String
+from std_msgs.msg import Bool, Float32MultiArray
 
 from fear_ros.bag.adapters import serialize
 from fear_ros.bag.records import read_bag, resolve_topic
 from fear_ros.bag.storage import BagError, BagWriter
 from fear_ros.bag.synthetic import rollout, write_pipeline_bag
 from fear_ros.config import BagInput, ConfigError, EnvConfig, bag_input_from_dict
-from fear_ros.core.stepping import StepEvent
-from fear_ros.nodes.record_subscriber import EnvInfo
+from fear_ros.records import EnvInfo, StepEvent
 from msg_adapters.arrays import from_array
+from msg_adapters.env_info import env_info_to_msg
 from msg_adapters.observation import observation_to_msg
 from msg_adapters.scalars import event_to_msg, flag_to_msg, reward_to_msg
 
@@ -36,7 +36,7 @@ def write_recording(path, info, log, lost=(), first=1, numbers=True, shuffle_see
     rng = np.random.default_rng(shuffle_seed)
     with BagWriter(path) as bag:
         bag.add_topic("/env_info", "std_msgs/msg/String")
-        bag.write("/env_info", 0, serialize(String(data=info.to_json())), 1 if numbers else None)
+        bag.write("/env_info", 0, serialize(env_info_to_msg(info)), 1 if numbers else None)
         for topic, msgtype in TOPICS.values():
             bag.add_topic(topic, msgtype)
         for index, record in enumerate(log, start=1):

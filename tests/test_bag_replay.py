@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 from fear_ros.bag.offline import train_fear_from_bags
-from fear_ros.bag.records import BagRecord, read_bag
+from fear_ros.bag.records import read_bag
 from fear_ros.bag.synthetic import rollout, write_pipeline_bag
 from fear_ros.cli import main
 from fear_ros.config import load_experiment
-from fear_ros.core.stepping import StepEvent
 from fear_ros.nodes.bag_env_node import replay_schedule
+from fear_ros.records import StepEvent, StepRecord
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "adventure_seeker.yaml"
 
@@ -71,7 +71,7 @@ def test_realtime_replay_keeps_the_recorded_pace(seeker, tmp_path):
 
 def test_a_gap_in_the_recording_ends_the_replayed_episode_unlabelled():
     def record(index, event, gap=False):
-        return BagRecord(index, np.array([index], np.float32), 0.0, False, event, gap, stamp_ns=index)
+        return StepRecord(index, np.array([index], np.float32), 0.0, False, event, gap, stamp_ns=index)
 
     records = [
         record(1, StepEvent.RESET),

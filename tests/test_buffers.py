@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from fear_ros.core.buffers import FearBuffers, ReplayBuffer, StateBuffer
+from fear_ros.records import Transition
 
 
 def make_buffers(fear_radius: int = 5) -> FearBuffers:
@@ -129,7 +130,9 @@ def test_state_buffer_round_trip_and_shrink():
 def test_replay_buffer_samples_stored_transitions():
     replay = ReplayBuffer(4, (2,), "float32", seed=0)
     for i in range(6):
-        replay.add(np.full(2, i, np.float32), i % 2, float(i), np.full(2, i + 1, np.float32), i == 5, False, i == 5)
+        replay.add(
+            Transition(np.full(2, i, np.float32), i % 2, float(i), np.full(2, i + 1, np.float32), i == 5, False, i == 5)
+        )
     assert len(replay) == 4
     batch = replay.sample(64, torch.device("cpu"))
     assert set(batch.rewards.tolist()) <= {2.0, 3.0, 4.0, 5.0}

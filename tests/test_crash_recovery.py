@@ -21,10 +21,9 @@ from std_msgs.msg import Float32MultiArray
 from fear_ros import topics
 from fear_ros.core.checkpoint import FEAR_CHECKPOINT, FEAR_FORMAT, load_checkpoint
 from fear_ros.core.danger_log import DANGER_LOG, DangerLog
-from fear_ros.core.stepping import StepEvent
-from fear_ros.qos import LATCHED_QOS
 from fear_ros.nodes.record_publisher import RecordPublisher
-from fear_ros.nodes.record_subscriber import EnvInfo
+from fear_ros.qos import LATCHED_QOS
+from fear_ros.records import EnvInfo, StepEvent
 
 KILLS = 12  # kills land before, during and after saves (random 0.2-1.2 s in); 20 found nothing 12 miss
 EPISODE = 8  # records per episode: a reset, six steps, then a catastrophe

@@ -9,6 +9,7 @@ import torch
 from fear_ros.config import AgentConfig, CommonConfig
 from fear_ros.core.dqn import DQNAgent, intrinsic_fear_target
 from fear_ros.core.fear import FearModel
+from fear_ros.records import Transition
 
 REWARDS = torch.tensor([1.0, 2.0, 0.5, 1.0])
 NO_BOOTSTRAP = torch.tensor([True, True, False, False])  # catastrophe, goal, running, truncated
@@ -37,7 +38,7 @@ def fill(agent: DQNAgent, count: int = 40) -> None:
     rng = np.random.default_rng(0)
     for i in range(count):
         obs = rng.normal(size=2).astype(np.float32)
-        agent.observe(obs, i % 2, float(rng.normal()), obs + 0.1, i % 7 == 0, i % 11 == 0, i % 7 == 0)
+        agent.observe(Transition(obs, i % 2, float(rng.normal()), obs + 0.1, i % 7 == 0, i % 11 == 0, i % 7 == 0))
 
 
 def test_agent_targets_use_fear_of_next_state_and_truncation_bootstraps():

@@ -11,6 +11,7 @@ import pytest
 
 from fear_ros.config import ConfigError, EnvConfig
 from fear_ros.envs import ADVENTURE_SEEKER_ID, CatastropheLabels, UnsupportedEnvError, describe_env, make_env
+from fear_ros.records import EnvInfo
 from fear_ros.rules.env_catastrophe import CatastropheSignalError, FreewayCollision, InfoKey, LifeLoss, Terminated
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*CartPole-v0 is out of date:DeprecationWarning")
@@ -146,7 +147,7 @@ def test_env_modules_register_third_party_envs(tmp_path: Path, monkeypatch: pyte
         max_episode_steps=10,
     )
     env = make_env(config, seed=0)
-    assert describe_env(env) == {"observation_shape": (3,), "observation_dtype": "float32", "num_actions": 4}
+    assert describe_env(env, config.env_id) == EnvInfo("FearTest/Robot-v0", (3,), "float32", 4)
     infos, terminated, truncated = run_episode(env, action=0)
     assert truncated and not terminated
     assert [info["catastrophe"] for info in infos[1:]] == [t % 4 == 0 for t in range(1, 11)]
@@ -178,7 +179,7 @@ def test_atari_observations_and_time_limit_in_agent_steps() -> None:
     env = make_env(EnvConfig(env_id="ALE/Seaquest-v5", max_episode_steps=10, reward_clip=1.0), seed=0)
     obs, _ = env.reset()
     assert isinstance(obs, np.ndarray) and obs.dtype == np.uint8 and obs.shape == (4, 84, 84)
-    assert describe_env(env) == {"observation_shape": (4, 84, 84), "observation_dtype": "uint8", "num_actions": 18}
+    assert describe_env(env, "ALE/Seaquest-v5") == EnvInfo("ALE/Seaquest-v5", (4, 84, 84), "uint8", 18)
     infos, terminated, truncated = run_episode(env, action=0)
     assert len(infos) == 11 and truncated and not terminated
 
@@ -213,14 +214,14 @@ def test_describe_env() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
         cartpole = gym.make("CartPole-v0")
-    assert describe_env(cartpole) == {"observation_shape": (4,), "observation_dtype": "float32", "num_actions": 2}
+    assert describe_env(cartpole, "CartPole-v0") == EnvInfo("CartPole-v0", (4,), "float32", 2)
     with pytest.raises(UnsupportedEnvError, match="Discrete"):
-        describe_env(ContinuousEnv())
+        describe_env(ContinuousEnv(), "test")
     shifted = ContinuousEnv()
     shifted.action_space = gym.spaces.Discrete(3, start=1)
     with pytest.raises(UnsupportedEnvError, match="start at 0"):
-        describe_env(shifted)
+        describe_env(shifted, "test")
     tupled = ContinuousEnv()
     tupled.observation_space = gym.spaces.Tuple([gym.spaces.Discrete(2)])
     with pytest.raises(UnsupportedEnvError, match="Box"):
-        describe_env(tupled)
+        describe_env(tupled, "test")

@@ -44,12 +44,12 @@ from std_msgs.msg import (
     UInt64,
 )
 
-from fear_ros.core.stepping import StepEvent, StepRecord
 from fear_ros.nodes.diagnostics import rejection_counts, status_values
-from fear_ros.nodes.record_subscriber import EnvInfo
+from fear_ros.records import EnvInfo, StepEvent, StepRecord
 from fear_ros.rules.robot import RobotInterface
 from msg_adapters import KINDS, MessageRejected, arrays, image, laser
 from msg_adapters.composite import StatePart
+from msg_adapters.env_info import env_info_to_msg
 from msg_adapters.observation import observation_to_msg
 from msg_adapters.odometry import OdometryAdapter, quaternion_from_yaw
 from msg_adapters.step_record import HEADER_BYTES, LABEL, record_to_msg
@@ -312,15 +312,15 @@ def test_record_topics_survive_fuzzing(ros, node_name, info, keep_order):
 
     initial = {"/env_info"} | ({"/fear_model", "/labelled_record"} if node_name == "agent_node" else set())
     assert set(callbacks(node)) == initial
-    callbacks(node)["/env_info"](String(data=info.to_json()))
+    callbacks(node)["/env_info"](env_info_to_msg(info))
     assert set(callbacks(node)) == initial | {"/step_record"}, "every subscription is fuzzed below"
     receive = callbacks(node)
 
     records, published = record_stream(info, 240, rng)
     arrivals = deliveries(published, rng, keep_order)
     env_info_at = set(rng.choice(len(arrivals), size=12, replace=False).tolist())
-    other_info = json.dumps({**json.loads(info.to_json()), "num_actions": info.num_actions + 1})
-    env_infos = [*BAD_ENV_INFO, (String(data=other_info), "changed"), (String(data=info.to_json()), None)]
+    other_info = json.dumps({**json.loads(env_info_to_msg(info).data), "num_actions": info.num_actions + 1})
+    env_infos = [*BAD_ENV_INFO, (String(data=other_info), "changed"), (env_info_to_msg(info), None)]
     valid_duplicates = 0
     for position, (_, message, kind, duplicate) in enumerate(arrivals):
         if position in env_info_at:  # env_info again, among the records: bad, changed, or the same (fine)
@@ -413,7 +413,7 @@ def test_hostile_first_env_info_builds_nothing(ros, node_name, text, kind):
     assert subscriber.env_info is None and node.env_info is None
     assert (node.learner if node_name == "fear_node" else node.agent) is None
     assert_counted(node, Counter({("env_info", kind): 1}), log)
-    callbacks(node)["/env_info"](String(data=VECTOR_INFO.to_json()))  # the real env node is still heard
+    callbacks(node)["/env_info"](env_info_to_msg(VECTOR_INFO))  # the real env node is still heard
     assert subscriber.env_info == VECTOR_INFO
     node.destroy_node()
 
@@ -430,7 +430,7 @@ def test_labelled_record_acknowledgements_survive_fuzzing(ros):
     rng = np.random.default_rng([SEED, 6])
     node = AgentNode()
     receive = callbacks(node)
-    receive["/env_info"](String(data=VECTOR_INFO.to_json()))
+    receive["/env_info"](env_info_to_msg(VECTOR_INFO))
     _, published = record_stream(VECTOR_INFO, 40, rng, bad_fraction=0.0)
     for _, message, _ in published:
         callbacks(node)["/step_record"](message)
@@ -474,7 +474,7 @@ def test_fear_model_snapshots_survive_fuzzing(ros):
     receive = callbacks(node)
     # a bad snapshot before the learner exists is checked (and counted) once the learner is built
     receive["/fear_model"](snapshot(np.full(8, np.nan), "fear_parameters step=0 fingerprint=ab"))
-    receive["/env_info"](String(data=VECTOR_INFO.to_json()))
+    receive["/env_info"](env_info_to_msg(VECTOR_INFO))
     expected[("fear_model", "fingerprint")] += 1  # checked before the size and the values
     replica = node.replica
     size, fingerprint = replica.num_parameters, replica.fingerprint

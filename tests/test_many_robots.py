@@ -8,8 +8,8 @@ import yaml
 
 from fear_ros.core.buffers import FearBuffers
 from fear_ros.core.checkpoint import FEAR_CHECKPOINT, load_checkpoint
-from fear_ros.core.stepping import StepEvent
 from fear_ros.launcher import launch
+from fear_ros.records import StepEvent
 from fear_ros.run_plan import RunRequest
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "cartpole.yaml"

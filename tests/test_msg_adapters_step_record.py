@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension, UInt8MultiArray
 
+from fear_ros.records import StepEvent
 from msg_adapters import MessageRejected
-from msg_adapters.scalars import StepEvent
 from msg_adapters.step_record import HEADER_BYTES, LABEL, msg_to_record, record_to_msg
 
 DTYPES = ["bool", "uint8", "int8", "uint16", "int16", "uint32", "int32", "int64", "float32", "float64"]

@@ -9,9 +9,9 @@ from std_msgs.msg import String, UInt8MultiArray
 
 from fear_ros.config import EnvConfig
 from fear_ros.core.buffers import FearBuffers
-from fear_ros.core.stepping import StepEvent
 from fear_ros.envs.factory import describe_env, make_env
-from fear_ros.nodes.record_subscriber import EnvInfo
+from fear_ros.records import EnvInfo, StepEvent
+from msg_adapters.env_info import env_info_to_msg
 from msg_adapters.step_record import record_to_msg
 
 FEAR_RADIUS = 5
@@ -22,7 +22,7 @@ LATE_JOIN = 3  # the subscribers join after record 3 was published
 def env_log(count: int = 150) -> tuple[EnvInfo, list[dict]]:
     """Records as env_node produces them (CartPole, random actions: short episodes, many catastrophes)."""
     env = make_env(EnvConfig(env_id="CartPole-v0"), seed=1)
-    spec = describe_env(env)
+    env_info = describe_env(env, "CartPole-v0")
     rng = np.random.default_rng(0)
     observation, _ = env.reset()
     log = [{"observation": observation, "reward": 0.0, "catastrophe": False, "event": StepEvent.RESET}]
@@ -35,8 +35,7 @@ def env_log(count: int = 150) -> tuple[EnvInfo, list[dict]]:
         if event.ends_episode:
             observation, _ = env.reset()
             log.append({"observation": observation, "reward": 0.0, "catastrophe": False, "event": StepEvent.RESET})
-    info = EnvInfo("CartPole-v0", spec["observation_shape"], spec["observation_dtype"], spec["num_actions"])
-    return info, log
+    return env_info, log
 
 
 def injected_stream(log: list[dict], seed: int = 0) -> list[UInt8MultiArray]:
@@ -83,7 +82,7 @@ def ros(tmp_path):
 
 def feed(node, info: EnvInfo, messages) -> None:
     records = node.streams[""].records if hasattr(node, "streams") else node.sources[0]
-    records.receive_env_info(String(data=info.to_json()))
+    records.receive_env_info(env_info_to_msg(info))
     for message in messages:
         records.receive_record(message)
 
@@ -158,7 +157,7 @@ def test_malformed_messages_are_rejected_and_counted_not_crashing(ros):
     info, log = env_log(20)
     node = FearNode()
     records = node.sources[0]
-    records.receive_env_info(String(data=info.to_json()))
+    records.receive_env_info(env_info_to_msg(info))
     records.receive_record(Float32MultiArray(data=[1.0, 2.0]))  # not a packed record
     short = record_to_msg(1, np.zeros(2, np.float32), 0.0, False, StepEvent.RESET, "float32")  # CartPole has 4
     records.receive_record(short)

@@ -19,7 +19,6 @@ from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import Float32, Float32MultiArray, UInt8MultiArray
 
 from fear_ros import topics
-from fear_ros.core.stepping import StepEvent
 from fear_ros.nodes.diagnostics import RejectionCounter
 from fear_ros.nodes.graph import UNKNOWN_NODE_NAME, Endpoint
 from fear_ros.nodes.publisher_guard import (
@@ -28,9 +27,9 @@ from fear_ros.nodes.publisher_guard import (
     pipeline_topics,
     unexpected_publishers,
 )
-from fear_ros.qos import DANGER_QOS, LATCHED_QOS, STEP_QOS
 from fear_ros.nodes.record_publisher import RecordPublisher
-from fear_ros.nodes.record_subscriber import EnvInfo
+from fear_ros.qos import DANGER_QOS, LATCHED_QOS, STEP_QOS
+from fear_ros.records import EnvInfo, StepEvent
 from msg_adapters.arrays import flat_parameters_to_msg
 from msg_adapters.step_record import record_to_msg
 

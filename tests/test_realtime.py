@@ -4,7 +4,7 @@ import numpy as np
 
 from fear_ros.core.buffers import FearBuffers
 from fear_ros.core.realtime import RealtimeStepper, TickAction
-from fear_ros.core.stepping import StepEvent
+from fear_ros.records import StepEvent
 
 
 def state(value: float) -> np.ndarray:

@@ -2,7 +2,8 @@
 
 import random
 
-from fear_ros.core.stepping import RECORD_PARTS, StepAssembler, StepEvent
+from fear_ros.core.stepping import RECORD_PARTS, StepAssembler
+from fear_ros.records import StepEvent
 
 
 def parts_of(index: int) -> list[tuple[str, int, object]]:

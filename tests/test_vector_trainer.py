@@ -14,7 +14,7 @@ import torch
 from fear_ros.config import ExperimentConfig, FearConfig, load_experiment
 from fear_ros.core.fear import FearLearner
 from fear_ros.core.trainer import Trainer
-from fear_ros.core.vector_trainer import VectorTrainer, VectorTransition, env_source, record_fear_per_env
+from fear_ros.core.vector_trainer import VectorTrainer, env_source, split_transitions
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
 
@@ -86,8 +86,10 @@ def test_a_catastrophe_in_one_env_labels_only_that_envs_states() -> None:
     for t in range(1, 6):
         states = np.array([[10.0 * i + t] for i in range(num_envs)], dtype=np.float32)
         catastrophes = np.array([False, t == 5, False])
-        step = VectorTransition(states, np.zeros(num_envs), np.zeros(num_envs), states, no, no, catastrophes)
-        record_fear_per_env(fear, step)
+        for i, transition in enumerate(
+            split_transitions(states, np.zeros(num_envs), np.zeros(num_envs), states, no, no, catastrophes)
+        ):
+            fear.record(transition.next_observation, transition.catastrophe, False, False, source=env_source(i))
     danger = sorted(fear.buffers.danger.contents()[:, 0].tolist())
     assert danger == [12.0, 13.0, 14.0]  # env 1's k_r states before its catastrophe state 15, nothing else
     safe = set(fear.buffers.safe.contents()[:, 0].tolist())

@@ -31,7 +31,7 @@ import torch
 import yaml
 
 from fear_ros.bag import metrics
-from fear_ros.bag.records import BagRecord, BagRecording, read_bags
+from fear_ros.bag.records import BagRecording, read_bags
 from fear_ros.bag.storage import BagError
 from fear_ros.config import (
     BAG_INPUT_SECTION,
@@ -46,7 +46,7 @@ from fear_ros.core.checkpoint import FEAR_FORMAT, CheckpointError, load_checkpoi
 from fear_ros.core.device import configure_torch, select_device
 from fear_ros.core.fear import FearLearner, FearModel, build_fear_model
 from fear_ros.core.seeding import derive_seed
-from fear_ros.core.stepping import StepEvent
+from fear_ros.records import StepEvent, StepRecord
 
 _SCORE_CHUNK = 4096
 #: Second seed word of the episode split (the core's named streams are its own).
@@ -69,7 +69,7 @@ def load_config(path: str | Path) -> ExperimentConfig:
         raise ConfigError(f"{path}: {err}") from None
 
 
-def label_episode(buffers: FearBuffers, episode: Sequence[BagRecord]) -> None:
+def label_episode(buffers: FearBuffers, episode: Sequence[StepRecord]) -> None:
     """Feed one episode's records to ``buffers`` the way fear_node does, closing an unfinished tail."""
     for record in episode:
         if record.gap_before:

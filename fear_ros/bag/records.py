@@ -46,19 +46,13 @@ from fear_ros.bag.adapters import deserialize, flag_decoder, observation_decoder
 from fear_ros.bag.recovery import bag_condition
 from fear_ros.bag.storage import SEQUENCE_KEY, BagError, SequenceRanges
 from fear_ros.config import BagInput, ConfigError
-from fear_ros.core.stepping import StepAssembler, StepEvent, StepRecord
-from fear_ros.nodes.record_subscriber import EnvInfo
+from fear_ros.core.stepping import StepAssembler
+from fear_ros.records import EnvInfo, StepEvent, StepRecord
 from msg_adapters import MessageRejected
+from msg_adapters.env_info import msg_to_env_info
 from msg_adapters.scalars import event_from_msg, reward_from_msg
 
 _log = logging.getLogger(__name__)
-
-
-@dataclass
-class BagRecord(StepRecord):
-    """A record read back from a bag, with the log time (ns) of its observation."""
-
-    stamp_ns: int = 0
 
 
 @dataclass
@@ -81,16 +75,16 @@ class BagRecording:
     observation_shape: tuple[int, ...]
     observation_dtype: str
     env_info: EnvInfo | None
-    records: list[BagRecord]
+    records: list[StepRecord]
     stats: BagStats
 
     @property
     def catastrophes(self) -> int:
         return sum(record.catastrophe for record in self.records)
 
-    def episodes(self) -> list[list[BagRecord]]:
+    def episodes(self) -> list[list[StepRecord]]:
         """Records grouped into episodes: one starts at a reset or after an episode's end."""
-        episodes: list[list[BagRecord]] = []
+        episodes: list[list[StepRecord]] = []
         for record in self.records:
             if not episodes or record.event == StepEvent.RESET or episodes[-1][-1].event.ends_episode:
                 episodes.append([])
@@ -207,7 +201,7 @@ def _env_info(items: list[tuple[int, bytes]], msgtype: str | None, stats: BagSta
     if not items or msgtype != "std_msgs/msg/String":
         return None
     try:
-        return EnvInfo.from_json(deserialize(items[0][1], msgtype).data)
+        return msg_to_env_info(deserialize(items[0][1], msgtype))
     except MessageRejected as err:
         stats.rejected[err.kind] += 1
         return None
@@ -276,7 +270,7 @@ def _pair_exactly(
     stream.sort(key=lambda item: item[0])
     assembler = StepAssembler(max_pending=len(stream) + 1)
     stamps: dict[int, int] = {}
-    records: list[BagRecord] = []
+    records: list[StepRecord] = []
     for stamp, part, number, data in stream:
         try:
             value = decoders[part](data)
@@ -286,17 +280,8 @@ def _pair_exactly(
         if part == "observation":
             stamps[number] = stamp
         for record in assembler.add(part, number, value):
-            records.append(
-                BagRecord(
-                    record.index,
-                    record.observation,
-                    record.reward,
-                    record.catastrophe,
-                    record.event,
-                    record.gap_before,
-                    stamp_ns=stamps.pop(record.index),
-                )
-            )
+            record.stamp_ns = stamps.pop(record.index)
+            records.append(record)
     if pairing == "order" and records and records[0].event != StepEvent.RESET:
         raise BagError(f"{path}: the first record is not a reset, so the recording missed the start; cannot pair")
     stats.lost_records, stats.duplicates = assembler.stats.lost, assembler.stats.duplicates
@@ -321,12 +306,12 @@ def _pair_by_timestamp(
     events += [(stamp, 1, data) for stamp, data in messages[resolved["observation"]]]
     events.sort(key=lambda item: (item[0], item[1]))
     max_gap_ns = int(bag_input.max_gap_s * 1e9)
-    records: list[BagRecord] = []
+    records: list[StepRecord] = []
     level = pending = in_episode = False
-    previous: BagRecord | None = None
+    previous: StepRecord | None = None
 
-    def emit(observation: np.ndarray, stamp: int, catastrophe: bool, event: StepEvent) -> BagRecord:
-        record = BagRecord(len(records) + 1, observation, 0.0, catastrophe, event, stamp_ns=stamp)
+    def emit(observation: np.ndarray, stamp: int, catastrophe: bool, event: StepEvent) -> StepRecord:
+        record = StepRecord(len(records) + 1, observation, 0.0, catastrophe, event, stamp_ns=stamp)
         records.append(record)
         return record
 

@@ -10,10 +10,11 @@ import numpy as np
 
 from fear_ros.bag.offline import load_fear_model, score_states
 from fear_ros.bag.plots import plot_danger, write_timeline
-from fear_ros.bag.records import BagInput, BagRecord, read_bag
+from fear_ros.bag.records import BagInput, read_bag
+from fear_ros.records import StepRecord
 
 
-def timeline(records: Sequence[BagRecord], scores: Sequence[float]) -> list[dict[str, Any]]:
+def timeline(records: Sequence[StepRecord], scores: Sequence[float]) -> list[dict[str, Any]]:
     """One row per record (see ``fear_ros.bag.plots.TIMELINE_COLUMNS``); episodes are numbered from 0."""
     if len(records) != len(scores):
         raise ValueError(f"{len(records)} records but {len(scores)} danger scores")

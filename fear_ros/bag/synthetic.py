@@ -13,16 +13,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from std_msgs.msg import String
 
 from fear_ros import topics
 from fear_ros.bag.adapters import serialize
 from fear_ros.bag.storage import BagWriter, qos_to_rosbags
 from fear_ros.config import EnvConfig
-from fear_ros.core.stepping import StepEvent
 from fear_ros.envs.factory import describe_env, make_env
 from fear_ros.qos import LATCHED_QOS, STEP_QOS
-from fear_ros.nodes.record_subscriber import EnvInfo
+from fear_ros.records import EnvInfo, StepEvent
+from msg_adapters.env_info import env_info_to_msg
 from msg_adapters.observation import observation_message_type, observation_to_msg
 from msg_adapters.scalars import event_to_msg, flag_to_msg, reward_to_msg
 
@@ -50,8 +49,7 @@ def rollout(
 ) -> tuple[EnvInfo, list[dict[str, Any]]]:
     """``steps`` env steps as env_node's records (reset records included), like its step log."""
     env = make_env(env_config, seed=seed)
-    spec = describe_env(env)
-    info = EnvInfo(env_config.env_id, spec["observation_shape"], spec["observation_dtype"], spec["num_actions"])
+    info = describe_env(env, env_config.env_id)
     policy = policy or drifting_policy(info.num_actions)
     rng = np.random.default_rng(seed)
     observation, _ = env.reset()
@@ -101,7 +99,7 @@ def write_pipeline_bag(
         bag.add_topic(info_topic, "std_msgs/msg/String", [qos_to_rosbags(LATCHED_QOS)])
         for topic, msgtype in step_topics.values():
             bag.add_topic(topic, msgtype, [qos_to_rosbags(STEP_QOS)])
-        bag.write(info_topic, start_ns, serialize(String(data=env_info.to_json())), 1)
+        bag.write(info_topic, start_ns, serialize(env_info_to_msg(env_info)), 1)
         for index, record in enumerate(records, start=1):
             stamp = start_ns + index * period_ns
             messages = {

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from fear_ros.records import Transition
+
 
 @dataclass
 class TransitionBatch:
@@ -57,25 +59,16 @@ class ReplayBuffer:
     def __len__(self) -> int:
         return self.size
 
-    def add(
-        self,
-        observation: np.ndarray,
-        action: int,
-        reward: float,
-        next_observation: np.ndarray,
-        terminated: bool,
-        truncated: bool,
-        catastrophe: bool,
-    ) -> None:
+    def add(self, transition: Transition) -> None:
         """Store one transition, overwriting the oldest when full."""
         i = self.position
-        self.observations[i] = observation
-        self.next_observations[i] = next_observation
-        self.actions[i] = action
-        self.rewards[i] = reward
-        self.terminated[i] = terminated
-        self.truncated[i] = truncated
-        self.catastrophes[i] = catastrophe
+        self.observations[i] = transition.observation
+        self.next_observations[i] = transition.next_observation
+        self.actions[i] = transition.action
+        self.rewards[i] = transition.reward
+        self.terminated[i] = transition.terminated
+        self.truncated[i] = transition.truncated
+        self.catastrophes[i] = transition.catastrophe
         self.position = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 

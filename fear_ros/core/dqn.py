@@ -17,6 +17,7 @@ from fear_ros.core.fear import FearModel
 from fear_ros.core.networks import build_network
 from fear_ros.core.schedules import is_due, linear_schedule, phased_fear_factor
 from fear_ros.core.seeding import derive_seed, make_rng
+from fear_ros.records import Transition
 
 
 def intrinsic_fear_target(
@@ -100,18 +101,9 @@ class DQNAgent:
             q_values = self.q_network(torch.from_numpy(np.array(observation)[None]).to(self.device))
         return int(q_values.argmax(dim=1).item())
 
-    def observe(
-        self,
-        observation: np.ndarray,
-        action: int,
-        reward: float,
-        next_observation: np.ndarray,
-        terminated: bool,
-        truncated: bool,
-        catastrophe: bool,
-    ) -> None:
+    def observe(self, transition: Transition) -> None:
         """Store a transition in the replay buffer."""
-        self.replay.add(observation, action, reward, next_observation, terminated, truncated, catastrophe)
+        self.replay.add(transition)
 
     def wants_update(self, step: int) -> bool:
         """Whether :meth:`train_step` will update at ``step`` (lets callers skip fetching F otherwise)."""

@@ -13,7 +13,7 @@ from enum import Enum
 
 import numpy as np
 
-from fear_ros.core.stepping import StepEvent
+from fear_ros.records import StepEvent, StepRecord, Transition
 
 
 class TickAction(Enum):
@@ -26,33 +26,11 @@ class TickAction(Enum):
 
 
 @dataclass
-class Transition:
-    """A transition between two consecutive fresh ticks."""
-
-    observation: np.ndarray
-    action: int
-    reward: float
-    next_observation: np.ndarray
-    terminated: bool
-    truncated: bool
-    catastrophe: bool
-
-
-@dataclass
-class TickRecord:
-    """What the fear node should label for this tick (the same record the env node would publish)."""
-
-    observation: np.ndarray
-    reward: float
-    catastrophe: bool
-    event: StepEvent
-
-
-@dataclass
 class TickOutcome:
     action: TickAction
     transition: Transition | None = None
-    record: TickRecord | None = None
+    #: What the fear node should label for this tick (published with its index by the caller).
+    record: StepRecord | None = None
 
 
 @dataclass
@@ -117,7 +95,7 @@ class RealtimeStepper:
         self.segment_open = True
         self.episode_ticks += 1
         self.last_fresh_state = state
-        return TickOutcome(TickAction.ACT, transition, TickRecord(state, reward if transition else 0.0, False, event))
+        return TickOutcome(TickAction.ACT, transition, tick_record(state, reward if transition else 0.0, False, event))
 
     def acted(self, state: np.ndarray, action: int) -> None:
         """The node sent ``action`` for ``state``; the next fresh tick completes the transition."""
@@ -132,7 +110,7 @@ class RealtimeStepper:
         if self.segment_open:
             # The gap's length in ticks is unknown: close the fear segment as unlabelled.
             self.counters.broken_chains += 1
-            record = TickRecord(self.last_fresh_state, 0.0, False, StepEvent.TRUNCATED)
+            record = tick_record(self.last_fresh_state, 0.0, False, StepEvent.TRUNCATED)
             self.segment_open = False
         self.previous = None
         return TickOutcome(TickAction.SAFE_STALE, None, record)
@@ -146,7 +124,7 @@ class RealtimeStepper:
         if final_state is not None and (self.segment_open or catastrophe):
             # A catastrophe is always reported (the fear node counts it even when no window is open).
             event = StepEvent.TERMINATED if catastrophe else StepEvent.TRUNCATED
-            record = TickRecord(final_state, reward, catastrophe, event)
+            record = tick_record(final_state, reward, catastrophe, event)
         self.counters.catastrophes += int(catastrophe)
         self.counters.episodes += 1
         self.catastrophe_latched = False
@@ -156,3 +134,8 @@ class RealtimeStepper:
         # Both a catastrophe and the time limit reset the robot before the next episode.
         self.resetting = True
         return TickOutcome(TickAction.RESET, transition, record)
+
+
+def tick_record(observation: np.ndarray, reward: float, catastrophe: bool, event: StepEvent) -> StepRecord:
+    """A tick's record; its index is given when it is published."""
+    return StepRecord(0, observation, reward, catastrophe, event)

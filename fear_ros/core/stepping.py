@@ -16,37 +16,11 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from enum import IntEnum
 from typing import Any
 
-
-class StepEvent(IntEnum):
-    """What a record is, in the episode's life."""
-
-    STEP = 0  #: an ordinary step; the agent acts from this observation
-    RESET = 1  #: the first observation of an episode (no reward, no transition into it)
-    TERMINATED = 2  #: the episode ended (goal or catastrophe); no action follows
-    TRUNCATED = 3  #: the time limit ended the episode; no action follows
-
-    @property
-    def ends_episode(self) -> bool:
-        return self in (StepEvent.TERMINATED, StepEvent.TRUNCATED)
-
+from fear_ros.records import StepRecord
 
 RECORD_PARTS = ("observation", "reward", "catastrophe", "event")
-
-
-@dataclass
-class StepRecord:
-    """One complete record, released in publication order."""
-
-    index: int
-    observation: Any
-    reward: float
-    catastrophe: bool
-    event: StepEvent
-    #: records before this one were lost (or this is the first record a late subscriber saw)
-    gap_before: bool = False
 
 
 @dataclass

@@ -4,8 +4,8 @@ Each *vector step* acts for all N envs with one batched forward pass of the Q-ne
 together through gymnasium's vector API, and then treats the N results as N consecutive env steps
 of the single-env :class:`fear_ros.core.trainer.Trainer`: every transition goes into the shared
 replay, every env's observations are labelled in their own danger/safe segments (``source="env<i>"``,
-so a catastrophe in env 3 never marks env 5's states), and the learning rule runs once per env step
-(:meth:`Learners.learn` for each of the N step numbers). Q updates every ``train_frequency`` env
+so a catastrophe in env 3 never marks env 5's states), and the learning step runs once per env
+step, env 0's first (:meth:`Learners.step`, the single-env trainer's rule). Q updates every ``train_frequency`` env
 steps, fear updates every ``fear_train_frequency``, target and replica syncs therefore happen after
 exactly the same env-step counts as in the single-env trainer: N / ``train_frequency`` Q updates per
 vector step on average (:attr:`VectorTrainer.updates_per_step`), and with N = 1 the two trainers
@@ -24,7 +24,6 @@ their transitions, so the last transition of an episode always ends in its real 
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -34,43 +33,12 @@ import torch
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv, VectorEnv
 
 from fear_ros.config import EnvConfig, ExperimentConfig
-from fear_ros.core.device import configure_torch, select_device
 from fear_ros.core.dqn import DQNAgent
-from fear_ros.core.fear import FearLearner
-from fear_ros.core.metrics import RunRecorder
 from fear_ros.core.seeding import derive_seed
-from fear_ros.core.trainer import Learners, run_training
+from fear_ros.core.trainer import build_learners, run_training
 from fear_ros.envs.catastrophe import CATASTROPHE_KEY
 from fear_ros.envs.factory import describe_env, make_env
-
-
-@dataclass
-class VectorTransition:
-    """One vector step's transitions, entry i belonging to env i."""
-
-    observations: np.ndarray
-    actions: np.ndarray
-    rewards: np.ndarray
-    #: The true s' of every env, including the final observation of an episode that just ended.
-    next_observations: np.ndarray
-    terminated: np.ndarray
-    truncated: np.ndarray
-    catastrophes: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.actions)
-
-    def head(self, count: int) -> VectorTransition:
-        """The transitions of the first ``count`` envs (the last vector step may need fewer than N)."""
-        return VectorTransition(
-            self.observations[:count],
-            self.actions[:count],
-            self.rewards[:count],
-            self.next_observations[:count],
-            self.terminated[:count],
-            self.truncated[:count],
-            self.catastrophes[:count],
-        )
+from fear_ros.records import EnvInfo, Transition
 
 
 def env_source(index: int) -> str:
@@ -91,10 +59,11 @@ def make_vector_env(config: EnvConfig, num_envs: int, seed: int, asynchronous: b
     return SyncVectorEnv(env_fns, autoreset_mode=AutoresetMode.DISABLED)
 
 
-def describe_vector_env(envs: VectorEnv) -> dict[str, Any]:
+def describe_vector_env(envs: VectorEnv, env_id: str) -> EnvInfo:
     """:func:`describe_env` of one sub-env (it reads only the two spaces)."""
     return describe_env(
-        SimpleNamespace(observation_space=envs.single_observation_space, action_space=envs.single_action_space)
+        SimpleNamespace(observation_space=envs.single_observation_space, action_space=envs.single_action_space),
+        env_id,
     )
 
 
@@ -127,45 +96,28 @@ def catastrophe_flags(infos: dict[str, Any], num_envs: int) -> np.ndarray:
     return np.asarray(flags, dtype=bool)
 
 
-def store_transitions(agent: DQNAgent, transition: VectorTransition) -> None:
-    """Put every env's transition into the shared replay, env 0 first."""
-    for i in range(len(transition)):
-        agent.observe(
-            transition.observations[i],
-            int(transition.actions[i]),
-            float(transition.rewards[i]),
-            transition.next_observations[i],
-            bool(transition.terminated[i]),
-            bool(transition.truncated[i]),
-            bool(transition.catastrophes[i]),
+def split_transitions(
+    observations: np.ndarray,
+    actions: np.ndarray,
+    rewards: np.ndarray,
+    next_observations: np.ndarray,
+    terminated: np.ndarray,
+    truncated: np.ndarray,
+    catastrophes: np.ndarray,
+) -> list[Transition]:
+    """A vector step's arrays as one :class:`Transition` per env, env 0 first."""
+    return [
+        Transition(
+            observations[i],
+            int(actions[i]),
+            float(rewards[i]),
+            next_observations[i],
+            bool(terminated[i]),
+            bool(truncated[i]),
+            bool(catastrophes[i]),
         )
-
-
-def record_fear_per_env(fear: FearLearner, transition: VectorTransition) -> None:
-    """Label every env's s' in that env's own segment, so danger windows never span two envs."""
-    for i in range(len(transition)):
-        fear.record(
-            transition.next_observations[i],
-            bool(transition.catastrophes[i]),
-            bool(transition.terminated[i]),
-            bool(transition.truncated[i]),
-            source=env_source(i),
-        )
-
-
-def record_metrics(recorder: RunRecorder, agent: DQNAgent, transition: VectorTransition, first_step: int) -> None:
-    """Account env i's step as env step ``first_step + i + 1``, in env i's own episode."""
-    for i in range(len(transition)):
-        step = first_step + i + 1
-        recorder.on_step(
-            step,
-            float(transition.rewards[i]),
-            bool(transition.catastrophes[i]),
-            bool(transition.terminated[i] or transition.truncated[i]),
-            agent.fear_factor(step),
-            agent.epsilon(step),
-            source=env_source(i),
-        )
+        for i in range(len(actions))
+    ]
 
 
 class VectorTrainer:
@@ -200,15 +152,14 @@ class VectorTrainer:
         self.env_seed = derive_seed(config.common.seed, "env")
         # Envs first: spawned workers start before torch touches a GPU.
         self.envs = make_vector_env(config.env, num_envs, self.env_seed, asynchronous)
-        configure_torch(config.common.torch_threads)
-        self.device = select_device(config.common.device)
-        self.learners = Learners.build(config, describe_vector_env(self.envs), self.device)
+        env_info = describe_vector_env(self.envs, config.env.env_id)
+        self.learners = build_learners(config, env_info, self.output_dir, source)
         self.agent, self.fear = self.learners.agent, self.learners.fear
-        self.recorder = RunRecorder(
-            self.output_dir, config.agent.total_steps, config.agent.fear_factor, config.common.seed, source
-        )
-        self.recorder.env_id = config.env.env_id
-        self.step = 0
+
+    @property
+    def step(self) -> int:
+        """Env steps taken so far, over all envs."""
+        return self.learners.learning.step
 
     @property
     def updates_per_step(self) -> float:
@@ -223,32 +174,24 @@ class VectorTrainer:
         """Reset every env (env i with the env seed + i) and label each first observation in its own segment."""
         observations, _ = self.envs.reset(seed=self.env_seed)
         for i in range(self.num_envs):
-            self.fear.record(observations[i], False, False, False, source=env_source(i))
+            self.learners.start_segment(observations[i], env_source(i))
         return observations
 
     def advance(self, observations: np.ndarray) -> np.ndarray:
-        """One vector step: act, step, store, label, learn once per env step, record; returns the next observations.
+        """One vector step: act, step, then learn from env 0's, env 1's, ... transition; returns the next observations.
 
         The last vector step of a run counts only the envs it needs to reach exactly ``total_steps``.
         """
-        stepped = self._step_envs(observations)
-        transition = stepped.head(min(self.num_envs, self.config.agent.total_steps - self.step))
-        first_step = self.step
-        self.step += len(transition)
-        store_transitions(self.agent, transition)
-        record_fear_per_env(self.fear, transition)
-        for step in range(first_step + 1, self.step + 1):
-            self.learners.learn(step, self.config.common.fear_sync_interval)
-        record_metrics(self.recorder, self.agent, transition, first_step)
-        # Every env that finished is reset, also one left out of a shortened last step.
-        return self._reset_finished(stepped.next_observations, stepped.terminated | stepped.truncated)
-
-    def _step_envs(self, observations: np.ndarray) -> VectorTransition:
-        """Act for all envs with one forward pass and step them; s' is each env's true next observation."""
         actions = act_batch(self.agent, observations, self.step)
         next_observations, rewards, terminated, truncated, infos = self.envs.step(actions)
         catastrophes = catastrophe_flags(infos, self.num_envs)
-        return VectorTransition(observations, actions, rewards, next_observations, terminated, truncated, catastrophes)
+        transitions = split_transitions(
+            observations, actions, rewards, next_observations, terminated, truncated, catastrophes
+        )
+        for i, transition in enumerate(transitions[: self.config.agent.total_steps - self.step]):
+            self.learners.step(transition, env_source(i))
+        # Every env that finished is reset, also one left out of a shortened last step.
+        return self._reset_finished(next_observations, terminated | truncated)
 
     def _reset_finished(self, next_observations: np.ndarray, done: np.ndarray) -> np.ndarray:
         """Reset the envs whose episode ended and label their first observations; the rest keep s'."""
@@ -258,12 +201,8 @@ class VectorTrainer:
         observations = next_observations.copy()
         observations[done] = reset_observations[done]
         for i in np.flatnonzero(done):
-            self.fear.record(observations[i], False, False, False, source=env_source(int(i)))
+            self.learners.start_segment(observations[i], env_source(int(i)))
         return observations
-
-    def save(self) -> None:
-        """Write agent.pt and fear.pt (atomically) into the output directory."""
-        self.learners.save(self.output_dir, self.step, self.recorder, self.config)
 
     def close(self) -> None:
         """Close the vector env (and its worker processes)."""

@@ -19,6 +19,7 @@ from fear_ros.config import ConfigError, EnvConfig
 from fear_ros.envs.atari import RESERVED_MAKE_KWARGS, make_atari_env
 from fear_ros.envs.catastrophe import add_catastrophe_labels
 from fear_ros.envs.seeding import seed_on_first_reset
+from fear_ros.records import EnvInfo
 
 
 class UnsupportedEnvError(ValueError):
@@ -105,12 +106,8 @@ def make_env(config: EnvConfig, seed: int | None = None) -> gym.Env:
     return env
 
 
-def describe_env(env: gym.Env) -> dict[str, Any]:
-    """What the networks need to know about ``env``.
-
-    Returns:
-        ``{"observation_shape": tuple[int, ...], "observation_dtype": str (e.g. "uint8"),
-        "num_actions": int}``.
+def describe_env(env: gym.Env, env_id: str) -> EnvInfo:
+    """What the networks need to know about ``env`` (registered as ``env_id``).
 
     Raises:
         UnsupportedEnvError: the observation space is not a Box, or the action space is not a
@@ -126,8 +123,9 @@ def describe_env(env: gym.Env) -> dict[str, Any]:
         )
     if int(act_space.start) != 0:
         raise UnsupportedEnvError(f"Discrete action space must start at 0, got start={int(act_space.start)}")
-    return {
-        "observation_shape": tuple(int(n) for n in obs_space.shape),
-        "observation_dtype": np.dtype(obs_space.dtype).name,
-        "num_actions": int(act_space.n),
-    }
+    return EnvInfo(
+        env_id,
+        tuple(int(n) for n in obs_space.shape),
+        np.dtype(obs_space.dtype).name,
+        int(act_space.n),
+    )

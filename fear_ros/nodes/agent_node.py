@@ -12,13 +12,11 @@ With ``stepping: realtime`` the node drives a robot stack instead (``realtime_dr
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 from rclpy.publisher import Publisher
 from std_msgs.msg import Float32MultiArray, Int32, UInt64
 
@@ -42,17 +40,19 @@ from fear_ros.core.checkpoint import (
 from fear_ros.core.device import configure_torch, select_device
 from fear_ros.core.dqn import DQNAgent
 from fear_ros.core.fear import FearModel, build_fear_model
-from fear_ros.core.metrics import RunRecorder, StepTimer
+from fear_ros.core.learning_step import LearningStep
+from fear_ros.core.metrics import RunRecorder
 from fear_ros.core.schedules import is_due
-from fear_ros.core.stepping import StepEvent, StepRecord
 from fear_ros.nodes import graph
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
 from fear_ros.nodes.parameters import declare_config
 from fear_ros.nodes.publisher_guard import PublisherGuard
-from fear_ros.qos import ACTION_QOS, LATCHED_QOS
-from fear_ros.nodes.record_subscriber import EnvInfo, RecordSubscriber
+from fear_ros.nodes.realtime_driver import RealtimeDriver
+from fear_ros.nodes.record_subscriber import RecordSubscriber
 from fear_ros.nodes.run_log import RunLog
+from fear_ros.qos import ACTION_QOS, LATCHED_QOS
+from fear_ros.records import EnvInfo, StepEvent, StepRecord, Transition
 from msg_adapters import MessageRejected
 from msg_adapters.arrays import msg_to_flat_parameters
 from msg_adapters.scalars import action_to_msg
@@ -86,6 +86,8 @@ class AgentNode(FearRosNode):
         self.device = select_device(self.common.device)
         self.rejections = RejectionCounter(self)
         self.agent: DQNAgent | None = None
+        #: The per-step learning rule every trainer shares; built with the agent.
+        self.learning: LearningStep | None = None
         self.env_info: EnvInfo | None = None
         self.replica: FearModel | None = None
         self.replica_step = -1
@@ -97,8 +99,6 @@ class AgentNode(FearRosNode):
             self.common.seed,
             self.options.source,
         )
-        self.timer = StepTimer(0, self.config.learning_starts)
-        self.step = 0
         self.train_pending = False
         self.blocked_since: float | None = None
         self.stale_syncs = 0
@@ -121,11 +121,11 @@ class AgentNode(FearRosNode):
         self.diagnostics = DiagnosticsPublisher(self, "fear_ros/agent_node")
         self.run_log = RunLog(self, self._progress)  # before the real-time driver, which logs through it
         self.streams: dict[str, RecordStream] = {}
-        self.realtime = None
+        self.realtime: RealtimeDriver | None = None
         if self.options.stepping == "realtime":
-            from fear_ros.nodes.realtime_driver import RealtimeDriver
-
-            self.realtime = RealtimeDriver(self)
+            self.realtime = RealtimeDriver(self, self.options, self.rejections, self.run_log)
+            self.build_learner(self.realtime.env_info)
+            self.realtime.start(self.learning, self.replica)
         else:
             self._create_streams()
             env_infos = [self.resolve_topic_name(topics.in_source(s, topics.ENV_INFO)) for s in self.streams]
@@ -149,7 +149,7 @@ class AgentNode(FearRosNode):
 
     def _on_env_info(self, info: EnvInfo) -> None:
         if self.env_info is not None:
-            if info != dataclasses.replace(self.env_info, env_id=info.env_id):
+            if not info.same_spaces(self.env_info):
                 raise ConfigError(f"record sources disagree on their spaces: {info} vs {self.env_info}")
             return
         self.build_learner(info)
@@ -163,9 +163,9 @@ class AgentNode(FearRosNode):
         # Learning rate is irrelevant for a replica; the architecture and seed make it equal to F at start.
         self.replica = build_fear_model(self.common, FearConfig(), shape, dtype, self.device)
         self.replica_step = 0
+        self.learning = LearningStep(self.agent, self.recorder, self.config, self.save)
         resumed = self.options.resume and self._resume()
         self.recorder.start_file(append=resumed)
-        self.timer = StepTimer(self.step, self.config.learning_starts)
         if self.latest_snapshot is not None:
             self._on_snapshot(self.latest_snapshot)
         self.run_log.info(
@@ -187,7 +187,7 @@ class AgentNode(FearRosNode):
             self.replica.network.load_state_dict(payload["fear_replica"])
             self.recorder.load_state_dict(payload["recorder"])
             self.carried_counts = checkpoint_counts(payload, path)
-            self.step = int(payload["step"])
+            self.learning.resume_at(int(payload["step"]))
         self.get_logger().info(f"resumed from {path} at step {self.step}")
         return True
 
@@ -276,54 +276,33 @@ class AgentNode(FearRosNode):
         previous, action = stream.previous, stream.previous_action
         if record.gap_before or previous is None or action is None or previous.event.ends_episode:
             return
-        terminated = record.event == StepEvent.TERMINATED
-        truncated = record.event == StepEvent.TRUNCATED
-        self.record_transition(
+        transition = Transition(
             previous.observation,
             action,
             record.reward,
             record.observation,
-            terminated,
-            truncated,
+            record.event == StepEvent.TERMINATED,
+            record.event == StepEvent.TRUNCATED,
             record.catastrophe,
-            stream.source,
         )
+        self.learning.record(transition, stream.source)
         self.train_pending = True
 
-    def record_transition(
-        self,
-        observation: np.ndarray,
-        action: int,
-        reward: float,
-        next_observation: np.ndarray,
-        terminated: bool,
-        truncated: bool,
-        catastrophe: bool,
-        source: str,
-    ) -> None:
-        """Count one env step (or tick): replay and metrics."""
-        self.step += 1
-        self.agent.observe(observation, action, reward, next_observation, terminated, truncated, catastrophe)
-        self.recorder.on_step(
-            self.step,
-            reward,
-            catastrophe,
-            terminated or truncated,
-            self.agent.fear_factor(self.step),
-            self.agent.epsilon(self.step),
-            source,
-        )
-
     def train(self) -> None:
-        """The Q update of the current step, then periodic checkpoints and the end of the run."""
-        self.agent.train_step(self.step, self.replica)
+        """The current step's Q update on the replica, with its checkpoint when due."""
+        self.learning.train(self.replica)
         if self.agent.updates:
             self.run_log.once("learning", self._learning_started)
-        self.timer.tick(self.step)
-        if is_due(self.step, self.config.checkpoint_interval):
-            self.save()
-        if self.step >= self.config.total_steps:
-            self.finished = True
+
+    @property
+    def step(self) -> int:
+        """Env steps (ticks) learned from so far."""
+        return self.learning.step if self.learning is not None else 0
+
+    @property
+    def finished(self) -> bool:
+        """``total_steps`` learned from (the last step trained too): the spin loop ends."""
+        return self.learning is not None and self.learning.finished and not self.train_pending
 
     def _learning_started(self) -> str:
         return (
@@ -423,7 +402,7 @@ class AgentNode(FearRosNode):
             self.run_log.results("stopped before any env_info arrived", [])
             return
         self.save()
-        rates = self.timer.rates(self.step)
+        rates = self.learning.rates()
         self.recorder.finish(
             rates["steps_per_second"],
             {

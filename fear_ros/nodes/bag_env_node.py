@@ -32,18 +32,17 @@ from std_msgs.msg import Float32
 
 from fear_ros import topics
 from fear_ros.bag.plots import write_timeline
-from fear_ros.bag.records import BagInput, BagRecord, BagRecording, check_readable, read_bag
+from fear_ros.bag.records import BagInput, BagRecording, check_readable, read_bag
 from fear_ros.bag.replay import timeline
 from fear_ros.bag.storage import BagError
 from fear_ros.config import BagEnvNodeOptions, ConfigError, ExperimentConfig, experiment_from_dict
 from fear_ros.core.checkpoint import load_checkpoint
-from fear_ros.core.stepping import StepEvent
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_composed, run_nodes
 from fear_ros.nodes.parameters import declare_config
-from fear_ros.qos import DANGER_QOS
 from fear_ros.nodes.record_publisher import RecordPublisher
-from fear_ros.nodes.record_subscriber import EnvInfo
+from fear_ros.qos import DANGER_QOS
+from fear_ros.records import EnvInfo, StepEvent, StepRecord
 
 #: Seconds realtime replay waits after the last record for its danger scores.
 REALTIME_GRACE_S = 2.0
@@ -51,15 +50,15 @@ REALTIME_GRACE_S = 2.0
 FROZEN_WARMUP_STEPS = 100_000_000
 
 
-def replay_schedule(records: list[BagRecord]) -> list[BagRecord]:
+def replay_schedule(records: list[StepRecord]) -> list[StepRecord]:
     """The records to publish: a gap ends its episode with a TRUNCATED copy, then replay skips to the next reset."""
-    schedule: list[BagRecord] = []
+    schedule: list[StepRecord] = []
     skipping = False
     for record in records:
         if record.gap_before and schedule and not schedule[-1].event.ends_episode and not skipping:
             last = schedule[-1]
             schedule.append(
-                BagRecord(last.index, last.observation, 0.0, False, StepEvent.TRUNCATED, stamp_ns=last.stamp_ns)
+                StepRecord(last.index, last.observation, 0.0, False, StepEvent.TRUNCATED, stamp_ns=last.stamp_ns)
             )
             skipping = True
         if skipping and record.event != StepEvent.RESET:

@@ -18,16 +18,15 @@ from std_msgs.msg import Int32
 from fear_ros import topics
 from fear_ros.config import CommonConfig, EnvConfig, EnvNodeOptions
 from fear_ros.core.seeding import derive_seed
-from fear_ros.core.stepping import StepEvent
 from fear_ros.envs.factory import describe_env, make_env
 from fear_ros.nodes import graph
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
 from fear_ros.nodes.parameters import declare_config
-from fear_ros.qos import ACTION_QOS
 from fear_ros.nodes.record_publisher import RecordPublisher
-from fear_ros.nodes.record_subscriber import EnvInfo
 from fear_ros.nodes.run_log import RunLog
+from fear_ros.qos import ACTION_QOS
+from fear_ros.records import StepEvent
 from msg_adapters import MessageRejected
 from msg_adapters.scalars import action_from_msg
 
@@ -41,10 +40,7 @@ class EnvNode(FearRosNode):
         self.config = declare_config(self, EnvConfig)
         self.options = declare_config(self, EnvNodeOptions)
         self.env = make_env(self.config, seed=derive_seed(self.common.seed + self.options.robot_index, "env"))
-        spec = describe_env(self.env)
-        self.info = EnvInfo(
-            self.config.env_id, tuple(spec["observation_shape"]), spec["observation_dtype"], spec["num_actions"]
-        )
+        self.info = describe_env(self.env, self.config.env_id)
         self.record_publisher = RecordPublisher(self, self.info)
         self.create_subscription(Int32, topics.ACTION, self._on_action, ACTION_QOS)
         self.rejections = RejectionCounter(self)

@@ -31,14 +31,14 @@ from fear_ros.core.danger_log import DANGER_LOG, DangerLog
 from fear_ros.core.device import configure_torch, select_device
 from fear_ros.core.fear import FearLearner
 from fear_ros.core.schedules import is_due
-from fear_ros.core.stepping import StepEvent, StepRecord
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
 from fear_ros.nodes.parameters import declare_config
 from fear_ros.nodes.publisher_guard import PublisherGuard
-from fear_ros.qos import DANGER_QOS, LATCHED_QOS
-from fear_ros.nodes.record_subscriber import EnvInfo, RecordSubscriber
+from fear_ros.nodes.record_subscriber import RecordSubscriber
 from fear_ros.nodes.run_log import RunLog
+from fear_ros.qos import DANGER_QOS, LATCHED_QOS
+from fear_ros.records import EnvInfo, StepEvent, StepRecord
 from msg_adapters.arrays import flat_parameters_to_msg
 
 #: How often the index of the last labelled record is published (``labelled_record``), when it moved.

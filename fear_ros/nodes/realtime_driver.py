@@ -10,31 +10,48 @@ published on the pipeline's record topics, so fear_node labels robot data with n
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from geometry_msgs.msg import Twist
 from std_msgs.msg import Empty
 from std_srvs.srv import Empty as EmptyService
 
-from fear_ros.config import ConfigError
+from fear_ros.config import AgentNodeOptions, ConfigError
+from fear_ros.core.fear import FearModel
+from fear_ros.core.learning_step import LearningStep
 from fear_ros.core.realtime import RealtimeStepper, TickAction, TickOutcome
-from fear_ros.qos import ACTION_QOS, ROBOT_INPUT_QOS
+from fear_ros.nodes.diagnostics import RejectionCounter
+from fear_ros.nodes.node_main import FearRosNode
 from fear_ros.nodes.record_publisher import RecordPublisher
-from fear_ros.nodes.record_subscriber import EnvInfo
+from fear_ros.nodes.run_log import RunLog
+from fear_ros.qos import ACTION_QOS, ROBOT_INPUT_QOS
+from fear_ros.records import EnvInfo
 from fear_ros.rules.robot import RobotInterface
 from msg_adapters import MessageRejected
 from msg_adapters.twist import safe_command
 
-if TYPE_CHECKING:
-    from fear_ros.nodes.agent_node import AgentNode
-
 
 class RealtimeDriver:
-    """Subscribes to the robot, ticks the agent, publishes commands and fear records."""
+    """Subscribes to the robot, ticks the learning step, publishes commands and fear records.
 
-    def __init__(self, node: AgentNode) -> None:
-        options = node.options
+    Built in two steps, because the learner is sized from the robot interface: the constructor
+    parses the interface (:attr:`env_info`), :meth:`start` hands over the learning step and the
+    agent's fear replica and starts ticking.
+
+    Args:
+        node: The node the subscriptions, publishers and timer belong to (its ``stopping`` halts ticks).
+        options: The agent node's options (robot interface, control rate, reset, staleness).
+        rejections: Where rejected sensor messages are counted.
+        run_log: The node's progress log.
+    """
+
+    def __init__(
+        self, node: FearRosNode, options: AgentNodeOptions, rejections: RejectionCounter, run_log: RunLog
+    ) -> None:
         self.node = node
+        self.options = options
+        self.rejections = rejections
+        self.run_log = run_log
         try:
             self.robot = RobotInterface.from_json(
                 options.state_topics,
@@ -45,24 +62,30 @@ class RealtimeDriver:
             )
         except ValueError as err:
             raise ConfigError(f"real-time robot interface: {err}") from None
+        self.env_info = EnvInfo("robot", (self.robot.state.size,), "float32", self.robot.actions.num_actions)
         self.max_age_ns = int(options.max_state_age_s * 1e9)
         self.stepper = RealtimeStepper(options.max_episode_ticks)
-        for topic, msg_type in self.robot.topics.items():
-            node.create_subscription(msg_type, topic, self._sensor_callback(topic), ROBOT_INPUT_QOS)
-        self.command_publisher = node.create_publisher(Twist, options.command_topic, ACTION_QOS)
-        info = EnvInfo("robot", (self.robot.state.size,), "float32", self.robot.actions.num_actions)
-        self.records = RecordPublisher(node, info, options.tick_record_source)
-        self.reset_client = node.create_client(EmptyService, options.reset_service) if options.reset_service else None
-        if options.reset_signal_topic:
-            node.create_subscription(Empty, options.reset_signal_topic, lambda _: self._reset_done(), 10)
-        node.build_learner(info)
+        self.learning: LearningStep | None = None
+        self.fear_model: FearModel | None = None
         self.warned_stale = False
         self.awaiting_first_state = True
         self.retry_timer = None
+
+    def start(self, learning: LearningStep, fear_model: FearModel) -> None:
+        """Subscribe to the robot and tick at the control rate, learning through ``learning`` with F ``fear_model``."""
+        node, options = self.node, self.options
+        self.learning, self.fear_model = learning, fear_model
+        for topic, msg_type in self.robot.topics.items():
+            node.create_subscription(msg_type, topic, self._sensor_callback(topic), ROBOT_INPUT_QOS)
+        self.command_publisher = node.create_publisher(Twist, options.command_topic, ACTION_QOS)
+        self.records = RecordPublisher(node, self.env_info, options.tick_record_source)
+        self.reset_client = node.create_client(EmptyService, options.reset_service) if options.reset_service else None
+        if options.reset_signal_topic:
+            node.create_subscription(Empty, options.reset_signal_topic, lambda _: self._reset_done(), 10)
         node.create_timer(1.0 / options.control_rate_hz, self.tick)
         time_source = "/clock (use_sim_time)" if node.get_parameter("use_sim_time").value else "wall time"
         sensors = [node.resolve_topic_name(topic) for topic in self.robot.topics]
-        node.run_log.info(
+        self.run_log.info(
             f"real time: ticking at {options.control_rate_hz} Hz on {time_source}; waiting for sensor data on "
             f"{sensors}, commands on {node.resolve_topic_name(options.command_topic)}"
         )
@@ -72,14 +95,14 @@ class RealtimeDriver:
             try:
                 self.robot.update(topic, msg, self.node.get_clock().now().nanoseconds)
             except MessageRejected as err:
-                self.node.rejections.reject(topic, err.kind, str(err))
+                self.rejections.reject(topic, err.kind, str(err))
 
         return callback
 
     def tick(self) -> None:
         """One control tick: never an action on stale data, never a missed catastrophe."""
-        node = self.node
-        if node.finished or node.stopping:
+        node, learning = self.node, self.learning
+        if learning.finished or node.stopping:
             return
         if self.robot.catastrophe.take():
             self.stepper.latch_catastrophe()
@@ -87,16 +110,13 @@ class RealtimeDriver:
         outcome = self.stepper.tick(state, self.robot.reward.take())
         self._publish_record(outcome)
         if outcome.transition is not None:
-            t = outcome.transition
-            node.record_transition(
-                t.observation, t.action, t.reward, t.next_observation, t.terminated, t.truncated, t.catastrophe, ""
-            )
-            node.train()
-        if outcome.action is TickAction.ACT and not node.finished:
-            action = node.agent.act(state, node.step)
+            learning.record(outcome.transition, "")
+            learning.train(self.fear_model)
+        if outcome.action is TickAction.ACT and not learning.finished:
+            action = learning.agent.act(state, learning.step)
             self.command_publisher.publish(self.robot.actions.to_msg(action))
             self.stepper.acted(state, action)
-            node.run_log.once("acting", self._first_action)
+            self.run_log.once("acting", self._first_action)
             self.warned_stale = self.awaiting_first_state = False
             return
         self.command_publisher.publish(safe_command())
@@ -118,11 +138,11 @@ class RealtimeDriver:
 
     def _request_reset(self) -> None:
         if self.reset_client is None:
-            if not self.node.options.reset_signal_topic:
+            if not self.options.reset_signal_topic:
                 self._reset_done()  # the robot resets itself (or nothing to reset)
             return
         if not self.reset_client.service_is_ready():
-            self.node.get_logger().warning(f"reset service '{self.node.options.reset_service}' not available yet")
+            self.node.get_logger().warning(f"reset service '{self.options.reset_service}' not available yet")
             if self.retry_timer is None:
                 self.retry_timer = self.node.create_timer(0.5, self._retry_reset)
             return

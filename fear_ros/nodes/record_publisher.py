@@ -16,9 +16,9 @@ from rclpy.node import Node
 from std_msgs.msg import Bool, Float32, String, UInt8, UInt8MultiArray
 
 from fear_ros import topics
-from fear_ros.core.stepping import StepEvent
 from fear_ros.qos import LATCHED_QOS, STEP_QOS
-from fear_ros.nodes.record_subscriber import EnvInfo
+from fear_ros.records import EnvInfo, StepEvent
+from msg_adapters.env_info import env_info_to_msg
 from msg_adapters.observation import observation_message_type, observation_to_msg
 from msg_adapters.scalars import event_to_msg, flag_to_msg, reward_to_msg
 from msg_adapters.step_record import record_to_msg
@@ -43,7 +43,7 @@ class RecordPublisher:
             )
         ]
         self.info_publisher = node.create_publisher(String, topics.in_source(source, topics.ENV_INFO), LATCHED_QOS)
-        self.info_publisher.publish(String(data=info.to_json()))
+        self.info_publisher.publish(env_info_to_msg(info))
         self.count = 0
 
     def publish(self, observation: np.ndarray, reward: float, catastrophe: bool, event: StepEvent) -> int:

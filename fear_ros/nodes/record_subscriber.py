@@ -7,81 +7,21 @@ each packed record carries (:mod:`msg_adapters.step_record`).
 
 from __future__ import annotations
 
-import json
-import math
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 from rclpy.node import Node
 from std_msgs.msg import String, UInt8MultiArray
 
 from fear_ros import topics
-from fear_ros.core.spaces import is_image_observation
-from fear_ros.core.stepping import StepAssembler, StepEvent, StepRecord
+from fear_ros.core.stepping import StepAssembler
 from fear_ros.nodes import graph
 from fear_ros.nodes.diagnostics import RejectionCounter
 from fear_ros.qos import LATCHED_QOS, STEP_QOS
+from fear_ros.records import EnvInfo, StepRecord
 from msg_adapters import MessageRejected
+from msg_adapters.env_info import msg_to_env_info
 from msg_adapters.step_record import msg_to_record
-
-ENV_INFO_KEYS_ORDER = ("env_id", "observation_shape", "observation_dtype", "num_actions")
-ENV_INFO_KEYS = frozenset(ENV_INFO_KEYS_ORDER)
-#: The observation dtypes an env_info may name (numeric dtypes the buffers and networks take).
-OBSERVATION_DTYPES = frozenset(
-    {"bool", "uint8", "int8", "uint16", "int16", "uint32", "int32", "int64", "float32", "float64"}
-)
-#: At most this many elements per observation (37 Atari stacks of 4x84x84): a bigger one is refused, not allocated.
-MAX_OBSERVATION_ELEMENTS = 2**20
-#: The Nature CNN's three convolutions need images of at least 36x36.
-MIN_IMAGE_SIDE = 36
-MAX_ACTIONS = 2**16
-
-
-@dataclass(frozen=True)
-class EnvInfo:
-    """What the env node tells consumers about its spaces (the ``env_info`` topic)."""
-
-    env_id: str
-    observation_shape: tuple[int, ...]
-    observation_dtype: str
-    num_actions: int
-
-    def to_json(self) -> str:
-        return json.dumps(
-            {
-                "env_id": self.env_id,
-                "observation_shape": list(self.observation_shape),
-                "observation_dtype": self.observation_dtype,
-                "num_actions": self.num_actions,
-            }
-        )
-
-    @classmethod
-    def from_json(cls, text: str) -> EnvInfo:
-        """Parse and check an env description; anything a learner could not be built from is rejected."""
-        try:
-            data = json.loads(text)
-        except (ValueError, RecursionError) as err:  # RecursionError: nesting deeper than the decoder's stack
-            raise MessageRejected("layout", f"env_info is not JSON: {err}") from None
-        if not isinstance(data, dict) or not ENV_INFO_KEYS <= data.keys():
-            raise MessageRejected("layout", f"env_info must be an object with {sorted(ENV_INFO_KEYS)}")
-        env_id, shape, dtype, num_actions = (data[key] for key in ENV_INFO_KEYS_ORDER)
-        if not isinstance(env_id, str) or not isinstance(dtype, str):
-            raise MessageRejected("layout", "env_info's env_id and observation_dtype must be strings")
-        if not isinstance(shape, list) or not shape or not all(type(size) is int for size in shape):
-            raise MessageRejected("layout", f"observation_shape must be a non-empty list of integers, got {shape!r}")
-        if type(num_actions) is not int:
-            raise MessageRejected("layout", f"num_actions must be an integer, got {num_actions!r}")
-        if min(shape) < 1 or math.prod(shape) > MAX_OBSERVATION_ELEMENTS:
-            raise MessageRejected("size", f"observation_shape {shape} is not 1 to {MAX_OBSERVATION_ELEMENTS} elements")
-        if dtype not in OBSERVATION_DTYPES:
-            raise MessageRejected("dtype", f"observation_dtype {dtype!r} is not one of {sorted(OBSERVATION_DTYPES)}")
-        if is_image_observation(shape, dtype) and min(shape[1:]) < MIN_IMAGE_SIDE:
-            raise MessageRejected("size", f"image observations need at least {MIN_IMAGE_SIDE}x{MIN_IMAGE_SIDE} pixels")
-        if not 1 <= num_actions <= MAX_ACTIONS:
-            raise MessageRejected("range", f"num_actions {num_actions} outside [1, {MAX_ACTIONS}]")
-        return cls(env_id, tuple(shape), dtype, num_actions)
 
 
 class RecordSubscriber:
@@ -120,7 +60,7 @@ class RecordSubscriber:
         if not self.admit(topics.in_source(self.source, topics.ENV_INFO)):
             return
         try:
-            info = EnvInfo.from_json(msg.data)
+            info = msg_to_env_info(msg)
         except MessageRejected as err:
             self.rejections.reject(topics.in_source(self.source, topics.ENV_INFO), err.kind, str(err))
             return
@@ -160,7 +100,7 @@ class RecordSubscriber:
             "observation": step.observation,
             "reward": step.reward,
             "catastrophe": step.catastrophe,
-            "event": StepEvent(int(step.event)),
+            "event": step.event,
         }
         # The assembler keeps the books (duplicates, lost records, restarts) as for separate parts.
         for record in self.assembler.add_record(step.index, parts):
