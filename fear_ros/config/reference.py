@@ -19,12 +19,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from fear_ros.config.bag_input import BAG_INPUT_SECTION, BagInput
-from fear_ros.config.experiment import AgentConfig, CommonConfig, EnvConfig, FearConfig
-from fear_ros.config.node_options import (
+from fear_ros.config import (
+    BAG_INPUT_SECTION,
+    AgentConfig,
     AgentNodeOptions,
     BagEnvNodeOptions,
+    BagInput,
+    CommonConfig,
+    EnvConfig,
     EnvNodeOptions,
+    FearConfig,
     FearNodeOptions,
     RecorderOptions,
     RobotSimNodeOptions,
@@ -47,22 +51,6 @@ NODE_PARAMETERS: dict[str, tuple[type, ...]] = {
     "robot_sim_node": (RobotSimNodeOptions, WorldConfig),
     "recorder_node": (RecorderOptions,),
     "bag_env_node": (BagEnvNodeOptions, BagInput),
-}
-
-#: Where each dataclass is defined, for the link under its table.
-_SOURCES = {
-    CommonConfig: "experiment.py",
-    EnvConfig: "experiment.py",
-    FearConfig: "experiment.py",
-    AgentConfig: "experiment.py",
-    EnvNodeOptions: "node_options.py",
-    FearNodeOptions: "node_options.py",
-    AgentNodeOptions: "node_options.py",
-    RobotSimNodeOptions: "node_options.py",
-    WorldConfig: "node_options.py",
-    RecorderOptions: "node_options.py",
-    BagEnvNodeOptions: "node_options.py",
-    BagInput: "bag_input.py",
 }
 
 
@@ -114,6 +102,11 @@ TABLES: tuple[Table, ...] = (
         "bag_env_node. See [bags.md](bags.md#offline-fear-learning-fear-ros-fear-from-bag).",
     ),
 )
+
+
+def defining_file(cls: type) -> str:
+    """The file of ``fear_ros/config`` that defines ``cls`` (linked under its table)."""
+    return Path(sys.modules[cls.__module__].__file__).name
 
 
 def _number(value: float) -> str:
@@ -184,7 +177,7 @@ def render() -> str:
         where = f"`{table.section}:` section" if table.section == BAG_INPUT_SECTION else f"section `{table.section}`"
         lines.append(f"### {table.heading}")
         lines.append("")
-        source = f"[`{table.cls.__name__}`](../fear_ros/config/{_SOURCES[table.cls]})"
+        source = f"[`{table.cls.__name__}`](../fear_ros/config/{defining_file(table.cls)})"
         lines.append(f"{where}; {source}: {table.cls.__doc__.strip().splitlines()[0]}")
         if table.note:
             lines += ["", table.note]
