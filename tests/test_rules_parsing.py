@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import pytest
+import yaml
 
 from fear_ros.config import ConfigError
 from fear_ros.rules.parsing import (
@@ -111,3 +115,31 @@ def test_reward_rules() -> None:
     ]:
         with pytest.raises(ConfigError, match=message):
             parse_reward(config)
+
+
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+
+
+def fenced(page: Path, language: str) -> list[str]:
+    return re.findall(rf"^```{language}\n(.*?)^```", page.read_text(encoding="utf-8"), re.M | re.S)
+
+
+def test_every_rule_the_docs_show_parses() -> None:
+    """docs/rules.md's JSON examples (an env or a robot rule) and the YAML snippets' catastrophe values."""
+    rules = fenced(DOCS / "rules.md", "json")
+    assert len(rules) >= 5
+    for text in rules:
+        errors = []
+        for parse in (env, lambda t: parse_catastrophe(t, "catastrophe_rule", ROBOT), parse_reward):
+            try:
+                parse(text)
+                break
+            except ConfigError as err:
+                errors.append(str(err))
+        else:
+            pytest.fail(f"docs/rules.md shows a rule that is none of env, robot or reward: {text}{errors}")
+    snippets = [yaml.safe_load(t) for page in ("rules.md", "gymnasium_envs.md") for t in fenced(DOCS / page, "yaml")]
+    shown = [s["/**/env_node"]["ros__parameters"]["catastrophe"] for s in snippets if "/**/env_node" in s]
+    assert len(shown) >= 3
+    for text in shown:
+        env(text)
