@@ -24,7 +24,6 @@ from fear_ros import topics
 from fear_ros.config import (
     AgentConfig,
     AgentNodeOptions,
-    CommonConfig,
     ConfigError,
     ExperimentConfig,
     FearConfig,
@@ -37,7 +36,6 @@ from fear_ros.core.checkpoint import (
     restoring_from,
     save_agent_checkpoint,
 )
-from fear_ros.core.device import configure_torch, select_device
 from fear_ros.core.dqn import DQNAgent
 from fear_ros.core.fear import FearModel, build_fear_model
 from fear_ros.core.learning_step import LearningStep
@@ -46,7 +44,6 @@ from fear_ros.core.schedules import is_due
 from fear_ros.nodes import graph
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
-from fear_ros.nodes.parameters import declare_config
 from fear_ros.nodes.publisher_guard import PublisherGuard
 from fear_ros.nodes.realtime_driver import RealtimeDriver
 from fear_ros.nodes.record_subscriber import RecordSubscriber
@@ -76,14 +73,11 @@ class AgentNode(FearRosNode):
 
     def __init__(self) -> None:
         super().__init__("agent_node")
-        self.common = declare_config(self, CommonConfig)
-        self.config = declare_config(self, AgentConfig)
-        self.options = declare_config(self, AgentNodeOptions)
+        self.common, self.config, self.options = self.declare_experiment(AgentConfig, AgentNodeOptions)
         self.resume_payload = self.read_resume_checkpoint(
             self.options.resume, Path(self.config.output_dir) / AGENT_CHECKPOINT, AGENT_FORMAT
         )
-        configure_torch(self.common.torch_threads)
-        self.device = select_device(self.common.device)
+        self.device = self.torch_device(self.common)
         self.rejections = RejectionCounter(self)
         self.agent: DQNAgent | None = None
         #: The per-step learning rule every trainer shares; built with the agent.

@@ -16,13 +16,12 @@ import numpy as np
 from std_msgs.msg import Int32
 
 from fear_ros import topics
-from fear_ros.config import CommonConfig, EnvConfig, EnvNodeOptions
+from fear_ros.config import EnvConfig, EnvNodeOptions
 from fear_ros.core.seeding import derive_seed
 from fear_ros.envs.factory import describe_env, make_env
 from fear_ros.nodes import graph
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
-from fear_ros.nodes.parameters import declare_config
 from fear_ros.nodes.record_publisher import RecordPublisher
 from fear_ros.nodes.run_log import RunLog
 from fear_ros.qos import ACTION_QOS
@@ -36,9 +35,7 @@ class EnvNode(FearRosNode):
 
     def __init__(self) -> None:
         super().__init__("env_node")
-        self.common = declare_config(self, CommonConfig)
-        self.config = declare_config(self, EnvConfig)
-        self.options = declare_config(self, EnvNodeOptions)
+        self.common, self.config, self.options = self.declare_experiment(EnvConfig, EnvNodeOptions)
         self.env = make_env(self.config, seed=derive_seed(self.common.seed + self.options.robot_index, "env"))
         self.info = describe_env(self.env, self.config.env_id)
         self.record_publisher = RecordPublisher(self, self.info)

@@ -19,7 +19,7 @@ from pathlib import Path
 from std_msgs.msg import Float32, Float32MultiArray, UInt64
 
 from fear_ros import topics
-from fear_ros.config import CommonConfig, ConfigError, ExperimentConfig, FearConfig, FearNodeOptions, experiment_to_dict
+from fear_ros.config import ConfigError, ExperimentConfig, FearConfig, FearNodeOptions, experiment_to_dict
 from fear_ros.core.checkpoint import (
     FEAR_CHECKPOINT,
     FEAR_FORMAT,
@@ -28,12 +28,10 @@ from fear_ros.core.checkpoint import (
     save_fear_checkpoint,
 )
 from fear_ros.core.danger_log import DANGER_LOG, DangerLog
-from fear_ros.core.device import configure_torch, select_device
 from fear_ros.core.fear import FearLearner
 from fear_ros.core.schedules import is_due
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
-from fear_ros.nodes.parameters import declare_config
 from fear_ros.nodes.publisher_guard import PublisherGuard
 from fear_ros.nodes.record_subscriber import RecordSubscriber
 from fear_ros.nodes.run_log import RunLog
@@ -52,14 +50,11 @@ class FearNode(FearRosNode):
 
     def __init__(self) -> None:
         super().__init__("fear_node")
-        self.common = declare_config(self, CommonConfig)
-        self.config = declare_config(self, FearConfig)
-        self.options = declare_config(self, FearNodeOptions)
+        self.common, self.config, self.options = self.declare_experiment(FearConfig, FearNodeOptions)
         self.resume_payload = self.read_resume_checkpoint(
             self.options.resume, Path(self.options.output_dir) / FEAR_CHECKPOINT, FEAR_FORMAT
         )
-        configure_torch(self.common.torch_threads)
-        self.device = select_device(self.common.device)
+        self.device = self.torch_device(self.common)
         self.rejections = RejectionCounter(self)
         self.learner: FearLearner | None = None
         self.steps = 0

@@ -9,20 +9,26 @@ import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeVar
 
 import rclpy
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-from fear_ros.config import ConfigError
+from fear_ros.config import CommonConfig, ConfigError
 from fear_ros.core.checkpoint import CheckpointError, load_checkpoint
-from fear_ros.nodes.parameters import warn_unknown_parameters
+from fear_ros.core.device import configure_torch, select_device
+from fear_ros.nodes.parameters import declare_config, warn_unknown_parameters
 from fear_ros.ros_domain import apply_training_defaults
 
 if TYPE_CHECKING:
+    import torch
+
     from fear_ros.run_plan import NodeSpec, RunPlan
+
+Section = TypeVar("Section")
+Options = TypeVar("Options")
 
 #: Environment variable choosing the executor: ``events`` (default) or ``single``.
 EXECUTOR_ENV = "FEAR_ROS_EXECUTOR"
@@ -43,6 +49,18 @@ class FearRosNode(Node):
     load_failed: bool = False
     #: True if a subscription callback takes MessageInfo (the EventsExecutor cannot call those).
     needs_message_info: bool = False
+
+    def declare_experiment(
+        self, section: type[Section], options: type[Options]
+    ) -> tuple[CommonConfig, Section, Options]:
+        """Declare, as ROS parameters, the values all nodes share, this node's section of the experiment
+        and its own options; returns them as dataclasses."""
+        return declare_config(self, CommonConfig), declare_config(self, section), declare_config(self, options)
+
+    def torch_device(self, common: CommonConfig) -> torch.device:
+        """Apply the torch thread count and pick the device a learner runs on."""
+        configure_torch(common.torch_threads)
+        return select_device(common.device)
 
     @contextlib.contextmanager
     def restoring(self) -> Iterator[None]:
