@@ -5,14 +5,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from fear_ros.core.shield import (
-    DiscreteActions,
-    Reason,
-    Shield,
-    ShieldOptions,
-    TwistCommands,
-    is_escape_motion,
-)
+from fear_ros.core.shield import Reason, Shield, ShieldOptions, twist_commands
+from fear_ros.core.shield_commands import DiscreteActions, is_escape_motion
 
 # Thresholds 0.5 on / 0.3 off; twists divided by 0.5 m/s and 1.0 rad/s; one slower candidate (x 0.5).
 OPTIONS = ShieldOptions(
@@ -45,7 +39,7 @@ def scorer(dangers: dict, default: float = 0.0):
 
 def twist_shield(**changes) -> Shield:
     options = replace(OPTIONS, **changes)
-    return Shield(options, TwistCommands.from_options(options))
+    return Shield(options, twist_commands(options))
 
 
 def fresh_step(shield: Shield, dangers: dict, command=FORWARD, now_ns: int = 0):
@@ -58,7 +52,7 @@ def sent(outcome) -> tuple:
 
 
 def test_twist_candidates_are_slower_rotations_reverse_stop_with_an_escape():
-    space = TwistCommands.from_options(OPTIONS)
+    space = twist_commands(OPTIONS)
     candidates = space.candidates(np.array(FORWARD))
     assert [tuple(c) for c in candidates] == [SLOWER, LEFT, RIGHT, REVERSE, STOP]
     assert any(is_escape_motion(*c) for c in candidates)
@@ -67,7 +61,7 @@ def test_twist_candidates_are_slower_rotations_reverse_stop_with_an_escape():
 
 
 def test_twist_distance_is_euclidean_after_dividing_by_the_limits():
-    space = TwistCommands.from_options(OPTIONS)
+    space = twist_commands(OPTIONS)
     commands = np.array([FORWARD, SLOWER, LEFT, RIGHT, REVERSE, STOP])
     # FORWARD is (0.8, 0.2) normalised; e.g. LEFT (0, 0.5): sqrt(0.8^2 + 0.3^2) = sqrt(0.73).
     expected = np.sqrt([0.0, 0.17, 0.73, 1.13, 1.04, 0.68])
