@@ -9,6 +9,10 @@ nodes' sections, the output folder — so a bad request fails in one line before
     plan.write()                      # output folder, params.yaml, experiment.yaml
     for node in plan.nodes:           # robot_sim_node, fear_node, agent_node
         subprocess.Popen(node.command())
+
+Why this file is over 400 lines: it is the one place every entry point's decisions live (node
+set, namespaces, resume, output folders, overrides, every up-front check); split, those decisions
+would drift apart again.
 """
 
 from __future__ import annotations

@@ -18,6 +18,9 @@ they take the first numbers of its runs. A message beyond the runs (a kill betwe
 runs) is dropped and counted: without a number it could not be paired. If a damaged file is not the
 last one, later numbers cannot be matched to messages, and the runs are left out (the readers then
 pair by order, which refuses to guess).
+
+Why this file is over 400 lines: it reads both storage formats (MCAP record by record, sqlite3
+with its write-ahead log) and restores their sequence numbers; each part needs the others' rules.
 """
 
 from __future__ import annotations

@@ -8,6 +8,11 @@ curves.png) and agent.pt are the trainer's files.
 
 With ``stepping: realtime`` the node drives a robot stack instead (``realtime_driver``); with
 ``record_sources`` one learner serves several env nodes (one shared replay, a chain per robot).
+
+Why this file is over 400 lines: the learning itself is :class:`~fear_ros.core.learning_step.LearningStep`;
+what stays here is the lockstep protocol around it (waiting for the snapshot of a sync step, telling
+a restarted fear node's snapshot from a stale one, the stop drain) and the diagnostics, which only
+make sense together.
 """
 
 from __future__ import annotations
