@@ -143,7 +143,12 @@ def test_parameter_tables_are_what_the_generator_writes():
 def test_the_generator_knows_what_every_node_declares():
     declared = {}
     for source in sorted((REPO / "fear_ros" / "nodes").glob("*_node.py")):
-        names = re.findall(r"declare_config\(self, (\w+)\)", source.read_text(encoding="utf-8"))
+        text = source.read_text(encoding="utf-8")
+        # declare_experiment(Section, Options) declares CommonConfig, Section and Options, in that order.
+        names = [
+            name for pair in re.findall(r"declare_experiment\((\w+), (\w+)\)", text) for name in ("CommonConfig", *pair)
+        ]
+        names += re.findall(r"declare_config\(self, (\w+)\)", text)
         if names:
             declared[source.stem] = names
     expected = {node: [cls.__name__ for cls in classes] for node, classes in reference.NODE_PARAMETERS.items()}

@@ -26,6 +26,7 @@ from fear_ros.nodes.record_publisher import RecordPublisher
 from fear_ros.nodes.run_log import RunLog
 from fear_ros.qos import ACTION_QOS
 from fear_ros.records import StepEvent
+from fear_ros.rules.auto import resolve_env_rule
 from msg_adapters import MessageRejected
 from msg_adapters.scalars import action_from_msg
 
@@ -38,6 +39,9 @@ class EnvNode(FearRosNode):
         self.common, self.config, self.options = self.declare_experiment(EnvConfig, EnvNodeOptions)
         self.env = make_env(self.config, seed=derive_seed(self.common.seed + self.options.robot_index, "env"))
         self.info = describe_env(self.env, self.config.env_id)
+        _, catastrophe_note = resolve_env_rule(self.config.catastrophe, self.config.env_id)
+        if catastrophe_note:
+            self.get_logger().info(catastrophe_note)  # what 'auto' chose, also under a bare ros2 run
         self.record_publisher = RecordPublisher(self, self.info)
         self.create_subscription(Int32, topics.ACTION, self._on_action, ACTION_QOS)
         self.rejections = RejectionCounter(self)

@@ -1,7 +1,7 @@
 """agent_node's real-time mode: drive a robot stack at a control rate instead of stepping an env node.
 
 The robot publishes whatever it publishes (LaserScan, Odometry, a bumper Bool, ...) and listens on
-``cmd_vel``; the configured :class:`msg_adapters.composite.RobotInterface` turns that into a state
+``cmd_vel``; the configured :class:`fear_ros.rules.robot.RobotInterface` turns that into a state
 vector, a catastrophe signal, a reward and a discrete action table. Each tick on ROS time
 (``use_sim_time`` honoured) runs :class:`fear_ros.core.realtime.RealtimeStepper`; its records are
 published on the pipeline's record topics, so fear_node labels robot data with no change at all
