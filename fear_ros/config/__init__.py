@@ -11,7 +11,7 @@ The ROS nodes declare their parameters from these dataclasses (``fear_ros.nodes.
 names, defaults, ranges and help text live once.
 """
 
-from fear_ros.config.bag_input import BAG_INPUT_SECTION, BagInput, bag_input_from_dict, load_bag_input
+from fear_ros.config.bag_input import BAG_INPUT_SECTION, BagInput, bag_input_from_dict
 from fear_ros.config.experiment import AgentConfig, CommonConfig, EnvConfig, ExperimentConfig, FearConfig
 from fear_ros.config.fields import ConfigError, coerce, field_names, param, unknown_name_message, validate
 from fear_ros.config.node_options import (
@@ -37,6 +37,7 @@ from fear_ros.config.parameter_file import (
     dump_parameters,
     experiment_from_dict,
     experiment_to_dict,
+    load_bag_input,
     load_experiment,
     node_section,
     parameter_file_from_dict,

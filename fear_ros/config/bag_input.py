@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from fear_ros import topics
@@ -75,15 +74,3 @@ def bag_input_from_dict(values: dict[str, Any]) -> BagInput:
     validate(bag_input)
     bag_input.options()
     return bag_input
-
-
-def load_bag_input(config_path: str | Path | None, overrides: dict[str, Any] | None = None) -> BagInput:
-    """The ``bag_input`` section of a parameter file (if any), with ``overrides`` applied on top."""
-    values: dict[str, Any] = {}
-    if config_path is not None:
-        from fear_ros.config.parameter_file import read_yaml_mapping
-
-        document = read_yaml_mapping(config_path)
-        values.update(document.get(BAG_INPUT_SECTION) or {})
-    values.update({k: v for k, v in (overrides or {}).items() if v is not None})
-    return bag_input_from_dict(values)

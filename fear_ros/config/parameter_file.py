@@ -230,6 +230,16 @@ def load_experiment(path: str | Path) -> ExperimentConfig:
     return read_parameter_file(path).experiment
 
 
+def load_bag_input(config_path: str | Path | None, overrides: dict[str, Any] | None = None) -> BagInput:
+    """The ``bag_input`` section of a parameter file (if any), with ``overrides`` applied on top."""
+    values: dict[str, Any] = {}
+    if config_path is not None:
+        document = read_yaml_mapping(config_path)
+        values.update(document.get(BAG_INPUT_SECTION) or {})
+    values.update({k: v for k, v in (overrides or {}).items() if v is not None})
+    return bag_input_from_dict(values)
+
+
 def experiment_to_dict(config: ExperimentConfig) -> dict[str, Any]:
     """The parameter-file form of ``config`` (inverse of :func:`experiment_from_dict`)."""
     document: dict[str, Any] = {}
