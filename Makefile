@@ -1,7 +1,7 @@
 # fear_ros: the commands a newcomer needs. Every target brings .venv up to date first
 # (scripts/bootstrap_venv.sh: a no-op when requirements.txt and setup.py are unchanged).
 #
-#   make test     lint + format check + the whole test suite (what CI runs)
+#   make test     lint (ruff, import contract) + the whole test suite (what CI runs)
 #   make run      the Adventure Seeker pipeline as ROS 2 nodes (env_node, fear_node, agent_node)
 #   make train    the same experiment with the in-process reference trainer
 #   make bench    the paper's experiments, writing BENCHMARKS.md numbers and plots
@@ -27,12 +27,13 @@ run: venv  ## start env_node, fear_node and agent_node on CONFIG
 train: venv  ## train on CONFIG in one process, without ROS
 	$(BIN)/python -m fear_ros.train --config $(CONFIG)
 
-test: lint  ## lint, format check, then every test
+test: lint  ## lint, format check, import contract, then every test
 	$(BIN)/pytest -q
 
-lint: venv  ## ruff lint and format check (changes nothing)
+lint: venv  ## ruff lint and format check, import contract (.importlinter); changes nothing
 	$(BIN)/ruff check $(SOURCES)
 	$(BIN)/ruff format --check $(SOURCES)
+	$(BIN)/lint-imports --no-logo --no-cache
 
 format: venv  ## apply ruff's formatting and safe fixes
 	$(BIN)/ruff format $(SOURCES)
