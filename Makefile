@@ -1,10 +1,11 @@
 # fear_ros: the commands a newcomer needs. Every target brings .venv up to date first
 # (scripts/bootstrap_venv.sh: a no-op when requirements.txt and setup.py are unchanged).
 #
-#   make test     lint (ruff, import contract) + the whole test suite (what CI runs)
-#   make run      the Adventure Seeker pipeline as ROS 2 nodes (env_node, fear_node, agent_node)
-#   make train    the same experiment with the in-process reference trainer
-#   make bench    the paper's experiments, writing BENCHMARKS.md numbers and plots
+#   make test       lint (ruff, import contract) + the whole test suite (what CI runs)
+#   make test-fast  lint + every test not marked slow (multi-process ROS, launcher, learning runs): < 2 min
+#   make run        the Adventure Seeker pipeline as ROS 2 nodes (env_node, fear_node, agent_node)
+#   make train      the same experiment with the in-process reference trainer
+#   make bench      the paper's experiments, writing BENCHMARKS.md numbers and plots
 
 VENV   ?= .venv
 PYTHON ?= python3
@@ -13,10 +14,10 @@ BIN    := $(VENV)/bin
 # Folders that may not exist yet in a fresh clone (git keeps no empty folders).
 SOURCES := $(wildcard fear_ros msg_adapters tests bench launch setup.py)
 
-.PHONY: help venv run train test lint format bench docs clean distclean
+.PHONY: help venv run train test test-fast lint format bench docs clean distclean
 
 help:  ## list the targets
-	@grep -E '^[a-z]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/'
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/'
 
 venv:  ## create or update .venv from requirements.txt (idempotent)
 	@VENV="$(VENV)" PYTHON="$(PYTHON)" bash scripts/bootstrap_venv.sh
@@ -29,6 +30,9 @@ train: venv  ## train on CONFIG in one process, without ROS
 
 test: lint  ## lint, format check, import contract, then every test
 	$(BIN)/pytest -q
+
+test-fast: lint  ## lint, then the tests not marked slow (the edit loop; CI runs `test`)
+	$(BIN)/pytest -q -m "not slow"
 
 lint: venv  ## ruff lint and format check, import contract (.importlinter); changes nothing
 	$(BIN)/ruff check $(SOURCES)

@@ -52,6 +52,7 @@ def test_rebuilt_buffers_equal_the_online_labelling(seeker_bags, tmp_path):
     assert report["labels"]["train"]["catastrophes"] == online.counts.catastrophes > 10
 
 
+@pytest.mark.slow
 def test_adventure_seeker_held_out_roc_auc_and_a_checkpoint_fear_node_loads(seeker_bags, tmp_path):
     paths, _ = seeker_bags
     config = load_experiment(CONFIG)
@@ -122,6 +123,7 @@ def corridor_bag(path: Path, seconds: float, seed: int) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_a_robot_stack_bag_is_learnable_by_configuration_alone(tmp_path):
     bag = corridor_bag(tmp_path / "corridor", seconds=400, seed=3)
     document = yaml.safe_load(CONFIG.read_text())

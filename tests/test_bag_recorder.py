@@ -77,6 +77,7 @@ def test_recorded_pipeline_run_reads_back_message_for_message(tmp_path):
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_signal_mid_run_leaves_a_bag_anyreader_reads_to_the_end(tmp_path, processes, stop_signal):
     bag = tmp_path / "bag"

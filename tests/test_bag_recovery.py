@@ -216,6 +216,7 @@ def wait_for_size(file: Path, size: int, launcher: subprocess.Popen, timeout_s: 
         time.sleep(0.2)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(420)
 def test_sigkill_of_the_recorder_mid_run_then_recover_and_learn_fear_from_the_bag(tmp_path, processes):
     bag = tmp_path / "bag"

@@ -46,6 +46,7 @@ def assert_machine(results: dict) -> None:
     assert results["command"].startswith("python bench/")
 
 
+@pytest.mark.slow
 def test_learning_quick(tmp_path: Path) -> None:
     out = tmp_path / "learning"
     run_bench("learning.py", "--quick", "--steps", "600", "--jobs", "2", "--out", str(out), "--no-figures")
@@ -73,6 +74,7 @@ def test_learning_quick(tmp_path: Path) -> None:
     assert "**adventure_seeker**" in table and "**cartpole**" in table
 
 
+@pytest.mark.slow
 def test_throughput_quick(tmp_path: Path) -> None:
     out = tmp_path / "throughput"
     run_bench(
@@ -134,6 +136,7 @@ def assert_atari_results(out: Path, mode: str, game: str, steps: int) -> dict:
     return results
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("game", ["Freeway"])
 def test_atari_cpu_smoke_quick(tmp_path: Path, game: str) -> None:
     out = tmp_path / "atari"
@@ -155,6 +158,7 @@ def test_atari_cpu_smoke_quick(tmp_path: Path, game: str) -> None:
     assert all(r["summary"]["trainer"] == "Trainer" and r["summary"]["num_envs"] == 1 for r in results["runs"])
 
 
+@pytest.mark.slow
 def test_atari_gpu_mode_quick_on_cpu(tmp_path: Path) -> None:
     """The gpu mode's vectorised trainer, shrunk to seconds and kept on the CPU."""
     out = tmp_path / "atari-gpu"

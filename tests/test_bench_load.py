@@ -8,7 +8,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 from test_bench import assert_machine, assert_png, run_bench
+
+pytestmark = pytest.mark.slow  # make test-fast skips this module
 
 
 def test_load_quick(tmp_path: Path) -> None:

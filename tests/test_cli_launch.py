@@ -43,6 +43,7 @@ def one_line_error(result: subprocess.CompletedProcess) -> str:
     return line
 
 
+@pytest.mark.slow
 def test_the_same_command_twice_keeps_both_runs(tmp_path, ros_env):
     config = seeker_config(tmp_path)
     first = fear_ros("launch", str(config), "--steps", "30", "--composed", "--no-progress", cwd=tmp_path, env=ros_env)
@@ -68,6 +69,7 @@ def test_an_explicit_out_holding_a_run_needs_resume_or_overwrite(tmp_path):
         plan_run(RunRequest(str(SEEKER), str(out), overwrite=True, resume=True))
 
 
+@pytest.mark.slow
 def test_resume_continues_the_run_in_its_folder(tmp_path, ros_env):
     out = tmp_path / "run"
     config = seeker_config(tmp_path, max_episode_steps=40)  # an episode row every 40 steps
@@ -119,6 +121,7 @@ def wait_for(condition, timeout_s: float = 120.0, what: str = "condition") -> No
         time.sleep(0.05)
 
 
+@pytest.mark.slow
 def test_ctrl_c_exits_130_and_says_how_to_resume(tmp_path, ros_env, processes):
     out = tmp_path / "run"
     command = [sys.executable, "-m", "fear_ros.cli", "launch", str(SEEKER), "--steps", "1000000", "--out", str(out)]
@@ -132,6 +135,7 @@ def test_ctrl_c_exits_130_and_says_how_to_resume(tmp_path, ros_env, processes):
     assert (out / "agent.pt").is_file() and (out / "fear.pt").is_file()  # checkpointed on the way out
 
 
+@pytest.mark.slow
 def test_a_dead_recorder_does_not_stop_training(tmp_path, ros_env, processes):
     out, bag = tmp_path / "run", tmp_path / "bag"
     command = [sys.executable, "-m", "fear_ros.cli", "launch", str(SEEKER), "--steps", "3000", "--out", str(out)]
@@ -150,6 +154,7 @@ def test_a_dead_recorder_does_not_stop_training(tmp_path, ros_env, processes):
     assert json.loads((out / "summary.json").read_text())["steps"] == 3000
 
 
+@pytest.mark.slow
 def test_a_corrupt_checkpoint_is_not_respawned_into_a_fresh_start(tmp_path, ros_env):
     out = tmp_path / "run"
     first = fear_ros("launch", str(SEEKER), "--steps", "150", "--out", str(out), "--no-progress", "--composed",

@@ -14,6 +14,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 import rclpy
 import yaml
 from std_msgs.msg import Float32MultiArray
@@ -24,6 +25,8 @@ from fear_ros.core.danger_log import DANGER_LOG, DangerLog
 from fear_ros.nodes.record_publisher import RecordPublisher
 from fear_ros.qos import LATCHED_QOS
 from fear_ros.records import EnvInfo, StepEvent
+
+pytestmark = pytest.mark.slow  # make test-fast skips this module
 
 KILLS = 12  # kills land before, during and after saves (random 0.2-1.2 s in); 20 found nothing 12 miss
 EPISODE = 8  # records per episode: a reset, six steps, then a catastrophe

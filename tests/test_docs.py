@@ -331,6 +331,7 @@ def test_the_installed_command_answers_help():
         assert result.returncode == 0 and "usage:" in result.stdout, f"fear-ros {sub} --help: {result.stderr[-2000:]}"
 
 
+@pytest.mark.slow
 def test_the_readme_tour_runs_from_a_fresh_folder(tmp_path, ros_env):
     """``fear-ros launch config/adventure_seeker.yaml`` (``make run``) from a folder with only config/."""
     shutil.copytree(REPO / "config", tmp_path / "config")

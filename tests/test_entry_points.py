@@ -18,6 +18,8 @@ import pytest
 
 from fear_ros.run_plan import RunRequest, plan_run
 
+pytestmark = pytest.mark.slow  # make test-fast skips this module
+
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = sorted((REPO / "config").glob("*.yaml"))
 #: Real-time configs tick at 10 Hz of sim time: enough ticks that the first few (before the first

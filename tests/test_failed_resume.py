@@ -22,6 +22,8 @@ import yaml
 from fear_ros.core.checkpoint import AGENT_CHECKPOINT, AGENT_FORMAT, FEAR_CHECKPOINT, save_checkpoint
 from fear_ros.core.danger_log import DANGER_LOG, DangerLog
 
+pytestmark = pytest.mark.slow  # make test-fast skips this module
+
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "adventure_seeker.yaml"
 #: Files a node writes on the way out; none may appear after a failed resume.
 RESULT_FILES = ("summary.json", "curves.png", "metrics.csv", AGENT_CHECKPOINT, FEAR_CHECKPOINT)

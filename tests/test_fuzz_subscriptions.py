@@ -635,6 +635,7 @@ def odom_messages(rng: np.random.Generator) -> list[Fuzzed]:
     ]
 
 
+@pytest.mark.slow
 def test_realtime_robot_sensors_survive_fuzzing(tmp_path):
     from fear_ros.nodes.agent_node import AgentNode
 
@@ -729,6 +730,7 @@ def camera_messages(rng: np.random.Generator) -> list[Fuzzed]:
     ]
 
 
+@pytest.mark.slow
 def test_realtime_camera_survives_fuzzing(tmp_path):
     """A robot stack with a camera in its state (Image: encodings, sizes, NaN), the rest fed validly."""
     from fear_ros.nodes.agent_node import AgentNode

@@ -339,6 +339,7 @@ def test_launch_file_starts_the_plan_of_every_shipped_config(launch_file, config
     assert launched == planned
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("config", sorted(RUN_CONFIGS))
 def test_launch_file_runs_as_launch_ros_starts_it(launch_file, config, tmp_path, processes):
     config = REPO / "config" / config

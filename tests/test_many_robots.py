@@ -4,6 +4,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 
 from fear_ros.core.buffers import FearBuffers
@@ -11,6 +12,8 @@ from fear_ros.core.checkpoint import FEAR_CHECKPOINT, load_checkpoint
 from fear_ros.launcher import launch
 from fear_ros.records import StepEvent
 from fear_ros.run_plan import RunRequest
+
+pytestmark = pytest.mark.slow  # make test-fast skips this module
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "cartpole.yaml"
 ROBOTS = 4

@@ -30,6 +30,8 @@ from fear_ros.core.danger_log import DANGER_LOG, DangerLog
 from fear_ros.nodes.diagnostics import status_values
 from fear_ros.qos import DIAGNOSTICS_QOS
 
+pytestmark = pytest.mark.slow  # make test-fast skips this module
+
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "adventure_seeker.yaml"
 TOTAL_STEPS = 5000
 CHECKPOINT_INTERVAL = 500

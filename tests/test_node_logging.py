@@ -56,17 +56,20 @@ def test_resolved_paths_are_absolute_and_only_existing(tmp_path, monkeypatch):
     assert resolved_paths(["summary.json", "agent.pt"]) == [str(tmp_path.resolve() / "summary.json")]
 
 
+@pytest.mark.slow
 def test_fear_node_alone_says_it_waits_for_records(tmp_path, watched):
     fear_node = watched(node_command("fear_node", shipped_config(tmp_path, "cartpole")))
     fear_node.wait_for(r"\[fear_node\]: waiting for env_info on \['/env_info'\], then the records on step_record")
 
 
+@pytest.mark.slow
 def test_realtime_agent_says_which_sensors_it_waits_for(tmp_path, watched):
     agent = watched(node_command("agent_node", shipped_config(tmp_path, "robot_sim")))
     line = agent.wait_for(r"\[agent_node\]: real time: ticking at 10.0 Hz on /clock \(use_sim_time\); waiting for")
     assert "['/scan', '/odom', '/bumper', '/reward']" in line.string and "commands on /cmd_vel" in line.string
 
 
+@pytest.mark.slow
 def test_cartpole_pipeline_nodes_report_start_learning_progress_and_results(tmp_path, watched):
     params = shipped_config(tmp_path, "cartpole", total_steps=400, learning_starts=100, checkpoint_interval=0)
     env = dict(os.environ, **{PROGRESS_INTERVAL_ENV: "0.2"})

@@ -50,6 +50,7 @@ def test_descriptors_carry_help_and_range(ros_args):
     node.destroy_node()
 
 
+@pytest.mark.slow
 def test_node_process_exits_with_a_clear_message():
     result = subprocess.run(
         [sys.executable, "-m", "fear_ros.nodes.fear_node", "--ros-args", "-p", "fear_radius:=0"],
@@ -70,6 +71,7 @@ def test_unknown_names_are_warned_with_the_closest_declared_one():
     ]
 
 
+@pytest.mark.slow
 def test_node_process_warns_about_unknown_parameters(tmp_path, watched):
     document = yaml.safe_load((CONFIG_DIR / "cartpole.yaml").read_text())
     document["/**/agent_node"]["ros__parameters"].update(total_step=500, output_dir=str(tmp_path))
@@ -89,6 +91,7 @@ def test_missing_params_files_are_found_among_ros_arguments(tmp_path):
     assert missing_params_files([*args[:3], "--ros-args", "-p", "a:=1", "--", "--params-file", "y"]) == []
 
 
+@pytest.mark.slow
 def test_missing_params_file_is_one_line_and_exit_code_2(tmp_path):
     missing = tmp_path / "nowhere.yaml"
     result = subprocess.run(

@@ -151,6 +151,7 @@ def test_installed_copy_is_what_runs(colcon_prefix):
 @pytest.mark.skipif(
     not (REPO / "fear_ros/nodes/env_node.py").exists(), reason="fear_ros/nodes/env_node.py not written yet"
 )
+@pytest.mark.slow
 def test_env_node_starts_from_ament_layout(colcon_prefix, processes):
     """`ros2 run fear_ros env_node` equivalent: the node joins the graph, stays up, and exits 0 on Ctrl-C."""
     import rclpy

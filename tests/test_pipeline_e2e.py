@@ -17,6 +17,8 @@ from fear_ros.core.trainer import Trainer
 from fear_ros.launcher import launch
 from fear_ros.run_plan import RunRequest
 
+pytestmark = pytest.mark.slow  # make test-fast skips this module
+
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
 
 

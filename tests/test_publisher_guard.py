@@ -265,6 +265,7 @@ def diagnostics_of(node) -> dict:
     return published[-1]
 
 
+@pytest.mark.slow
 def test_rogue_catastrophes_and_danger_scores_are_detected_and_in_strict_mode_never_reach_the_fear_buffers(ros, strict):
     from fear_ros.nodes.fear_node import FearNode
 

@@ -2,9 +2,13 @@
 
 from pathlib import Path
 
+import pytest
+
 from fear_ros.core.checkpoint import FEAR_CHECKPOINT, load_checkpoint
 from fear_ros.launcher import launch
 from fear_ros.run_plan import RunRequest
+
+pytestmark = pytest.mark.slow  # make test-fast skips this module
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "robot_sim.yaml"
 

@@ -24,6 +24,7 @@ def train(config: ExperimentConfig, out: Path, **overrides) -> dict:
     return Trainer(with_agent(config, checkpoint_interval=0, **overrides), out).run(progress=False)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 2])
 def test_intrinsic_fear_stops_adventure_seeker_catastrophes(tmp_path, seed):
     """Paper, Sec. 5.1: DQN keeps drifting off the edge; IF-DQN stops dying.
@@ -120,6 +121,7 @@ def test_cli_overrides_and_bad_config(tmp_path, capsys):
     assert "total_steps" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("game", ["seaquest", "asteroids", "freeway"])
 def test_atari_trains_end_to_end_on_cpu(tmp_path, game):
     config = load_experiment(CONFIG_DIR / f"{game}.yaml")

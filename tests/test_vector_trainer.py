@@ -131,6 +131,7 @@ def test_short_run_writes_results_with_the_exact_step_count(tmp_path: Path) -> N
     assert (tmp_path / "agent.pt").exists() and (tmp_path / "fear.pt").exists()
 
 
+@pytest.mark.slow
 def test_one_env_reproduces_the_single_env_trainer(tmp_path: Path) -> None:
     """Same acting stream, same update schedule, same IF-DQN target: identical per-episode metrics."""
     config = configure("adventure_seeker.yaml", total_steps=900, learning_starts=200)
@@ -142,6 +143,7 @@ def test_one_env_reproduces_the_single_env_trainer(tmp_path: Path) -> None:
     assert single["catastrophes"] > 0 and single["q_updates"] > 0
 
 
+@pytest.mark.slow
 def test_worker_process_envs_give_the_same_run(tmp_path: Path) -> None:
     """AsyncVectorEnv (reset_mask sent to worker processes) steps the same envs as SyncVectorEnv."""
     config = configure("cartpole.yaml", total_steps=120, learning_starts=40)
