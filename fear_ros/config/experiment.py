@@ -79,6 +79,23 @@ class FearConfig:
     holdout_fraction: float = param(
         0.1, "Share of labelled states kept out of training to measure fear accuracy.", 0.0, 0.5
     )
+    command_fear: bool = param(
+        False,
+        "Also learn F(s, u), the danger of executing command u at state s (the run-time shield's model; "
+        "vector states only). It has its own buffers and seeds: F(s), Q and the metrics are unchanged.",
+    )
+    command_encoding: str = param(
+        "discrete",
+        "How F(s, u) sees a command: 'discrete' (one-hot action index) or 'twist' ([linear_x, angular_z] "
+        "divided by command_max_linear_x / command_max_angular_z, clipped to [-1, 1]).",
+        choices=("discrete", "twist"),
+    )
+    command_max_linear_x: float = param(
+        1.0, "Twist encoding: the forward speed (m/s) encoded as 1 (the robot's speed limit).", 1e-6, 1e6
+    )
+    command_max_angular_z: float = param(
+        1.0, "Twist encoding: the turn rate (rad/s) encoded as 1 (the robot's turn-rate limit).", 1e-6, 1e6
+    )
 
 
 @dataclass

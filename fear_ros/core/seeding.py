@@ -8,7 +8,19 @@ from __future__ import annotations
 
 import numpy as np
 
-_STREAMS = ("env", "q_network", "fear_network", "exploration", "replay", "fear_sampling", "holdout")
+# Append only: a stream's index is part of its seed, so reordering would change every run.
+_STREAMS = (
+    "env",
+    "q_network",
+    "fear_network",
+    "exploration",
+    "replay",
+    "fear_sampling",
+    "holdout",
+    "command_fear_network",
+    "command_fear_sampling",
+    "command_fear_holdout",
+)
 
 
 def derive_seed(seed: int, stream: str) -> int:
