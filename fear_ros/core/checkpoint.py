@@ -124,13 +124,23 @@ AGENT_FORMAT = "fear_ros.agent/1"
 FEAR_FORMAT = "fear_ros.fear/1"
 
 
+#: Key of fear.pt that holds F(s, u)'s learner (``CommandFearLearner.state_dict``) when ``command_fear`` is on.
+COMMAND_FEAR_KEY = "command_fear"
+
+
 def save_fear_checkpoint(
-    run_dir: str | Path, step: int, fear_state: dict, config_document: dict, danger_log_entries: int = 0
+    run_dir: str | Path,
+    step: int,
+    fear_state: dict,
+    config_document: dict,
+    danger_log_entries: int = 0,
+    command_fear_state: dict | None = None,
 ) -> Path:
     """``run_dir/fear.pt``: the danger and safe buffers and the fear model after env step ``step``.
 
     ``danger_log_entries``: how many entries of the run's danger log the buffers already hold, so a
-    restart replays only the newer ones.
+    restart replays only the newer ones. ``command_fear_state``: F(s, u)'s learner, stored under
+    :data:`COMMAND_FEAR_KEY` (absent when None, so files without it read as before).
     """
     payload = {
         "format": FEAR_FORMAT,
@@ -139,6 +149,8 @@ def save_fear_checkpoint(
         "config": config_document,
         "danger_log_entries": danger_log_entries,
     }
+    if command_fear_state is not None:
+        payload[COMMAND_FEAR_KEY] = command_fear_state
     return save_checkpoint(Path(run_dir) / FEAR_CHECKPOINT, payload)
 
 

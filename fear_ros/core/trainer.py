@@ -20,10 +20,11 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-from fear_ros.config import ExperimentConfig, experiment_to_dict
+from fear_ros.config import ConfigError, ExperimentConfig, experiment_to_dict
 from fear_ros.core.checkpoint import (
     AGENT_CHECKPOINT,
     AGENT_FORMAT,
+    COMMAND_FEAR_KEY,
     FEAR_CHECKPOINT,
     FEAR_FORMAT,
     load_checkpoint,
@@ -31,6 +32,7 @@ from fear_ros.core.checkpoint import (
     save_agent_checkpoint,
     save_fear_checkpoint,
 )
+from fear_ros.core.command_fear import TWIST, CommandEncoding, CommandFearLearner, command_state_size
 from fear_ros.core.device import configure_torch, select_device
 from fear_ros.core.dqn import DQNAgent
 from fear_ros.core.fear import FearLearner, build_fear_model
@@ -46,7 +48,7 @@ from fear_ros.records import EnvInfo, Transition
 
 class Learners:
     """The learning side of an in-process run: the agent with its :class:`LearningStep`, the fear
-    learner, and the agent's replica of F.
+    learner, the agent's replica of F, and, with ``command_fear``, the learner of F(s, u).
 
     Args:
         config: The experiment.
@@ -74,6 +76,8 @@ class Learners:
         #: agent_node reads the snapshots fear_node publishes.
         self.fear_replica = build_fear_model(config.common, config.fear, shape, dtype, device)
         self.learning = LearningStep(self.agent, recorder, config.agent, self.save)
+        #: F(s, u) on (state, executed action) pairs; None unless ``command_fear`` is on.
+        self.command_fear = build_command_fear_learner(config, env_info, device)
 
     def start_segment(self, observation: np.ndarray, source: Hashable = 0) -> None:
         """Label the first observation of an episode of ``source``."""
@@ -87,6 +91,16 @@ class Learners:
             transition.next_observation, transition.catastrophe, transition.terminated, transition.truncated, source
         )
         self.fear.train_step(step)
+        if self.command_fear is not None:
+            self.command_fear.observe(
+                transition.observation,
+                transition.action,
+                transition.catastrophe,
+                transition.terminated,
+                transition.truncated,
+                source,
+            )
+            self.command_fear.train_step(step)
         if is_due(step, self.config.common.fear_sync_interval):
             self.fear_replica.copy_from(self.fear.model)
         self.learning.train(self.fear_replica)
@@ -95,7 +109,8 @@ class Learners:
         """Write agent.pt and fear.pt (atomically) into the output directory."""
         document = experiment_to_dict(self.config)
         step = self.learning.step
-        save_fear_checkpoint(self.output_dir, step, self.fear.state_dict(), document)
+        command_fear = None if self.command_fear is None else self.command_fear.state_dict()
+        save_fear_checkpoint(self.output_dir, step, self.fear.state_dict(), document, command_fear_state=command_fear)
         save_agent_checkpoint(
             self.output_dir,
             step,
@@ -114,16 +129,46 @@ class Learners:
             self.fear_replica.network.load_state_dict(agent_state["fear_replica"])
             self.recorder.load_state_dict(agent_state["recorder"])
             self.fear.load_state_dict(fear_state["fear"])
+            # A checkpoint from before command_fear was turned on has none: F(s, u) starts empty.
+            if self.command_fear is not None and COMMAND_FEAR_KEY in fear_state:
+                self.command_fear.load_state_dict(fear_state[COMMAND_FEAR_KEY])
         self.learning.resume_at(int(agent_state["step"]))
 
     def counters(self) -> dict[str, int]:
         """How much learning happened (summary.json entries)."""
-        return {
+        counters = {
             "fear_updates": self.fear.updates,
             "q_updates": self.agent.updates,
             "danger_states": len(self.fear.buffers.danger),
             "safe_states": len(self.fear.buffers.safe),
         }
+        if self.command_fear is not None:
+            counters.update(
+                command_fear_updates=self.command_fear.updates,
+                command_danger_pairs=len(self.command_fear.buffers.danger),
+                command_safe_pairs=len(self.command_fear.buffers.safe),
+            )
+        return counters
+
+
+def build_command_fear_learner(
+    config: ExperimentConfig, env_info: EnvInfo, device: torch.device
+) -> CommandFearLearner | None:
+    """F(s, u)'s learner for an in-process run when ``command_fear`` is on: one-hot over the env's actions.
+
+    In-process the executed command is the action index, so only the discrete encoding fits; a twist
+    encoding is for a robot's ``cmd_vel``, which only fear_node sees.
+    """
+    if not config.fear.command_fear:
+        return None
+    if config.fear.command_encoding == TWIST:
+        raise ConfigError(
+            "command_encoding 'twist' needs a robot's cmd_vel (fear_node); in-process runs execute discrete "
+            "actions: use command_encoding 'discrete'"
+        )
+    state_size = command_state_size(env_info.observation_shape, env_info.observation_dtype)
+    encoding = CommandEncoding.discrete(env_info.num_actions)
+    return CommandFearLearner(config.common, config.fear, state_size, encoding, device)
 
 
 class SteppedRun(Protocol):
