@@ -12,6 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from fear_ros.core import calibration
+
 
 def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float:
     """Area under the ROC curve: P(score of a random danger state > score of a random safe one), ties 1/2.
@@ -53,32 +55,10 @@ def reliability(scores: np.ndarray, labels: np.ndarray, bins: int = 10, balanced
     """Reliability bins over [0, 1]: mean score vs. fraction of danger states per bin, the ECE and Brier score.
 
     ``balanced`` weights each class to half the total (see the module docstring). Empty bins
-    report ``None`` for their means.
+    report ``None`` for their means. (:func:`fear_ros.core.calibration.reliability` with class weights.)
     """
-    scores = np.asarray(scores, dtype=np.float64)
-    labels = np.asarray(labels, dtype=bool)
-    weights = np.ones(len(scores))
-    if balanced and labels.any() and (~labels).any():
-        weights[labels] = 0.5 / labels.sum()
-        weights[~labels] = 0.5 / (~labels).sum()
-    weights = weights / weights.sum()
-    index = np.minimum((scores * bins).astype(int), bins - 1)
-    rows = []
-    calibration_error = 0.0
-    for b in range(bins):
-        inside = index == b
-        weight = float(weights[inside].sum())
-        row: dict[str, Any] = {"low": b / bins, "high": (b + 1) / bins, "count": int(inside.sum()), "weight": weight}
-        if weight > 0:
-            mean_score = float(np.average(scores[inside], weights=weights[inside]))
-            danger_fraction = float(np.average(labels[inside], weights=weights[inside]))
-            calibration_error += weight * abs(mean_score - danger_fraction)
-            row.update(mean_score=mean_score, danger_fraction=danger_fraction)
-        else:
-            row.update(mean_score=None, danger_fraction=None)
-        rows.append(row)
-    brier = float(np.sum(weights * (scores - labels) ** 2))
-    return {"bins": rows, "expected_calibration_error": calibration_error, "brier": brier}
+    weights = calibration.class_weights(labels, 0.5) if balanced else None
+    return calibration.reliability(scores, labels, bins, weights)
 
 
 def evaluate(scores: np.ndarray, labels: np.ndarray, bins: int = 10) -> dict[str, Any]:
