@@ -33,6 +33,7 @@ setup(
             "recorder_node = fear_ros.nodes.recorder_node:main",
             "bag_env_node = fear_ros.nodes.bag_env_node:main",
             "robot_sim_node = fear_ros.nodes.robot_sim_node:main",
+            "wander_node = fear_ros.nodes.wander_node:main",
             "fear-ros = fear_ros.cli:main",
         ],
     },

@@ -45,6 +45,20 @@ class Transition:
         return self.terminated or self.truncated
 
 
+@dataclass(frozen=True)
+class ExecutedCommand:
+    """The command executed from one record's observation until the next: an action index, a twist, or both.
+
+    A robot agent's record carries both (the action and the ``[linear_x, angular_z]`` its twist table
+    gives it); an env's record the action only. fear_node pairs it with the previous observation to
+    learn F(s, u).
+    """
+
+    action: int | None = None
+    #: ``(linear_x m/s, angular_z rad/s)``.
+    twist: tuple[float, float] | None = None
+
+
 @dataclass
 class StepRecord:
     """One observation with the reward and catastrophe flag that came with it and its :class:`StepEvent`.
@@ -63,6 +77,8 @@ class StepRecord:
     gap_before: bool = False
     #: When the observation was taken (ns; a bag's log time), 0 where unknown.
     stamp_ns: int = 0
+    #: The command executed from the previous record's observation to this one (None: unknown, or a reset).
+    command: ExecutedCommand | None = None
 
 
 @dataclass(frozen=True)

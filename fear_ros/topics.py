@@ -8,6 +8,7 @@ STEP_RECORD = "step_record"  #: std_msgs/UInt8MultiArray, the four above packed 
 ENV_INFO = "env_info"  #: std_msgs/String (JSON), latched, env -> fear, agent
 ACTION = "action"  #: std_msgs/Int32, agent -> env
 DANGER = "danger"  #: std_msgs/Float32, one per observation, fear -> anyone
+DANGER_STAMPED = "danger_stamped"  #: geometry_msgs/Vector3Stamped, the same score (x) at the observation's time
 FEAR_MODEL = "fear_model"  #: std_msgs/Float32MultiArray snapshot, latched, fear -> agent
 COMMAND_FEAR_MODEL = "command_fear_model"  #: std_msgs/Float32MultiArray F(s, u) snapshot, latched, fear -> shield
 LABELLED_RECORD = "labelled_record"  #: std_msgs/UInt64, latched, fear -> agent: last record index labelled

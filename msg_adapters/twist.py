@@ -3,7 +3,8 @@
 A DQN agent picks an index; :meth:`TwistTable.to_msg` turns it into the ``cmd_vel`` a
 differential-drive base understands (``linear.x`` in m/s, ``angular.z`` in rad/s, every other
 component zero). :func:`safe_command` is the all-zero Twist sent when the agent must not act (stale
-sensors, after a catastrophe). :func:`from_msg` is the robot's side: the two components it obeys.
+sensors, after a catastrophe). :func:`from_msg` is the robot's side: the two components it obeys
+(:func:`from_stamped_msg` for a ``TwistStamped``, as Jazzy's Nav2 can publish).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from collections.abc import Sequence
 from numbers import Integral, Real
 
 import numpy as np
-from geometry_msgs.msg import Twist
+from geometry_msgs.msg import Twist, TwistStamped
 
 from msg_adapters.errors import MessageRejected, require_type
 
@@ -80,3 +81,9 @@ def from_msg(msg: Twist) -> tuple[float, float]:
     if not (math.isfinite(linear_x) and math.isfinite(angular_z)):
         raise MessageRejected("nan", f"Twist command must be finite, got linear.x={linear_x}, angular.z={angular_z}")
     return float(linear_x), float(angular_z)
+
+
+def from_stamped_msg(msg: TwistStamped) -> tuple[float, float]:
+    """``(linear.x, angular.z)`` of a ``TwistStamped`` command; rejected as :func:`from_msg` rejects."""
+    require_type(msg, TwistStamped)
+    return from_msg(msg.twist)

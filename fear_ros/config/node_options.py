@@ -68,7 +68,40 @@ class FearNodeOptions(PublisherTrustOptions):
     record_sources: list[str] = param(
         [""],
         "Topic prefixes of the env nodes to learn from, e.g. [robot1, robot2] ('' = this namespace); "
-        "each keeps its own fear segments so danger labels never mix robots.",
+        "each keeps its own fear segments so danger labels never mix robots. In observe mode: the robots' prefixes.",
+    )
+    learn_from: str = param(
+        "records",
+        "'records': label the step records of env nodes or of agent_node's ticks; 'observe': sample robots that "
+        "something else drives (state_topics, command_topic, catastrophe_rule) on a control-rate clock, no agent.",
+        choices=("records", "observe"),
+    )
+    observe_ticks: int = param(0, "Observe mode: stop after this many control ticks (0 = until stopped).", 0, 10**12)
+    control_rate_hz: float = param(10.0, "Observe mode: ticks per second of ROS time.", 0.01, 10_000.0)
+    max_state_age_s: float = param(
+        0.5, "Observe mode: a state part older than this is stale; stale ticks are never labelled.", 0.0, 3600.0
+    )
+    state_topics: str = param("[]", "Observe mode: JSON list of state parts (as agent_node's real-time ones).")
+    catastrophe_rule: str = param(
+        '{"kind": "bool_topic", "topic": "bumper"}',
+        "Observe mode: JSON catastrophe rule (docs/rules.md); a catastrophe ends the segment, the next one "
+        "starts once the rule's signal has cleared (the robot was reset).",
+    )
+    command_topic: str = param("cmd_vel", "Observe mode: the robot's command topic, what it executes.")
+    command_stamped: bool = param(
+        False, "Observe mode: the command topic carries geometry_msgs/TwistStamped (else Twist)."
+    )
+    command_timeout_s: float = param(
+        0.5,
+        "Observe mode: with no command for this long the robot is taken to execute zero (its base times out).",
+        0.0,
+        3600.0,
+    )
+    stamp_source: str = param(
+        "header",
+        "Observe mode: a reading's age counts from its header stamp ('header', headerless types use "
+        "receive time) or from when it arrived ('receive').",
+        choices=("header", "receive"),
     )
 
 
@@ -183,6 +216,20 @@ class RobotSimNodeOptions:
     odom_frame_id: str = param("odom", "frame_id of odom (the fixed frame the pose is in).")
     base_frame_id: str = param("base_link", "child_frame_id of odom (the robot's body frame).")
     scan_frame_id: str = param("base_scan", "frame_id of scan (the laser sits at the robot's centre).")
+
+
+@dataclass
+class WanderNodeOptions:
+    """wander_node: a scripted controller that knows nothing about fear (``fear_ros.robot_sim.wander``)."""
+
+    seed: int = param(0, "Seed of the stretch lengths and turn directions.", 0, 2**31 - 1)
+    rate_hz: float = param(10.0, "Commands per second of ROS time (use_sim_time honoured).", 0.01, 10_000.0)
+    command_topic: str = param("cmd_vel", "Where the geometry_msgs/Twist commands go.")
+    forward_speed: float = param(0.25, "Forward speed of a straight stretch (m/s).", -100.0, 100.0)
+    turn_speed: float = param(1.5, "Turn rate of a turn (rad/s); the direction is drawn per turn.", 0.0, 100.0)
+    turn_forward_speed: float = param(0.0, "Forward speed while turning (m/s; 0 turns in place).", -100.0, 100.0)
+    mean_forward_ticks: float = param(20.0, "Mean length of a straight stretch in ticks (geometric).", 1.0, 1e9)
+    mean_turn_ticks: float = param(5.0, "Mean length of a turn in ticks (geometric).", 1.0, 1e9)
 
 
 #: What the recorder writes by default: everything the pipeline publishes except ``fear_model``

@@ -21,6 +21,8 @@ from typing import Any
 from fear_ros.records import StepRecord
 
 RECORD_PARTS = ("observation", "reward", "catastrophe", "event")
+#: Parts a packed record may also carry (step_record version 2); the plain topics never do.
+OPTIONAL_PARTS = ("stamp_ns", "command")
 
 
 @dataclass
@@ -54,9 +56,14 @@ class StepAssembler:
         return self._add(index, {part: value})
 
     def add_record(self, index: int, parts: Mapping[str, Any]) -> list[StepRecord]:
-        """Add every part of one record at once (a packed record); a repeated one counts as one duplicate."""
-        if set(parts) != set(self.parts):
-            raise ValueError(f"a whole record has the parts {self.parts}, got {sorted(parts)}")
+        """Add every part of one record at once (a packed record); a repeated one counts as one duplicate.
+
+        Besides :data:`RECORD_PARTS` it may hold :data:`OPTIONAL_PARTS`, released with it.
+        """
+        if not set(self.parts) <= set(parts) <= {*self.parts, *OPTIONAL_PARTS}:
+            raise ValueError(
+                f"a whole record has the parts {self.parts} (and optionally {OPTIONAL_PARTS}), got {sorted(parts)}"
+            )
         return self._add(index, dict(parts))
 
     def _add(self, index: int, parts: dict[str, Any]) -> list[StepRecord]:
@@ -69,7 +76,7 @@ class StepAssembler:
             self.stats.duplicates += 1
             return []
         slot.update(parts)
-        if len(slot) < len(self.parts):
+        if not all(part in slot for part in self.parts):
             self._bound_pending()
             return []
         return self._release_through(index)
@@ -110,7 +117,16 @@ class StepAssembler:
             self.stats.first_index = index
         parts = self.pending.pop(index)
         released.append(
-            StepRecord(index, parts["observation"], parts["reward"], parts["catastrophe"], parts["event"], gap)
+            StepRecord(
+                index,
+                parts["observation"],
+                parts["reward"],
+                parts["catastrophe"],
+                parts["event"],
+                gap,
+                parts.get("stamp_ns", 0),
+                parts.get("command"),
+            )
         )
         self.last_released = index
         self.stats.released += 1

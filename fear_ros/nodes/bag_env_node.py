@@ -118,7 +118,10 @@ class BagEnvNode(FearRosNode):
 
     def _publish_next(self) -> None:
         record = self.schedule[self.published]
-        self.record_publisher.publish(record.observation, record.reward, record.catastrophe, record.event)
+        # The bag's time travels with the record: fear_node stamps its danger score with it (danger_stamped).
+        self.record_publisher.publish(
+            record.observation, record.reward, record.catastrophe, record.event, stamp_ns=record.stamp_ns
+        )
         self.published += 1
         if self.published == len(self.schedule):
             self.done_at = time.monotonic()

@@ -25,7 +25,7 @@ from fear_ros.nodes.node_main import FearRosNode, run_nodes
 from fear_ros.nodes.record_publisher import RecordPublisher
 from fear_ros.nodes.run_log import RunLog
 from fear_ros.qos import ACTION_QOS
-from fear_ros.records import StepEvent
+from fear_ros.records import ExecutedCommand, StepEvent
 from fear_ros.rules.auto import resolve_env_rule
 from msg_adapters import MessageRejected
 from msg_adapters.scalars import action_from_msg
@@ -112,8 +112,15 @@ class EnvNode(FearRosNode):
         observation, _ = self.env.reset()
         self._publish_record(observation, 0.0, False, StepEvent.RESET)
 
-    def _publish_record(self, observation: np.ndarray, reward: float, catastrophe: bool, event: StepEvent) -> None:
-        self.records = self.record_publisher.publish(observation, reward, catastrophe, event)
+    def _publish_record(
+        self,
+        observation: np.ndarray,
+        reward: float,
+        catastrophe: bool,
+        event: StepEvent,
+        command: ExecutedCommand | None = None,
+    ) -> None:
+        self.records = self.record_publisher.publish(observation, reward, catastrophe, event, command)
         self.last_observation = observation
         self.awaiting_action = not event.ends_episode
         if self.step_log is not None:
@@ -146,7 +153,10 @@ class EnvNode(FearRosNode):
         self.steps += 1
         self.catastrophes += bool(step_info["catastrophe"])
         event = StepEvent.TERMINATED if terminated else StepEvent.TRUNCATED if truncated else StepEvent.STEP
-        self._publish_record(observation, float(reward), bool(step_info["catastrophe"]), event)
+        # The action travels with the record it led to, so fear_node pairs it with the previous state (F(s, u)).
+        self._publish_record(
+            observation, float(reward), bool(step_info["catastrophe"]), event, ExecutedCommand(action=action)
+        )
         if event.ends_episode:
             self.episodes += 1
             observation, _ = self.env.reset()

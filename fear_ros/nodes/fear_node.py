@@ -9,6 +9,14 @@ steps and on exit (end, Ctrl-C, SIGTERM); each catastrophe's danger states are a
 With ``record_sources`` one fear node learns from several env nodes (robots), each with its own
 segments, so a catastrophe of one robot never labels another's states. Publishers beyond the expected
 ones on its record, danger and fear_model topics are warned about (``publisher_guard``).
+
+With ``command_fear`` it also learns F(s, u) (:mod:`fear_ros.core.command_fear`) from the command each
+record says was executed from the previous state (:mod:`fear_ros.core.command_records`), publishes
+its snapshots on ``command_fear_model`` (latched) for shields, keeps it in fear.pt and logs its danger
+pairs durably (``command_danger_log.bin``). Every danger score also goes out stamped with the
+observation's time on ``danger_stamped`` (:mod:`msg_adapters.danger`). With ``learn_from: observe``
+the records come from robots that something else drives (:mod:`fear_ros.nodes.observe_sampler`)
+instead of record topics: no env node, no agent_node.
 """
 
 from __future__ import annotations
@@ -16,33 +24,46 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from geometry_msgs.msg import Vector3Stamped
 from std_msgs.msg import Float32, Float32MultiArray, UInt64
 
 from fear_ros import topics
 from fear_ros.config import ConfigError, ExperimentConfig, FearConfig, FearNodeOptions, experiment_to_dict
 from fear_ros.core.checkpoint import (
+    COMMAND_FEAR_KEY,
     FEAR_CHECKPOINT,
     FEAR_FORMAT,
     load_checkpoint,
     restoring_from,
     save_fear_checkpoint,
 )
+from fear_ros.core.command_fear import (
+    TWIST,
+    CommandFearLearner,
+    command_encoding_from_config,
+    command_state_size,
+)
+from fear_ros.core.command_records import CommandRecordPairing
 from fear_ros.core.danger_log import DANGER_LOG, DangerLog
 from fear_ros.core.fear import FearLearner
 from fear_ros.core.schedules import is_due
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
+from fear_ros.nodes.observe_sampler import ObserveSampler
 from fear_ros.nodes.publisher_guard import PublisherGuard
 from fear_ros.nodes.record_subscriber import RecordSubscriber
 from fear_ros.nodes.run_log import RunLog
 from fear_ros.qos import DANGER_QOS, LATCHED_QOS
 from fear_ros.records import EnvInfo, StepEvent, StepRecord
 from msg_adapters.arrays import flat_parameters_to_msg
+from msg_adapters.danger import stamped_danger_to_msg
 
 #: How often the index of the last labelled record is published (``labelled_record``), when it moved.
 LABELLED_PERIOD_S = 0.05
 #: A stopping fear node exits once no record has arrived for this long: whatever was queued is labelled.
 DRAIN_QUIET_S = 0.5
+#: F(s, u)'s durable log of danger pairs, next to F(s)'s danger_log.bin.
+COMMAND_DANGER_LOG = "command_danger_log.bin"
 
 
 class FearNode(FearRosNode):
@@ -57,6 +78,10 @@ class FearNode(FearRosNode):
         self.device = self.torch_device(self.common)
         self.rejections = RejectionCounter(self)
         self.learner: FearLearner | None = None
+        #: F(s, u) and the pairing of records with their commands, with command_fear on.
+        self.command_learner: CommandFearLearner | None = None
+        self.command_pairing: CommandRecordPairing | None = None
+        self.command_danger_log: DangerLog | None = None
         self.steps = 0
         # The agent waits, when it stops, until the last record it acted on is labelled here.
         self.labelled: dict[str, int] = {}
@@ -71,22 +96,45 @@ class FearNode(FearRosNode):
             source: self.create_publisher(Float32, topics.in_source(source, topics.DANGER), DANGER_QOS)
             for source in self.options.record_sources
         }
+        self.stamped_danger_publishers = {
+            source: self.create_publisher(Vector3Stamped, topics.in_source(source, topics.DANGER_STAMPED), DANGER_QOS)
+            for source in self.options.record_sources
+        }
         self.snapshot_publisher = self.create_publisher(Float32MultiArray, topics.FEAR_MODEL, LATCHED_QOS)
+        self.command_snapshot_publisher = None
+        if self.config.command_fear:
+            self.command_snapshot_publisher = self.create_publisher(
+                Float32MultiArray, topics.COMMAND_FEAR_MODEL, LATCHED_QOS
+            )
         self.diagnostics = DiagnosticsPublisher(self, "fear_ros/fear_node")
         self.env_info: EnvInfo | None = None
         self.publisher_guard = PublisherGuard.for_pipeline(
             self, self.options.record_sources, self.options, self.rejections
         )
-        self.sources = [
-            RecordSubscriber(
-                self, self.rejections, self._on_env_info, self._on_record, source, self.publisher_guard.admit
-            )
-            for source in self.options.record_sources
-        ]
-        self.create_timer(1.0, self._publish_diagnostics)
         self.run_log = RunLog(self, self._progress)
-        env_infos = [self.resolve_topic_name(topics.in_source(s, topics.ENV_INFO)) for s in self.options.record_sources]
-        self.run_log.info(f"waiting for env_info on {env_infos}, then the records on step_record")
+        self.sources: list[RecordSubscriber] = []
+        self.observer: ObserveSampler | None = None
+        if self.options.learn_from == "observe":
+            self.observer = ObserveSampler(self, self.options, self.rejections, self._on_record)
+            self._on_env_info(self.observer.env_info)
+            self.observer.start()
+            self.run_log.info(self.observer.describe())
+        else:
+            self.sources = [
+                RecordSubscriber(
+                    self, self.rejections, self._on_env_info, self._on_record, source, self.publisher_guard.admit
+                )
+                for source in self.options.record_sources
+            ]
+            sources = self.options.record_sources
+            env_infos = [self.resolve_topic_name(topics.in_source(s, topics.ENV_INFO)) for s in sources]
+            self.run_log.info(f"waiting for env_info on {env_infos}, then the records on step_record")
+        self.create_timer(1.0, self._publish_diagnostics)
+
+    @property
+    def finished(self) -> bool:
+        """Observe mode: ``observe_ticks`` ticks sampled (records mode runs until stopped)."""
+        return self.observer is not None and self.observer.finished
 
     def _on_env_info(self, info: EnvInfo) -> None:
         if self.env_info is not None:
@@ -100,15 +148,27 @@ class FearNode(FearRosNode):
         self.learner = FearLearner(
             self.common, self.config, info.observation_shape, info.observation_dtype, self.device
         )
+        if self.config.command_fear:
+            self._build_command_learner(info)
         run_dir = Path(self.options.output_dir)
         with self.restoring():
             self._restore(run_dir, info)
-        self._publish_snapshot()  # the agent's replica starts equal to this model
+        self._publish_snapshot()  # the agent's replica (and shields) start equal to this model
+        also = f" and F(s, u) ({self.command_learner.encoding.kind} commands)" if self.command_learner else ""
         self.run_log.info(
-            f"env_info: observation {info.observation_shape} {info.observation_dtype}; learning F from records "
+            f"env_info: observation {info.observation_shape} {info.observation_dtype}; learning F{also} from records "
             f"(k_r {self.config.fear_radius}, warm-up {self.config.fear_warmup_steps} steps), "
             f"output in {run_dir.resolve()}"
         )
+
+    def _build_command_learner(self, info: EnvInfo) -> None:
+        """F(s, u) next to F: vector states only; an observed robot's commands are twists."""
+        if self.observer is not None and self.config.command_encoding != TWIST:
+            raise ConfigError("observe mode learns F(s, u) of the robot's twists: set command_encoding: twist")
+        state_size = command_state_size(info.observation_shape, info.observation_dtype)
+        encoding = command_encoding_from_config(self.config, info.num_actions)
+        self.command_learner = CommandFearLearner(self.common, self.config, state_size, encoding, self.device)
+        self.command_pairing = CommandRecordPairing(self.command_learner)
 
     def _restore(self, run_dir: Path, info: EnvInfo) -> None:
         """The initial checkpoint, then (resuming) fear.pt, then the danger windows fear.pt does not hold yet.
@@ -119,20 +179,31 @@ class FearNode(FearRosNode):
         if self.options.initial_fear_checkpoint:
             path = Path(self.options.initial_fear_checkpoint)
             self._apply(path, load_checkpoint(path, FEAR_FORMAT))
-        included = 0
+        included = command_included = 0
         if self.resume_payload is not None:
             payload, self.resume_payload = self.resume_payload, None
             self._apply(run_dir / FEAR_CHECKPOINT, payload)
             self.steps = int(payload["step"])
             included = int(payload.get("danger_log_entries", 0))
+            command_included = int(payload.get(COMMAND_FEAR_KEY, {}).get("danger_log_entries", 0))
         self.danger_log = DangerLog(run_dir / DANGER_LOG, info.observation_shape, info.observation_dtype)
         logged = self.danger_log.open(keep_existing=self.options.resume)
         if self.options.resume:
             self._replay(logged[included:])
+        if self.command_learner is not None:
+            width = (self.command_learner.model.input_size,)
+            self.command_danger_log = DangerLog(run_dir / COMMAND_DANGER_LOG, width, "float32")
+            command_logged = self.command_danger_log.open(keep_existing=self.options.resume)
+            for rows in command_logged[command_included:] if self.options.resume else []:
+                self.command_learner.buffers.restore_danger(rows)
 
     def _apply(self, path: Path, payload: dict) -> None:
         with restoring_from(path):
             self.learner.load_state_dict(payload["fear"])
+            if self.command_learner is not None and COMMAND_FEAR_KEY in payload:
+                self.command_learner.load_state_dict(payload[COMMAND_FEAR_KEY])
+        if self.command_learner is not None and COMMAND_FEAR_KEY not in payload:
+            self.get_logger().warning(f"{path} holds no F(s, u): it starts untrained")
         self.get_logger().info(f"loaded {path}: {len(self.learner.buffers.danger)} danger states")
 
     def _replay(self, replayed: list) -> None:
@@ -155,19 +226,32 @@ class FearNode(FearRosNode):
         dangerous = learner.record(record.observation, record.catastrophe, terminated, truncated, source)
         if dangerous:
             self.danger_log.append(dangerous)
+        if self.command_pairing is not None:
+            dangerous_pairs = self.command_pairing.record(source, record)
+            if dangerous_pairs:
+                self.command_danger_log.append(dangerous_pairs)
         self.labelled[source] = record.index
         self.last_record_time = time.monotonic()
-        self.danger_publishers[source].publish(Float32(data=float(learner.model.score(record.observation[None])[0])))
+        self._publish_danger(source, record)
         if record.event == StepEvent.RESET:
             return
         self.steps += 1
         learner.train_step(self.steps)
+        if self.command_learner is not None:
+            self.command_learner.train_step(self.steps)
         if learner.updates:
             self.run_log.once("learning", self._learning_started)
         if is_due(self.steps, self.common.fear_sync_interval):
             self._publish_snapshot()
         if is_due(self.steps, self.options.fear_checkpoint_interval):
             self.save()
+
+    def _publish_danger(self, source: str, record: StepRecord) -> None:
+        """F(s) of the record, plain and stamped (the record's own time, else when it arrived here)."""
+        score = float(self.learner.model.score(record.observation[None])[0])
+        self.danger_publishers[source].publish(Float32(data=score))
+        stamp_ns = record.stamp_ns or self.get_clock().now().nanoseconds
+        self.stamped_danger_publishers[source].publish(stamped_danger_to_msg(score, stamp_ns, source))
 
     def _publish_labelled(self) -> None:
         """Tell the agent how far labelling got (per source, only when it moved: cheap at any step rate)."""
@@ -184,6 +268,11 @@ class FearNode(FearRosNode):
     def _publish_snapshot(self) -> None:
         model = self.learner.model
         self.snapshot_publisher.publish(flat_parameters_to_msg(model.flat_parameters(), self.steps, model.fingerprint))
+        if self.command_learner is not None:
+            command_model = self.command_learner.model
+            self.command_snapshot_publisher.publish(
+                flat_parameters_to_msg(command_model.flat_parameters(), self.steps, command_model.fingerprint)
+            )
 
     def _learning_started(self) -> str:
         buffers = self.learner.buffers
@@ -204,7 +293,15 @@ class FearNode(FearRosNode):
             "D_S": len(learner.buffers.safe),
             "fear updates": learner.updates,
             "loss": None if loss is None else f"{loss:.4g}",
+            **self._command_progress(),
+            **({"ticks": self.observer.ticks} if self.observer else {}),
         }
+
+    def _command_progress(self) -> dict[str, object]:
+        command = self.command_learner
+        if command is None:
+            return {}
+        return {"F(s,u) D_D": len(command.buffers.danger), "F(s,u) updates": command.updates}
 
     def _publish_diagnostics(self) -> None:
         learner = self.learner
@@ -227,6 +324,19 @@ class FearNode(FearRosNode):
                 fear_loss=learner.last_loss,
                 holdout_accuracy=learner.holdout_accuracy(),
             )
+        if self.command_learner is not None:
+            command, pairing = self.command_learner, self.command_pairing.counts
+            values.update(
+                command_danger_size=len(command.buffers.danger),
+                command_safe_size=len(command.buffers.safe),
+                command_fear_updates=command.updates,
+                command_fear_loss=command.last_loss,
+                command_pairs=pairing.pairs,
+                command_unpaired=pairing.unpaired,
+                command_bad=pairing.bad_commands,
+            )
+        if self.observer is not None:
+            values.update({f"observe_{name}": value for name, value in self.observer.counts().items()})
         self.diagnostics.publish(values)
 
     def save(self) -> None:
@@ -234,8 +344,19 @@ class FearNode(FearRosNode):
         if self.learner is None:
             return
         document = experiment_to_dict(ExperimentConfig(common=self.common, fear=self.config))
+        command_state = None
+        if self.command_learner is not None:
+            command_state = {
+                **self.command_learner.state_dict(),
+                "danger_log_entries": self.command_danger_log.entries,
+            }
         save_fear_checkpoint(
-            self.options.output_dir, self.steps, self.learner.state_dict(), document, self.danger_log.entries
+            self.options.output_dir,
+            self.steps,
+            self.learner.state_dict(),
+            document,
+            self.danger_log.entries,
+            command_fear_state=command_state,
         )
 
     def close(self) -> None:
@@ -245,9 +366,15 @@ class FearNode(FearRosNode):
             return
         self.danger_log.close()
         run_dir = Path(self.options.output_dir)
+        files = [run_dir / FEAR_CHECKPOINT, run_dir / DANGER_LOG]
+        also = ""
+        if self.command_danger_log is not None:
+            self.command_danger_log.close()
+            files.append(run_dir / COMMAND_DANGER_LOG)
+            also = f", F(s, u) D_D {len(self.command_learner.buffers.danger)}"
+        ticks = f" after {self.observer.ticks} observed ticks" if self.observer else ""
         self.run_log.results(
-            f"stopped at step {self.steps} with D_D {len(self.learner.buffers.danger)}",
-            [run_dir / FEAR_CHECKPOINT, run_dir / DANGER_LOG],
+            f"stopped at step {self.steps}{ticks} with D_D {len(self.learner.buffers.danger)}{also}", files
         )
 
 

@@ -5,7 +5,8 @@ The robot publishes whatever it publishes (LaserScan, Odometry, a bumper Bool, .
 vector, a catastrophe signal, a reward and a discrete action table. Each tick on ROS time
 (``use_sim_time`` honoured) runs :class:`fear_ros.core.realtime.RealtimeStepper`; its records are
 published on the pipeline's record topics, so fear_node labels robot data with no change at all
-(segments counted in agent ticks).
+(segments counted in agent ticks). Each record carries its tick's time and the command sent at the
+tick before (the action and its twist), which fear_node pairs with that tick's state for F(s, u).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from fear_ros.nodes.node_main import FearRosNode
 from fear_ros.nodes.record_publisher import RecordPublisher
 from fear_ros.nodes.run_log import RunLog
 from fear_ros.qos import ACTION_QOS, ROBOT_INPUT_QOS
-from fear_ros.records import EnvInfo
+from fear_ros.records import EnvInfo, ExecutedCommand, StepEvent
 from fear_ros.rules.robot import RobotInterface
 from msg_adapters import MessageRejected
 from msg_adapters.twist import safe_command
@@ -69,6 +70,8 @@ class RealtimeDriver:
         self.fear_model: FearModel | None = None
         self.warned_stale = False
         self.awaiting_first_state = True
+        #: The command sent at the last tick if it acted (None after a safe command): the next record carries it.
+        self.sent_command: ExecutedCommand | None = None
         self.retry_timer = None
 
     def start(self, learning: LearningStep, fear_model: FearModel) -> None:
@@ -108,7 +111,8 @@ class RealtimeDriver:
             self.stepper.latch_catastrophe()
         state = self.robot.state.latest(node.get_clock().now().nanoseconds, self.max_age_ns)
         outcome = self.stepper.tick(state, self.robot.reward.take())
-        self._publish_record(outcome)
+        self._publish_record(outcome, node.get_clock().now().nanoseconds)
+        self.sent_command = None
         if outcome.transition is not None:
             learning.record(outcome.transition, "")
             learning.train(self.fear_model)
@@ -116,6 +120,7 @@ class RealtimeDriver:
             action = learning.agent.act(state, learning.step)
             self.command_publisher.publish(self.robot.actions.to_msg(action))
             self.stepper.acted(state, action)
+            self.sent_command = ExecutedCommand(action=int(action), twist=self.robot.actions.actions[action])
             self.run_log.once("acting", self._first_action)
             self.warned_stale = self.awaiting_first_state = False
             return
@@ -131,10 +136,11 @@ class RealtimeDriver:
     def _first_action(self) -> str:
         return f"sensor data fresh: first action at tick {self.stepper.counters.ticks}"
 
-    def _publish_record(self, outcome: TickOutcome) -> None:
+    def _publish_record(self, outcome: TickOutcome, stamp_ns: int) -> None:
         record = outcome.record
         if record is not None:
-            self.records.publish(record.observation, record.reward, record.catastrophe, record.event)
+            command = self.sent_command if record.event != StepEvent.RESET else None
+            self.records.publish(record.observation, record.reward, record.catastrophe, record.event, command, stamp_ns)
 
     def _request_reset(self) -> None:
         if self.reset_client is None:

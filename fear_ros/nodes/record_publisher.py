@@ -17,7 +17,7 @@ from std_msgs.msg import Bool, Float32, String, UInt8, UInt8MultiArray
 
 from fear_ros import topics
 from fear_ros.qos import LATCHED_QOS, STEP_QOS
-from fear_ros.records import EnvInfo, StepEvent
+from fear_ros.records import EnvInfo, ExecutedCommand, StepEvent
 from msg_adapters.env_info import env_info_to_msg
 from msg_adapters.observation import observation_message_type, observation_to_msg
 from msg_adapters.scalars import event_to_msg, flag_to_msg, reward_to_msg
@@ -46,9 +46,23 @@ class RecordPublisher:
         self.info_publisher.publish(env_info_to_msg(info))
         self.count = 0
 
-    def publish(self, observation: np.ndarray, reward: float, catastrophe: bool, event: StepEvent) -> int:
-        """Publish one record; returns its index (the publication sequence number its parts carry)."""
-        packed = record_to_msg(self.count + 1, observation, reward, catastrophe, event, self.observation_dtype)
+    def publish(
+        self,
+        observation: np.ndarray,
+        reward: float,
+        catastrophe: bool,
+        event: StepEvent,
+        command: ExecutedCommand | None = None,
+        stamp_ns: int = 0,
+    ) -> int:
+        """Publish one record; returns its index (the publication sequence number its parts carry).
+
+        ``command`` (executed from the previous record's observation to this one) and ``stamp_ns`` (when
+        the observation was taken) travel in the packed record only (step_record version 2).
+        """
+        packed = record_to_msg(
+            self.count + 1, observation, reward, catastrophe, event, self.observation_dtype, command, stamp_ns
+        )
         messages = (
             observation_to_msg(observation),
             reward_to_msg(reward),

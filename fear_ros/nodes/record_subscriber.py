@@ -102,6 +102,10 @@ class RecordSubscriber:
             "catastrophe": step.catastrophe,
             "event": step.event,
         }
+        if step.command is not None:
+            parts["command"] = step.command
+        if step.stamp_ns:
+            parts["stamp_ns"] = step.stamp_ns
         # The assembler keeps the books (duplicates, lost records, restarts) as for separate parts.
         for record in self.assembler.add_record(step.index, parts):
             self.on_record(self.source, record)

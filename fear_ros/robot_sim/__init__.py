@@ -2,4 +2,5 @@
 
 ``world``    the room, the obstacles, the robot's kinematics, collisions, ray-cast laser and task reward
 ``command``  the latest velocity command with its timeout, as a robot base holds it
+``wander``   a scripted controller that ignores obstacles (forward, random turns), for observe mode
 """
