@@ -42,6 +42,7 @@ from fear_ros.config.node_options import (
     FearNodeOptions,
     RecorderOptions,
     RobotSimNodeOptions,
+    WanderNodeOptions,
     WorldConfig,
 )
 
@@ -76,11 +77,12 @@ ROS_NODE_PARAMETERS = frozenset({"use_sim_time"})
 
 #: Sections of other nodes an experiment file may carry (stand-in env nodes, tools). Those with
 #: dataclasses here are checked when the file is read; the others when their node starts.
-OTHER_NODE_SECTIONS = ("robot_sim_node", "recorder_node", "bag_env_node")
+OTHER_NODE_SECTIONS = ("robot_sim_node", "recorder_node", "bag_env_node", "wander_node")
 OTHER_NODE_OPTIONS: dict[str, tuple[type, ...]] = {
     "robot_sim_node": (RobotSimNodeOptions, WorldConfig),
     "recorder_node": (RecorderOptions,),
     "bag_env_node": (BagEnvNodeOptions, BagInput),
+    "wander_node": (WanderNodeOptions,),
 }
 
 

@@ -34,6 +34,7 @@ from fear_ros.config import (
     RobotSimNodeOptions,
     WorldConfig,
 )
+from fear_ros.config.node_options import WanderNodeOptions
 
 #: The file this module writes, relative to the repository root.
 DOCS_PATH = Path("docs/parameters.md")
@@ -51,6 +52,7 @@ NODE_PARAMETERS: dict[str, tuple[type, ...]] = {
     "robot_sim_node": (RobotSimNodeOptions, WorldConfig),
     "recorder_node": (RecorderOptions,),
     "bag_env_node": (BagEnvNodeOptions, BagInput),
+    "wander_node": (WanderNodeOptions,),
 }
 
 
@@ -86,6 +88,13 @@ TABLES: tuple[Table, ...] = (
     ),
     Table("robot_sim_node: how it runs", "/**/robot_sim_node", RobotSimNodeOptions),
     Table("robot_sim_node: the world", "/**/robot_sim_node", WorldConfig),
+    Table(
+        "wander_node",
+        "/**/wander_node",
+        WanderNodeOptions,
+        "A scripted controller that ignores obstacles; see "
+        "[robots.md](robots.md#learning-from-any-controller-observe-mode).",
+    ),
     Table("recorder_node", "/**/recorder_node", RecorderOptions, "See [bags.md](bags.md#recording)."),
     Table(
         "bag_env_node",
