@@ -3,7 +3,8 @@
 ``launch`` runs the pipeline (``--record DIR`` bags it), ``train`` the in-process trainer,
 ``record`` a standalone recorder, ``replay`` evaluates a fear model on a bag (offline, or through
 bag_env_node and fear_node), ``fear-from-bag`` teaches the fear model from recorded catastrophes,
-``bag-recover`` rebuilds a bag whose recording was cut short.
+``bag-recover`` rebuilds a bag whose recording was cut short, ``shield-threshold`` calibrates a danger
+model on held-out windows and picks the shield's threshold for a target recall.
 """
 
 from __future__ import annotations
@@ -92,6 +93,26 @@ def build_parser() -> argparse.ArgumentParser:
     offline.add_argument("--seed", type=int, help="override the experiment seed (split, network, sampling)")
     _add_bag_input_options(offline)
 
+    threshold = commands.add_parser(
+        "shield-threshold",
+        help="calibrate F(s, u) (or F(s)) on held-out danger windows; pick the shield threshold for a recall",
+    )
+    threshold.add_argument("--fear", metavar="FEAR_PT", help="fear.pt to calibrate (its held-out buffers, or --bag)")
+    threshold.add_argument("--bag", nargs="+", metavar="BAG", help="bags whose labelled windows calibrate --fear; "
+                           "without --fear, F is first learnt from them (fear-from-bag, needs --config)")  # fmt: skip
+    threshold.add_argument("--config", help="parameter file (fear settings, bag_input) for --bag")
+    threshold.add_argument("--recall", type=float, default=0.95, help="target recall of held-out danger windows")
+    threshold.add_argument(
+        "--model", choices=("auto", "command", "state"), default="auto",
+        help="calibrate F(s, u) ('command', what auto picks when fear.pt holds it) or F(s) ('state')",
+    )  # fmt: skip
+    threshold.add_argument("--bins", type=int, default=10, help="reliability-diagram bins")
+    threshold.add_argument("--plot", metavar="PNG", help="write the reliability diagram here")
+    threshold.add_argument("--json", metavar="PATH", help="write the whole report as JSON here")
+    threshold.add_argument("-o", "--out", help="--bag without --fear: where the learnt fear.pt goes")
+    threshold.add_argument("--updates", type=int, default=5000, help="--bag without --fear: fear-model updates")
+    _add_bag_input_options(threshold)
+
     recover = commands.add_parser("bag-recover", help="rebuild a bag whose recording was cut short (e.g. SIGKILL)")
     recover.add_argument("bag", help="bag directory; its original files are kept in BAG/before_recovery/")
     return parser
@@ -104,6 +125,7 @@ def _add_bag_input_options(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--catastrophe-topic")
     group.add_argument("--episode-topic", help="'' when the bag has none")
     group.add_argument("--reward-topic")
+    group.add_argument("--command-topic", help="executed commands (Twist, TwistStamped, Int32): F(s, u) is learnt")
     group.add_argument("--pairing", choices=("auto", "sequence", "order", "timestamp"))
     group.add_argument("--flag-mode", choices=("rising", "every"))
     group.add_argument("--max-gap", type=float, dest="max_gap_s", help="timestamp pairing: truncate at longer gaps")
@@ -112,7 +134,14 @@ def _add_bag_input_options(parser: argparse.ArgumentParser) -> None:
 def _bag_input(args: argparse.Namespace) -> Any:
     from fear_ros.config import load_bag_input
 
-    names = ("observation_topic", "observation_options", "catastrophe_topic", "episode_topic", "reward_topic")
+    names = (
+        "observation_topic",
+        "observation_options",
+        "catastrophe_topic",
+        "episode_topic",
+        "reward_topic",
+        "command_topic",
+    )
     overrides = {name: getattr(args, name) for name in (*names, "pairing", "flag_mode", "max_gap_s")}
     return load_bag_input(args.config, overrides)
 
@@ -189,6 +218,59 @@ def _fear_from_bag(args: argparse.Namespace) -> int:
     return 0
 
 
+def _shield_threshold(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from fear_ros.bag.threshold import threshold_from_bags, threshold_from_checkpoint
+
+    if not 0.0 < args.recall <= 1.0:
+        raise ConfigError(f"--recall is in (0, 1], got {args.recall}")
+    if args.fear and not args.bag:
+        report = threshold_from_checkpoint(args.fear, args.recall, args.model, args.bins)
+    elif args.fear:
+        report = threshold_from_bags(args.bag, args.fear, args.recall, _bag_input(args), args.model, args.bins)
+    elif args.bag:
+        from fear_ros.bag.offline import load_config, train_fear_from_bags
+
+        if not args.config:
+            raise ConfigError("--bag without --fear learns F from the bags first: give --config (fear settings)")
+        out = Path(args.out or tempfile.mkdtemp(prefix="fear_ros_threshold_"))
+        train_fear_from_bags(args.bag, load_config(args.config), out, _bag_input(args), args.updates)
+        print(f"learnt from the bags: {out / 'fear.pt'} (calibrated on its held-out episodes)")
+        report = threshold_from_checkpoint(out / "fear.pt", args.recall, args.model, args.bins)
+    else:
+        raise ConfigError("give --fear FEAR_PT, --bag BAG ... (with --config), or both")
+    for line in describe_threshold(report):
+        print(line)
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=2))
+    if args.plot:
+        from fear_ros.bag.plots import plot_calibration
+
+        print(f"reliability diagram: {plot_calibration(report, args.plot)}")
+    return 0
+
+
+def describe_threshold(report: dict[str, Any]) -> list[str]:
+    """The lines ``fear-ros shield-threshold`` prints."""
+    base_rate = report["base_rate"]
+    base = f", base rate {base_rate:.4f}" if base_rate is not None else ""
+    ece = report["raw"]["expected_calibration_error"]
+    corrected = report["prior_corrected"]
+    lines = [
+        f"model: {report['model']}; held-out windows: {report['danger']} danger, {report['safe']} safe{base}",
+        f"threshold: {report['threshold']:.4f} (the shield's on_threshold: it intervenes above it)",
+        f"recall: {report['recall']:.4f} of held-out danger windows (target {report['target_recall']})",
+        f"false-alarm rate: {report['false_alarm_rate']:.4f} of held-out safe windows",
+        f"ECE: {ece:.4f} raw"
+        + (f", {corrected['expected_calibration_error']:.4f} after prior correction" if corrected else "")
+        + f"; {report['balanced']['expected_calibration_error']:.4f} at the 50/50 training prior",
+    ]
+    if report["threshold_prior_corrected"] is not None:
+        lines.append(f"the same threshold on the prior-corrected scale: {report['threshold_prior_corrected']:.4f}")
+    return lines
+
+
 def _bag_recover(args: argparse.Namespace) -> int:
     from fear_ros.bag.recovery import describe, recover_bag
 
@@ -234,6 +316,7 @@ def main(argv: list[str] | None = None) -> int:
         "replay": _replay,
         "fear-from-bag": _fear_from_bag,
         "bag-recover": _bag_recover,
+        "shield-threshold": _shield_threshold,
     }
     try:
         return handlers[args.command](args)

@@ -31,7 +31,9 @@ from rclpy.serialization import deserialize_message, serialize_message
 from msg_adapters import MessageRejected, arrays, image, laser
 from msg_adapters.observation import msg_to_observation
 from msg_adapters.odometry import OdometryAdapter
-from msg_adapters.scalars import flag_from_msg
+from msg_adapters.scalars import action_from_msg, flag_from_msg
+from msg_adapters.twist import from_msg as twist_from_msg
+from msg_adapters.twist import from_stamped_msg as twist_from_stamped_msg
 
 #: Decodes one deserialized message into an observation array.
 ObservationDecoder = Callable[[Any], np.ndarray]
@@ -48,6 +50,9 @@ OBSERVATION_TYPES = frozenset(
 ODOMETRY_FIELDS = ("x", "y", "cos_yaw", "sin_yaw", "vx", "vyaw")
 #: Catastrophe flag message types a bag may hold.
 FLAG_TYPES = frozenset({"std_msgs/msg/Bool"})
+#: Command message types a bag may hold: a robot's velocity command, or an agent's action index.
+TWIST_COMMAND_TYPES = frozenset({"geometry_msgs/msg/Twist", "geometry_msgs/msg/TwistStamped"})
+ACTION_COMMAND_TYPES = frozenset({"std_msgs/msg/Int32", "std_msgs/msg/Int64"})
 
 
 def message_class(msgtype: str) -> type:
@@ -114,3 +119,19 @@ def flag_decoder(msgtype: str) -> Callable[[Any], bool]:
     if msgtype not in FLAG_TYPES:
         raise MessageRejected("type", f"a catastrophe flag must be one of {sorted(FLAG_TYPES)}, got {msgtype}")
     return flag_from_msg
+
+
+def command_decoder(msgtype: str, num_actions: int = 0) -> Callable[[Any], np.ndarray | int]:
+    """The decoder for executed commands of ``msgtype``: a Twist (stamped or not) -> ``[linear_x, angular_z]``,
+    an Int32/Int64 action -> its index (checked against ``num_actions``); NaN twists are rejected."""
+    if msgtype == "geometry_msgs/msg/Twist":
+        return lambda msg: np.array(twist_from_msg(msg))
+    if msgtype == "geometry_msgs/msg/TwistStamped":
+        return lambda msg: np.array(twist_from_stamped_msg(msg))
+    if msgtype in ACTION_COMMAND_TYPES:
+        if num_actions < 1:
+            raise MessageRejected("type", f"action commands ({msgtype}) need the number of actions (env_info)")
+        return lambda msg: action_from_msg(msg, num_actions)
+    raise MessageRejected(
+        "type", f"a command must be one of {sorted(TWIST_COMMAND_TYPES | ACTION_COMMAND_TYPES)}, got {msgtype}"
+    )

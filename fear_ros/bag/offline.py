@@ -16,6 +16,12 @@ Steps of :func:`train_fear_from_bags`:
    ``initial_fear_checkpoint`` starts from it, buffers included), ``report.json`` and
    ``reliability.png``. Up to 2,000 held-out states per class also go into the checkpoint's
    held-out buffers, so fear_node's ``holdout_accuracy`` diagnostic is meaningful from the start.
+6. When the bag has the command topic (``bag_input.command_topic``: a ``cmd_vel`` Twist or TwistStamped,
+   or an Int32 action), the same episodes also teach F(s, u): the command executed at record i's state
+   is the one record i+1 carries (a fear_ros recording), else the last command logged before record
+   i+1; each (state, command) pair is labelled with the same k_r rule, trained and evaluated like F(s),
+   and stored in ``fear.pt`` under ``command_fear`` (a shield starts from it). A transition whose command
+   is unknown (none logged yet) interrupts the pair window, as a lost record does.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +38,8 @@ import torch
 import yaml
 
 from fear_ros.bag import metrics
-from fear_ros.bag.records import BagRecording, read_bags
+from fear_ros.bag.adapters import ACTION_COMMAND_TYPES, command_decoder, deserialize
+from fear_ros.bag.records import BagRecording, read_bags, resolve_topic
 from fear_ros.bag.storage import BagError
 from fear_ros.config import (
     BAG_INPUT_SECTION,
@@ -43,10 +51,12 @@ from fear_ros.config import (
 )
 from fear_ros.core.buffers import FearBuffers
 from fear_ros.core.checkpoint import FEAR_FORMAT, CheckpointError, load_checkpoint, save_fear_checkpoint
+from fear_ros.core.command_fear import CommandEncoding, CommandFearLearner, command_state_size, label_pair
 from fear_ros.core.device import configure_torch, select_device
 from fear_ros.core.fear import FearLearner, FearModel, build_fear_model
 from fear_ros.core.seeding import derive_seed
 from fear_ros.records import StepEvent, StepRecord
+from msg_adapters import MessageRejected
 
 _SCORE_CHUNK = 4096
 #: Second seed word of the episode split (the core's named streams are its own).
@@ -145,6 +155,128 @@ def _recording_summary(recording: BagRecording) -> dict[str, Any]:
     }
 
 
+@dataclass
+class BagCommands:
+    """The command messages of one bag: their type, and (log time, command) in log-time order."""
+
+    msgtype: str
+    items: list[tuple[int, Any]]
+    rejected: int = 0
+
+
+def read_commands(recording: BagRecording, topic: str, num_actions: int = 0) -> BagCommands | None:
+    """The executed commands of ``recording``'s bag on ``topic``; None when the bag has no such topic."""
+    from rosbags.rosbag2 import Reader
+
+    with Reader(recording.path) as reader:
+        types = {c.topic: c.msgtype for c in reader.connections}
+        resolved = resolve_topic(topic, sorted(types))
+        if resolved is None:
+            return None
+        msgtype = types[resolved]
+        try:
+            decode = command_decoder(msgtype, num_actions)
+        except MessageRejected as err:
+            raise BagError(f"{recording.path}: command topic {resolved}: {err}") from None
+        commands = BagCommands(msgtype, [])
+        connections = [c for c in reader.connections if c.topic == resolved]
+        for _, stamp, data in reader.messages(connections=connections):
+            try:
+                commands.items.append((stamp, decode(deserialize(data, msgtype))))
+            except MessageRejected:
+                commands.rejected += 1
+    commands.items.sort(key=lambda item: item[0])
+    return commands
+
+
+def command_encoding_for(msgtype: str, config: ExperimentConfig, num_actions: int) -> CommandEncoding:
+    """A Twist command is encoded over the config's twist limits; an action index one-hot over the env's actions."""
+    if msgtype in ACTION_COMMAND_TYPES:
+        return CommandEncoding.discrete(num_actions)
+    return CommandEncoding.twist(config.fear.command_max_linear_x, config.fear.command_max_angular_z)
+
+
+def executed_commands(episode: Sequence[StepRecord], commands: BagCommands | None, kind: str) -> list[Any]:
+    """For each record but the last: the command executed from its state to the next record (None: unknown).
+
+    A record that carries its command (``StepRecord.command``, a fear_ros recording) says it; otherwise
+    the last command logged at or before the next record's time (the one in effect when it was observed).
+    """
+    stamps = np.array([stamp for stamp, _ in commands.items], dtype=np.int64) if commands else np.zeros(0, np.int64)
+    result: list[Any] = []
+    for following in episode[1:]:
+        carried = getattr(following, "command", None)
+        value = getattr(carried, "twist" if kind == "twist" else "action", None) if carried is not None else None
+        if value is None and len(stamps):
+            position = int(np.searchsorted(stamps, following.stamp_ns, side="right")) - 1
+            value = commands.items[position][1] if position >= 0 else None
+        result.append(value)
+    return result
+
+
+def label_pairs(buffers: FearBuffers, encoding: CommandEncoding, episode: Sequence[StepRecord], commands: list) -> None:
+    """Feed one episode's (state, executed command) pairs to ``buffers`` with the k_r rule, as
+    :meth:`CommandFearLearner.observe` does online; an unknown command or a lost record interrupts."""
+    for record, following, command in zip(episode[:-1], episode[1:], commands, strict=True):
+        if following.gap_before or command is None:
+            buffers.interrupt()
+            continue
+        state = np.asarray(record.observation, np.float32).reshape(1, -1)
+        row = np.concatenate([state, encoding.encode(_as_batch(command, encoding))], axis=1)[0]
+        terminated, truncated = following.event == StepEvent.TERMINATED, following.event == StepEvent.TRUNCATED
+        label_pair(buffers, row, following.catastrophe, terminated, truncated)
+    if episode and not episode[-1].event.ends_episode:
+        buffers.interrupt()
+
+
+def _as_batch(command: Any, encoding: CommandEncoding) -> np.ndarray:
+    if encoding.kind == "discrete":
+        return np.asarray([int(command)])
+    return np.asarray(command, dtype=np.float32).reshape(1, 2)
+
+
+@dataclass
+class LabelledBags:
+    """Every labelled window of some bags: states for F(s), (state, command) pairs for F(s, u) when known."""
+
+    states: FearBuffers
+    pairs: FearBuffers | None
+    command_topic: str
+
+
+def label_bags(
+    bags: Sequence[str | Path],
+    config: ExperimentConfig,
+    bag_input: BagInput | None,
+    encoding: CommandEncoding | None,
+) -> LabelledBags:
+    """Label every episode of ``bags`` (no split): for calibrating a model trained elsewhere."""
+    bag_input = bag_input or BagInput()
+    recordings = read_bags(bags, bag_input)
+    with_data = [r for r in recordings if r.records]
+    if not with_data:
+        raise BagError(f"no records in {list(map(str, bags))}")
+    shape, dtype = with_data[0].observation_shape, with_data[0].observation_dtype
+    total = sum(len(r.records) for r in with_data) + 1
+    seed = derive_seed(config.common.seed, "holdout")
+    states = FearBuffers(config.fear.fear_radius, total, total, shape, dtype, "fifo", seed)
+    pairs = None
+    for recording in with_data:
+        for episode in recording.episodes():
+            label_episode(states, episode)
+        if encoding is None:
+            continue
+        commands = read_commands(recording, bag_input.command_topic, encoding.num_actions)
+        if commands is None:
+            continue
+        if pairs is None:
+            width = command_state_size(shape, dtype) + encoding.size
+            pairs = FearBuffers(config.fear.fear_radius, total, total, (width,), "float32", "fifo", seed)
+        for episode in recording.episodes():
+            label_pairs(pairs, encoding, episode, executed_commands(episode, commands, encoding.kind))
+    return LabelledBags(states, pairs, bag_input.command_topic)
+
+
 def train_fear_from_bags(
     bags: Sequence[str | Path],
     config: ExperimentConfig,
@@ -207,11 +339,16 @@ def train_fear_from_bags(
     trained_steps = sum(
         r.event != StepEvent.RESET for e, held in zip(episodes, held_out, strict=True) if not held for r in e
     )
+    command_learner, command_report = _train_command_fear(
+        recordings, episodes, held_out, config, offline_fear, bag_input or BagInput(), updates, device
+    )
+    saved_fear = dataclasses.replace(config.fear, command_fear=command_learner is not None or config.fear.command_fear)
     checkpoint = save_fear_checkpoint(
         output_dir,
         trained_steps,
         learner.state_dict(),
-        experiment_to_dict(ExperimentConfig(common=config.common, fear=config.fear)),
+        experiment_to_dict(ExperimentConfig(common=config.common, fear=saved_fear)),
+        command_fear_state=None if command_learner is None else command_learner.state_dict(),
     )
     report: dict[str, Any] = {
         "bags": [_recording_summary(r) for r in recordings],
@@ -229,6 +366,7 @@ def train_fear_from_bags(
         "held_out": metrics.evaluate(held_scores, held_labels) if len(held_labels) else None,
         "train": metrics.evaluate(train_scores, train_labels),
         "checkpoint": str(checkpoint),
+        "command_fear": command_report,
     }
     (output_dir / "report.json").write_text(json.dumps(report, indent=2))
     if report["held_out"] is not None:
@@ -236,3 +374,82 @@ def train_fear_from_bags(
 
         plot_reliability(report["held_out"], output_dir / "reliability.png")
     return report
+
+
+def _train_command_fear(
+    recordings: Sequence[BagRecording],
+    episodes: list[list[StepRecord]],
+    held_out: np.ndarray,
+    config: ExperimentConfig,
+    offline_fear: Any,
+    bag_input: BagInput,
+    updates: int,
+    device: torch.device,
+) -> tuple[CommandFearLearner | None, dict[str, Any] | None]:
+    """Step 6 of the module docstring on the same episode split as F(s); (None, None) without a command topic."""
+    with_data = [r for r in recordings if r.records]
+    env_info = next((r.env_info for r in with_data if r.env_info is not None), None)
+    num_actions = env_info.num_actions if env_info else 0
+    found = [(r, read_commands(r, bag_input.command_topic, num_actions)) for r in recordings]
+    found = [(r, c) for r, c in found if c is not None]
+    if not found:
+        return None, None
+    msgtypes = {c.msgtype for _, c in found}
+    if len(msgtypes) > 1:
+        raise BagError(f"the bags' command topic {bag_input.command_topic!r} holds several types: {sorted(msgtypes)}")
+    shape, dtype = with_data[0].observation_shape, with_data[0].observation_dtype
+    try:
+        state_size = command_state_size(shape, dtype)
+    except ConfigError as err:
+        return None, {"skipped": str(err)}
+    encoding = command_encoding_for(msgtypes.pop(), config, num_actions)
+    learner = CommandFearLearner(config.common, offline_fear, state_size, encoding, device)
+    held_records = sum(len(e) for e, held in zip(episodes, held_out, strict=True) if held)
+    evaluation = FearBuffers(
+        config.fear.fear_radius,
+        held_records + 1,
+        held_records + 1,
+        (learner.model.input_size,),
+        "float32",
+        "fifo",
+        derive_seed(config.common.seed, "command_fear_holdout"),
+    )
+    commands_of = {id(r): c for r, c in found}
+    # ``episodes`` lists each recording's episodes in order; walk them the same way to know their bag.
+    position = 0
+    rejected = 0
+    for recording in recordings:
+        commands = commands_of.get(id(recording))
+        rejected += commands.rejected if commands else 0
+        for episode in recording.episodes():
+            buffers = evaluation if held_out[position] else learner.buffers
+            position += 1
+            if commands is None:
+                continue
+            label_pairs(buffers, encoding, episode, executed_commands(episode, commands, encoding.kind))
+    if not learner.buffers.ready():
+        return None, {
+            "skipped": f"{len(learner.buffers.danger)} danger and {len(learner.buffers.safe)} safe (state, command) "
+            "pairs in the training episodes; both are needed"
+        }
+    for step in range(1, updates + 1):
+        learner.train_step(step)
+    held_danger, held_safe = evaluation.danger.contents(), evaluation.safe.contents()
+    for row in held_danger:
+        learner.buffers.danger_holdout.add(row)
+    for row in held_safe:
+        learner.buffers.safe_holdout.add(row)
+    held_scores = np.concatenate([learner.model.score_inputs(held_danger), learner.model.score_inputs(held_safe)])
+    held_labels = np.r_[np.ones(len(held_danger), dtype=bool), np.zeros(len(held_safe), dtype=bool)]
+    return learner, {
+        "encoding": encoding.to_dict(),
+        "command_messages": sum(len(c.items) for _, c in found),
+        "rejected_commands": rejected,
+        "labels": {
+            "train": dataclasses.asdict(learner.buffers.counts),
+            "held_out": dataclasses.asdict(evaluation.counts),
+        },
+        "buffers": {"danger": len(learner.buffers.danger), "safe": len(learner.buffers.safe)},
+        "updates": learner.updates,
+        "held_out": metrics.evaluate(held_scores, held_labels) if len(held_labels) else None,
+    }

@@ -78,3 +78,44 @@ def plot_reliability(evaluation: dict[str, Any], path: str | Path) -> Path:
     figure.savefig(path, dpi=110)
     plt.close(figure)
     return path
+
+
+def plot_calibration(report: dict[str, Any], path: str | Path) -> Path:
+    """Reliability diagram of ``fear-ros shield-threshold``: raw and prior-corrected at the base rate, and 50/50."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure, axes = plt.subplots(1, 2, figsize=(9, 4))
+    base_rate = report.get("base_rate")
+    panels = [
+        (axes[0], (("raw", "raw", "tab:red"), ("prior_corrected", "prior-corrected", "tab:blue")),
+         f"at the base rate {base_rate:.3g}" if base_rate is not None else "as held out"),
+        (axes[1], (("balanced", "raw", "tab:red"),), "classes weighted 50/50 (the training prior)"),
+    ]  # fmt: skip
+    for axis, curves, title in panels:
+        axis.plot([0, 1], [0, 1], ls="--", color="0.6", lw=0.8)
+        for key, label, color in curves:
+            if not report.get(key):
+                continue
+            bins = [b for b in report[key]["bins"] if b["mean_score"] is not None]
+            ece = report[key]["expected_calibration_error"]
+            axis.plot(
+                [b["mean_score"] for b in bins], [b["danger_fraction"] for b in bins], "o-", color=color,
+                label=f"{label}: ECE {ece:.3f}",
+            )  # fmt: skip
+        axis.set_xlim(0, 1)
+        axis.set_ylim(0, 1)
+        axis.set_xlabel(f"mean {report.get('model', 'F')} in bin")
+        axis.set_ylabel("share of danger windows")
+        axis.set_title(title, fontsize=10)
+        axis.legend(loc="upper left", fontsize=8)
+    axes[1].axvline(report["threshold"], color="0.3", lw=0.8, ls=":")
+    figure.suptitle(
+        f"{report.get('model', 'F')}: {report['danger']} danger, {report['safe']} safe held-out windows; "
+        f"threshold {report['threshold']:.3f} -> recall {report['recall']:.3f}, "
+        f"false alarms {report['false_alarm_rate']:.3f}",
+        fontsize=10,
+    )
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+    return path

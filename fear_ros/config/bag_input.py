@@ -33,6 +33,11 @@ class BagInput:
     )
     reward_topic: str = param(topics.REWARD, "Topic of the rewards (Float32); used by the sequence and order pairings.")
     env_info_topic: str = param(topics.ENV_INFO, "Topic of the env description (String, JSON); optional.")
+    command_topic: str = param(
+        "cmd_vel",
+        "Topic of the executed commands (Twist, TwistStamped, or an Int32 action); when the bag has it, "
+        "fear-from-bag also learns F(s, u). The command of a state is the last one logged before the next state.",
+    )
     pairing: str = param(
         "auto",
         "How messages form records: 'sequence', 'order', 'timestamp', or 'auto' (sequence numbers when the bag "

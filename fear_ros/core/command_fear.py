@@ -291,7 +291,6 @@ class CommandFearLearner:
             seed=derive_seed(common.seed, "command_fear_holdout"),
             holdout_fraction=fear_config.holdout_fraction,
         )
-        self._closing_row = np.zeros(self.model.input_size, np.float32)
         self.rng = make_rng(common.seed, "command_fear_sampling")
         self.updates = 0
         self.last_loss: float | None = None
@@ -313,18 +312,7 @@ class CommandFearLearner:
         pairs this call labelled dangerous (input rows, oldest first).
         """
         row = self.model.inputs(np.asarray(state, np.float32).reshape(1, -1), _one(command, self.encoding))[0]
-        self.buffers.record(row, False, False, False, source)
-        if not (next_catastrophe or next_terminated or next_truncated):
-            return []
-        # FearBuffers.record closes the segment on these flags and, because "terminated or truncated" is
-        # set, adds nothing: the placeholder row is never stored.
-        return self.buffers.record(
-            self._closing_row,
-            bool(next_catastrophe),
-            bool(next_catastrophe or next_terminated),
-            bool(next_truncated and not next_catastrophe),
-            source,
-        )
+        return label_pair(self.buffers, row, next_catastrophe, next_terminated, next_truncated, source)
 
     def interrupt(self, source: Hashable = 0) -> None:
         """A record went missing: ``source``'s open window stays unlabelled (as F(s)'s does)."""
@@ -371,6 +359,33 @@ class CommandFearLearner:
         self.buffers.load_state_dict(state["buffers"])
         self.rng.bit_generator.state = state["rng"]
         self.updates = int(state["updates"])
+
+
+def label_pair(
+    buffers: FearBuffers,
+    row: np.ndarray,
+    next_catastrophe: bool,
+    next_terminated: bool,
+    next_truncated: bool,
+    source: Hashable = 0,
+) -> list[np.ndarray]:
+    """Add one (state, command) input row to ``source``'s window, then close it if the next record ends it.
+
+    The rule of :meth:`CommandFearLearner.observe`, for any :class:`FearBuffers` of input rows (offline
+    learning labels held-out bags into its own). Returns the rows labelled dangerous.
+    """
+    buffers.record(row, False, False, False, source)
+    if not (next_catastrophe or next_terminated or next_truncated):
+        return []
+    # FearBuffers.record closes the segment on these flags and, because "terminated or truncated" is set,
+    # stores nothing of the placeholder row it is given.
+    return buffers.record(
+        np.zeros_like(row),
+        bool(next_catastrophe),
+        bool(next_catastrophe or next_terminated),
+        bool(next_truncated and not next_catastrophe),
+        source,
+    )
 
 
 def split_inputs(inputs: np.ndarray, state_size: int) -> tuple[np.ndarray, np.ndarray]:
