@@ -34,6 +34,7 @@ setup(
             "bag_env_node = fear_ros.nodes.bag_env_node:main",
             "robot_sim_node = fear_ros.nodes.robot_sim_node:main",
             "wander_node = fear_ros.nodes.wander_node:main",
+            "shield_node = fear_ros.nodes.shield_node:main",
             "fear-ros = fear_ros.cli:main",
         ],
     },

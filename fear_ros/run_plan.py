@@ -46,6 +46,7 @@ NODE_ENTRY_POINTS = {
     "robot_sim_node": "fear_ros.nodes.robot_sim_node:RobotSimNode",
     "recorder_node": "fear_ros.nodes.recorder_node:RecorderNode",
     "bag_env_node": "fear_ros.nodes.bag_env_node:BagEnvNode",
+    "shield_node": "fear_ros.nodes.shield_node:ShieldNode",
 }
 
 #: Files in the output folder that mean "a run lives here": never overwritten by a new run unasked.
@@ -185,6 +186,8 @@ def plan_run(request: RunRequest) -> RunPlan:
     rules_note = check_rules(experiment)  # a bad catastrophe or reward rule stops the run here, not in a node
     if "robot_sim_node" in parameters.other_nodes:
         _check_robot_sim(parameters)
+    if "shield_node" in parameters.other_nodes and request.robots > 1:
+        raise ConfigError("shield_node runs in front of one controller: no --robots with a shield_node section yet")
     output_dir = _output_dir(request, experiment)
     notes = [rules_note] if rules_note else []
     if request.output_dir is None and not request.resume and output_dir != Path(experiment.agent.output_dir).resolve():
@@ -200,6 +203,9 @@ def plan_run(request: RunRequest) -> RunPlan:
     # What --resume continues: the experiment as requested, without this launch's own additions (the
     # recorder, its extra subscriber to wait for, the step log), which a resumed run gets only if asked.
     files[output_dir / EXPERIMENT_FILE] = requested.to_dict()
+    shield_note = _shield_wiring_note(parameters)
+    if shield_note:
+        notes.append(shield_note)
     if realtime and not any(spec.executable == "robot_sim_node" for spec in nodes):
         notes.append(
             "real-time config without a robot_sim_node section: no env node is started; your robot stack "
@@ -323,7 +329,67 @@ def _run_parameters(
         sources = robot_namespaces(request.robots)
         experiment.fear_node.record_sources = list(sources)
         experiment.agent_node.record_sources = list(sources)
+    if "shield_node" in other_nodes:
+        other_nodes["shield_node"] = shield_parameters(experiment, other_nodes["shield_node"])
     return ParameterFile(experiment, other_nodes, {k: dict(v) for k, v in parameters.ros_parameters.items()})
+
+
+def _shield_wiring_note(parameters: ParameterFile) -> str | None:
+    """A line when a real-time agent does not publish where the shield listens (it would shield nothing)."""
+    if "shield_node" not in parameters.other_nodes or parameters.experiment.agent_node.stepping != "realtime":
+        return None
+    values = parameters.other_nodes["shield_node"]
+    if values.get("command_type", "twist") == "action":
+        return None
+    listens = values.get("input_topic") or "cmd_vel_in"
+    publishes = parameters.experiment.agent_node.command_topic
+    if publishes == listens:
+        return None
+    return f"agent_node publishes on '{publishes}' but shield_node listens on '{listens}': nothing it sends is shielded"
+
+
+def shield_parameters(experiment: ExperimentConfig, values: dict[str, Any]) -> dict[str, Any]:
+    """The shield_node section completed from the experiment, decided once: ConfigError if they disagree.
+
+    The shield must judge commands in the state F(s, u) was learnt in and encode them as fear_node does
+    (else every snapshot is refused by its fingerprint): ``state_topics`` and ``stamp_source`` default to
+    the fear learner's (agent_node's real-time ones, or fear_node's in observe mode), the twist limits to
+    fear_node's ``command_max_linear_x`` / ``command_max_angular_z``. And it needs an F(s, u) at all:
+    fear_node's ``command_fear``, or an ``initial_fear_checkpoint``.
+    """
+    from fear_ros.config import ShieldNodeOptions, coerce
+
+    section = node_section("shield_node")
+    values = dict(values)
+    fear, fear_node, agent_node = experiment.fear, experiment.fear_node, experiment.agent_node
+    observing = getattr(fear_node, "learn_from", "records") == "observe"
+    learner = fear_node if observing else agent_node
+    if agent_node.stepping == "realtime" or observing:
+        for name in ("state_topics", "stamp_source"):
+            values.setdefault(name, getattr(learner, name))
+    options = coerce(ShieldNodeOptions, values, section)
+    if options.state_topics.strip() in ("", "[]"):
+        raise ConfigError(f"{section}: state_topics is empty; give the state parts F(s, u) was learnt from")
+    if not fear.command_fear and not options.initial_fear_checkpoint:
+        raise ConfigError(
+            f"{section}: no F(s, u) to shield with: set command_fear: true for fear_node, or initial_fear_checkpoint"
+        )
+    wanted = "discrete" if options.command_type == "action" else "twist"
+    if fear.command_fear and fear.command_encoding != wanted:
+        raise ConfigError(
+            f"{section}: command_type {options.command_type} needs fear_node's command_encoding {wanted}, "
+            f"not {fear.command_encoding}"
+        )
+    if fear.command_fear and wanted == "twist":
+        for own, theirs in (("max_linear_x", "command_max_linear_x"), ("max_angular_z", "command_max_angular_z")):
+            limit = getattr(fear, theirs)
+            if own in values and float(values[own]) != limit:
+                raise ConfigError(
+                    f"{section}: {own} {values[own]} differs from fear_node's {theirs} {limit}; F(s, u) "
+                    "encodes commands by these limits, so they must agree"
+                )
+            values[own] = limit
+    return values
 
 
 def robot_namespaces(count: int) -> list[str]:
@@ -367,6 +433,8 @@ def _nodes_and_files(
     else:
         nodes.append(NodeSpec("env_node", _join_namespace(namespace), params_path))
     nodes.append(NodeSpec("fear_node", _join_namespace(namespace), params_path))
+    if "shield_node" in parameters.other_nodes:  # before the agent, so its first command is shielded
+        nodes.append(NodeSpec("shield_node", _join_namespace(namespace), params_path))
     nodes.append(NodeSpec("agent_node", _join_namespace(namespace), params_path))
     return nodes, files
 

@@ -297,7 +297,10 @@ def test_rclpy_reads_the_overrides_in_a_namespace(launch_file, tmp_path):
 CONFIGS = sorted((REPO / "config").glob("*.yaml"))
 #: Enough real-time ticks that the few before the first scan cannot make 5 % (see test_entry_points).
 STEPS = {"robot_sim.yaml": 120}
-EXPECTED_NODES = {"robot_sim.yaml": {"robot_sim_node", "fear_node", "agent_node"}}
+EXPECTED_NODES = {
+    "robot_sim.yaml": {"robot_sim_node", "fear_node", "agent_node"},
+    "robot_sim_shield.yaml": {"robot_sim_node", "fear_node", "shield_node", "agent_node"},
+}
 
 
 def launch_ros_command(node: Node) -> list[str]:

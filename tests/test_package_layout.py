@@ -21,7 +21,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE = "fear_ros"
 NODE_EXECUTABLES = ("env_node", "fear_node", "agent_node")
-EXECUTABLES = (*NODE_EXECUTABLES, "fear-ros")
+EXECUTABLES = (*NODE_EXECUTABLES, "shield_node", "fear-ros")
 # Files users are told about (README, docs/, Makefile); every other config/launch file is checked by the set comparison.
 SHIPPED_CONFIG = ("adventure_seeker.yaml",)
 SHIPPED_LAUNCH = ("fear_pipeline.launch.py",)

@@ -19,6 +19,8 @@ from fear_ros.config.node_options import (
     BAG_FLUSH_INTERVAL_S,
     BAG_STORAGES,
     DEFAULT_RECORDED_TOPICS,
+    SHIELD_COMMAND_TYPES,
+    SHIELD_MODES,
     AgentNodeOptions,
     BagEnvNodeOptions,
     EnvNodeOptions,
@@ -26,6 +28,8 @@ from fear_ros.config.node_options import (
     PublisherTrustOptions,
     RecorderOptions,
     RobotSimNodeOptions,
+    ShieldNodeOptions,
+    ShieldOptions,
     WorldConfig,
 )
 from fear_ros.config.parameter_file import (
@@ -77,6 +81,10 @@ __all__ = [
     "ParameterFile",
     "PublisherTrustOptions",
     "RobotSimNodeOptions",
+    "SHIELD_COMMAND_TYPES",
+    "SHIELD_MODES",
+    "ShieldNodeOptions",
+    "ShieldOptions",
     "WorldConfig",
     "coerce",
     "dump_parameters",

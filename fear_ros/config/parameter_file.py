@@ -10,7 +10,7 @@ One experiment file in ``config/`` is a ROS 2 parameter file::
       ros__parameters: {...}      # FearConfig + FearNodeOptions
     /**/agent_node:
       ros__parameters: {...}      # AgentConfig + AgentNodeOptions
-    /**/robot_sim_node:           # optional: other nodes of the run (the simulated robot, the recorder, ...)
+    /**/robot_sim_node:           # optional: other nodes of the run (the simulated robot, the shield, ...)
       ros__parameters: {...}
 
 Everything a file says survives a read and a write — the dataclass fields, the ROS built-ins such as
@@ -42,6 +42,7 @@ from fear_ros.config.node_options import (
     FearNodeOptions,
     RecorderOptions,
     RobotSimNodeOptions,
+    ShieldNodeOptions,
     WanderNodeOptions,
     WorldConfig,
 )
@@ -77,12 +78,13 @@ ROS_NODE_PARAMETERS = frozenset({"use_sim_time"})
 
 #: Sections of other nodes an experiment file may carry (stand-in env nodes, tools). Those with
 #: dataclasses here are checked when the file is read; the others when their node starts.
-OTHER_NODE_SECTIONS = ("robot_sim_node", "recorder_node", "bag_env_node", "wander_node")
+OTHER_NODE_SECTIONS = ("robot_sim_node", "recorder_node", "bag_env_node", "shield_node", "wander_node")
 OTHER_NODE_OPTIONS: dict[str, tuple[type, ...]] = {
     "robot_sim_node": (RobotSimNodeOptions, WorldConfig),
     "recorder_node": (RecorderOptions,),
     "bag_env_node": (BagEnvNodeOptions, BagInput),
     "wander_node": (WanderNodeOptions,),
+    "shield_node": (ShieldNodeOptions,),
 }
 
 

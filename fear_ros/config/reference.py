@@ -32,6 +32,7 @@ from fear_ros.config import (
     FearNodeOptions,
     RecorderOptions,
     RobotSimNodeOptions,
+    ShieldNodeOptions,
     WorldConfig,
 )
 from fear_ros.config.node_options import WanderNodeOptions
@@ -53,6 +54,7 @@ NODE_PARAMETERS: dict[str, tuple[type, ...]] = {
     "recorder_node": (RecorderOptions,),
     "bag_env_node": (BagEnvNodeOptions, BagInput),
     "wander_node": (WanderNodeOptions,),
+    "shield_node": (CommonConfig, ShieldNodeOptions),
 }
 
 
@@ -94,6 +96,14 @@ TABLES: tuple[Table, ...] = (
         WanderNodeOptions,
         "A scripted controller that ignores obstacles; see "
         "[robots.md](robots.md#learning-from-any-controller-observe-mode).",
+    ),
+    Table(
+        "shield_node",
+        "/**/shield_node",
+        ShieldNodeOptions,
+        "The run-time shield in front of a controller; see "
+        "[robots.md](robots.md#putting-the-shield-in-front-of-an-existing-controller). It also declares the "
+        "`/**` values (`hidden_sizes` and `seed` shape its F(s, u) replica).",
     ),
     Table("recorder_node", "/**/recorder_node", RecorderOptions, "See [bags.md](bags.md#recording)."),
     Table(

@@ -25,7 +25,8 @@ from enum import Enum
 
 import numpy as np
 
-from fear_ros.config.fields import ConfigError, param, validate
+# ShieldOptions lives with every other option dataclass in fear_ros.config; the shield's users import it from here too.
+from fear_ros.config import ShieldOptions, validate
 from fear_ros.core.shield_commands import CommandSpace, TwistCommands
 
 #: F(s, u) for a batch: ``score(state, commands)`` returns one danger in [0, 1] per row of ``commands``.
@@ -56,44 +57,6 @@ class Reason(Enum):
     @property
     def is_fail_safe(self) -> bool:
         return self.value.startswith("fail_safe")
-
-
-@dataclass
-class ShieldOptions:
-    """How the shield judges and replaces commands; times in seconds, speeds in m/s and rad/s."""
-
-    mode: str = param(
-        "filter",
-        "observe: pass every command, report what filter would do; filter: nearest safe candidate; stop_only: stop",
-        choices=tuple(m.value for m in ShieldMode),
-    )
-    on_threshold: float = param(0.5, "Start intervening when F(s, u) of the request exceeds this", 0.0, 1.0)
-    off_threshold: float = param(
-        0.4,
-        "Stop intervening once F(s, u) of the request is at or under this and the hold has passed; "
-        "while intervening, a candidate is safe at or under this",
-        0.0,
-        1.0,
-    )
-    min_hold_ticks: int = param(0, "Once intervening, intervene for at least this many scored commands", 0)
-    min_hold_s: float = param(0.0, "Once intervening, intervene for at least this long", 0.0)
-    max_state_age_s: float = param(0.5, "A state older than this is stale: send the safe command", 0.0)
-    cmd_timeout_s: float = param(0.5, "No request for this long: send the safe command", 0.0)
-    max_linear_x: float = param(0.5, "Divides linear_x in the distance between twists (m/s)", 0.0)
-    max_angular_z: float = param(1.0, "Divides angular_z in the distance between twists (rad/s)", 0.0)
-    scale_factors: list[float] = param([0.75, 0.5, 0.25], "The request scaled by each: the slower candidates")
-    rotation_speed: float = param(0.5, "Angular speed of the two rotations in place, always candidates", 0.0)
-    reverse_speed: float = param(0.1, "Speed of the straight reverse candidate; 0 leaves it out", 0.0)
-
-    def check(self) -> None:
-        """The rules that span fields (ranges are checked from the ``param`` declarations)."""
-        if self.on_threshold < self.off_threshold:
-            raise ConfigError(f"on_threshold {self.on_threshold} is below off_threshold {self.off_threshold}")
-        for name in ("cmd_timeout_s", "max_linear_x", "max_angular_z", "rotation_speed"):
-            if not getattr(self, name) > 0.0:
-                raise ConfigError(f"parameter '{name}' must be positive, got {getattr(self, name)}")
-        if not all(isinstance(f, float | int) and 0.0 < f < 1.0 for f in self.scale_factors):
-            raise ConfigError(f"scale_factors must each be in (0, 1), got {self.scale_factors}")
 
 
 def twist_commands(options: ShieldOptions) -> TwistCommands:

@@ -1,0 +1,512 @@
+"""shield_node: a controller's commands in, shielded commands out; the learned F(s, u) decides (issue 13).
+
+Any controller (Nav2, teleop, a scripted or learned one) publishes on ``cmd_vel_in`` (Twist or
+TwistStamped) or, for a discrete agent, ``action_in`` (Int32); the shield scores each request with
+F(s, u) at the latest state and publishes it unchanged on ``cmd_vel_out`` / ``action_out`` when its
+danger is low, else the nearest safe candidate (:mod:`fear_ros.core.shield`, which holds the whole
+rule: hysteresis, modes, fail-safes). This file only turns messages into ``Shield.step`` calls.
+
+A managed node, as Nav2 users expect: *configure* builds the model, subscriptions and publishers;
+*activate* starts publishing; *deactivate* publishes nothing (one zero twist on the way out, so the
+base does not keep following the last command); *cleanup* drops it all. With ``autostart`` (the
+default) it configures and activates itself, so ``ros2 run`` and ``fear-ros launch`` need no lifecycle
+manager. The ``~/enable`` service (std_srvs/SetBool) switches the shield off and on as Nav2's
+collision_monitor toggle does: disabled, every command is passed through unscored, and nothing is sent
+that was not received.
+
+F(s, u) comes from ``command_fear_model`` snapshots of the configured fear node only (strict by
+default: while any other publisher is on that topic every snapshot is dropped and counted), never
+all-zero, never of another architecture, and the last good model stays when its source goes away;
+or at start from the F(s, u) in a fear.pt.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Twist, TwistStamped
+from rclpy.lifecycle import LifecycleNode, LifecyclePublisher, LifecycleState, TransitionCallbackReturn
+from rclpy.publisher import Publisher
+from rclpy.qos_overriding_options import QoSOverridingOptions
+from rclpy.timer import Timer
+from std_msgs.msg import Float32MultiArray, Int32
+from std_srvs.srv import SetBool
+
+from fear_ros.config import CommonConfig, ConfigError, FearConfig, ShieldNodeOptions
+from fear_ros.core.checkpoint import COMMAND_FEAR_KEY, FEAR_FORMAT, CheckpointError, load_checkpoint, restoring_from
+from fear_ros.core.command_fear import CommandEncoding, CommandFearModel, build_command_fear_model
+from fear_ros.core.shield import Reason, Shield, ShieldMode, ShieldOutcome, twist_commands
+from fear_ros.core.shield_commands import CommandSpace, DiscreteActions
+from fear_ros.nodes import graph
+from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
+from fear_ros.nodes.node_main import FearRosNode, run_nodes
+from fear_ros.nodes.parameters import declare_config
+from fear_ros.nodes.publisher_guard import PublisherGuard
+from fear_ros.qos import ACTION_QOS, BEST_EFFORT, LATCHED_QOS, RELIABLE, ROBOT_INPUT_QOS, VOLATILE, keep_last
+from msg_adapters import MessageRejected
+from msg_adapters.arrays import msg_to_flat_parameters
+from msg_adapters.composite import CompositeState
+from msg_adapters.twist import TwistTable, from_msg
+
+#: Default input and output topics per command type (``input_topic`` / ``output_topic`` left empty).
+DEFAULT_TOPICS = {
+    "twist": ("cmd_vel_in", "cmd_vel_out"),
+    "twist_stamped": ("cmd_vel_in", "cmd_vel_out"),
+    "action": ("action_in", "action_out"),
+}
+#: Twist requests: best effort matches reliable and best-effort controllers alike; only the latest counts.
+TWIST_IN_QOS = keep_last(10, BEST_EFFORT, VOLATILE)
+#: Shielded twists: reliable, as a base driver (and Nav2's velocity smoother) expects.
+TWIST_OUT_QOS = keep_last(10, RELIABLE, VOLATILE)
+#: Diagnostics period (counters on /diagnostics).
+DIAGNOSTICS_PERIOD_S = 1.0
+_NS_PER_S = 1_000_000_000
+_STATE_LEVEL = {"pass": DiagnosticStatus.OK, "intervened": DiagnosticStatus.WARN, "fail_safe": DiagnosticStatus.ERROR}
+
+
+def command_space(options: ShieldNodeOptions) -> CommandSpace:
+    """The commands the shield chooses among: the twist candidates, or the action set; ConfigError if unusable."""
+    if options.command_type != "action":
+        return twist_commands(options)
+    try:
+        table = TwistTable.from_json(options.twist_table).actions if options.twist_table else None
+        num_actions = options.num_actions or (len(table) if table else 0)
+        if num_actions < 1:
+            raise ValueError("command_type action needs num_actions or a twist_table")
+        if options.safe_action < 0:
+            if table is None:
+                raise ValueError("safe_action -1 means the twist table's [0, 0] entry, but there is no twist_table")
+            if num_actions != len(table):
+                raise ValueError(f"num_actions {num_actions} disagrees with the twist table's {len(table)} entries")
+            return DiscreteActions.from_twist_table(table)
+        return DiscreteActions(num_actions, options.safe_action, table)
+    except ValueError as err:
+        raise ConfigError(f"shield_node: {err}") from None
+
+
+def command_encoding(options: ShieldNodeOptions, space: CommandSpace) -> CommandEncoding:
+    """How the fear node encodes commands for F(s, u): the action set one-hot, or twists over the speed limits."""
+    if isinstance(space, DiscreteActions):
+        return CommandEncoding.discrete(space.num_actions)
+    return CommandEncoding.twist(options.max_linear_x, options.max_angular_z)
+
+
+def _number(value: float) -> str:
+    return "nan" if not math.isfinite(value) else f"{value:.4f}"
+
+
+def _command_text(command: np.ndarray | None) -> str:
+    if command is None:
+        return ""
+    return " ".join(f"{float(v):.4f}" for v in np.atleast_1d(command)) if command.ndim else str(int(command))
+
+
+class ShieldNode(FearRosNode, LifecycleNode):
+    """The run-time shield between a controller and the robot (a managed node)."""
+
+    def __init__(self) -> None:
+        super().__init__("shield_node")
+        self.common = declare_config(self, CommonConfig)
+        self.options = declare_config(self, ShieldNodeOptions)
+        options = self.options
+        self.mode = ShieldMode(options.mode)
+        self.twist_mode = options.command_type != "action"
+        self.stamped = options.command_type == "twist_stamped"
+        default_in, default_out = DEFAULT_TOPICS[options.command_type]
+        self.input_topic = options.input_topic or default_in
+        self.output_topic = options.output_topic or default_out
+        self.space = command_space(options)
+        self.encoding = command_encoding(options, self.space)
+        try:
+            self.state = CompositeState.from_config(options.state_topics, options.stamp_source)
+        except ValueError as err:
+            raise ConfigError(f"shield_node state_topics: {err}") from None
+        self.rejections = RejectionCounter(self)
+        self.guard = PublisherGuard(
+            self,
+            {options.command_fear_model_topic: options.trusted_fear_publishers},
+            self.rejections,
+            options.strict_publishers,
+        )
+        self.enabled = True
+        self.active = False
+        self.configure_error = ""
+        self.create_service(SetBool, "~/enable", self._on_enable)
+        self._reset_configuration()
+        if options.autostart:
+            if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                raise ConfigError(f"shield_node could not configure: {self.configure_error}")
+            self.trigger_activate()
+
+    def _reset_configuration(self) -> None:
+        """Forget everything configure built (the state after cleanup)."""
+        self.replica: CommandFearModel | None = None
+        self.model_ready = False
+        self.model_step = -1
+        self.model_source = ""
+        self.known_fear_publishers: set[graph.Gid] = set()
+        self.shield: Shield | None = None
+        self.last_command: np.ndarray | None = None
+        self.last_command_ns: int | None = None
+        self.last_stamped_header = None
+        self.counts = dict.fromkeys(
+            (
+                "snapshots_loaded",
+                "snapshots_stale",
+                "score_errors",
+                "safe_commands_sent",
+                "disabled_passes",
+                "inactive_drops",
+            ),
+            0,
+        )
+        self.entities: list[Any] = []
+
+    # --- lifecycle -------------------------------------------------------------------------------
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Build F(s, u)'s replica (from a fear.pt if configured), the shield, subscriptions and publishers."""
+        try:
+            self._configure()
+        except (ConfigError, CheckpointError) as err:
+            self.configure_error = str(err)
+            self.get_logger().error(f"configure failed: {err}")
+            self._destroy_entities()
+            self._reset_configuration()
+            return TransitionCallbackReturn.FAILURE
+        return TransitionCallbackReturn.SUCCESS
+
+    def _configure(self) -> None:
+        options = self.options
+        device = self.torch_device(self.common)
+        # The learning rate is irrelevant for a replica; the architecture, encoding and seed match fear_node's.
+        self.replica = build_command_fear_model(self.common, FearConfig(), self.state.size, self.encoding, device)
+        if options.initial_fear_checkpoint:
+            self._load_checkpoint(Path(options.initial_fear_checkpoint))
+        self.shield = Shield(options, self.space)
+        message_type = Int32 if not self.twist_mode else TwistStamped if self.stamped else Twist
+        overriding = QoSOverridingOptions.with_default_policies()
+        in_qos = TWIST_IN_QOS if self.twist_mode else ACTION_QOS
+        out_qos = TWIST_OUT_QOS if self.twist_mode else ACTION_QOS
+        self.output = self.create_lifecycle_publisher(
+            message_type, self.output_topic, out_qos, qos_overriding_options=overriding
+        )
+        self.state_publisher = self.create_lifecycle_publisher(DiagnosticStatus, options.state_topic, 10)
+        self.entities = [self.output, self.state_publisher]
+        self.entities.append(
+            self.create_subscription(
+                message_type, self.input_topic, self._on_command, in_qos, qos_overriding_options=overriding
+            )
+        )
+        for topic, msg_type in self.state.topics.items():
+            self.entities.append(
+                self.create_subscription(msg_type, topic, self._state_callback(topic), ROBOT_INPUT_QOS)
+            )
+        self.entities.append(
+            self.create_subscription(
+                Float32MultiArray, options.command_fear_model_topic, self._on_snapshot, LATCHED_QOS
+            )
+        )
+        self.diagnostics = DiagnosticsPublisher(self, "fear_ros/shield_node")
+        self.entities.append(self.diagnostics.publisher)
+        self.entities.append(self.create_timer(1.0 / options.control_rate_hz, self._on_control_tick))
+        self.entities.append(self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics))
+        self.get_logger().info(
+            f"configured: {options.mode} on {self.resolve_topic_name(self.input_topic)} -> "
+            f"{self.resolve_topic_name(self.output_topic)} ({options.command_type}), state of "
+            f"{list(self.state.topics)}, F(s, u) from {self.model_source or self._snapshot_source()}"
+        )
+
+    def _snapshot_source(self) -> str:
+        strict = "strict" if self.options.strict_publishers else "lenient"
+        topic = self.resolve_topic_name(self.options.command_fear_model_topic)
+        return f"snapshots on {topic} ({strict}, trusted {self.options.trusted_fear_publishers}); none yet"
+
+    def _load_checkpoint(self, path: Path) -> None:
+        """F(s, u) from a fear.pt (``command_fear`` learner state); the snapshots that follow replace it."""
+        payload = load_checkpoint(path, FEAR_FORMAT)
+        learner = payload.get(COMMAND_FEAR_KEY)
+        if learner is None:
+            raise ConfigError(f"{path} holds no F(s, u) (the run that wrote it had command_fear off)")
+        with restoring_from(path):
+            self.replica.load_state_dict(learner["model"])
+        self.model_ready = True
+        self.model_step = int(payload.get("step", 0))
+        self.model_source = f"{path} (step {self.model_step})"
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.active = True
+        self.get_logger().info(f"active: shielding {self.resolve_topic_name(self.input_topic)}")
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.close()  # a last zero twist: the base must not hold the last command
+        self.active = False
+        self.get_logger().info("inactive: publishing nothing")
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._destroy_entities()
+        self._reset_configuration()
+        self.state.clear()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        if self.active:
+            self.on_deactivate(state)
+        return self.on_cleanup(state)
+
+    def _destroy_entities(self) -> None:
+        for entity in self.entities:
+            if isinstance(entity, LifecyclePublisher):
+                self.destroy_lifecycle_publisher(entity)
+            elif isinstance(entity, Publisher):
+                self.destroy_publisher(entity)
+            elif isinstance(entity, Timer):
+                self.destroy_timer(entity)
+            else:
+                self.destroy_subscription(entity)
+        self.entities = []
+
+    def close(self) -> None:
+        """On the way out (Ctrl-C, end of run): a last zero twist, so the base does not hold the last command."""
+        if self.active and self.twist_mode and self.mode is not ShieldMode.OBSERVE and self.enabled:
+            self._publish_command(self.space.safe_command, None)
+
+    def _on_enable(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
+        self.enabled = bool(request.data)
+        response.success = True
+        response.message = "shielding" if self.enabled else "disabled: commands pass through unscored"
+        self.get_logger().warning(f"enable service: {response.message}")
+        return response
+
+    # --- input -----------------------------------------------------------------------------------
+
+    def _state_callback(self, topic: str):
+        def callback(msg: Any) -> None:
+            try:
+                self.state.update(topic, msg, self.get_clock().now().nanoseconds)
+            except MessageRejected as err:
+                self.rejections.reject(topic, err.kind, str(err))
+
+        return callback
+
+    def _on_snapshot(self, msg: Float32MultiArray) -> None:
+        """A snapshot of F(s, u): from the trusted fear node, of this architecture, not all zero, not older."""
+        topic = self.options.command_fear_model_topic
+        if self.replica is None or not self.guard.admit(topic):
+            return
+        try:
+            vector, step = msg_to_flat_parameters(msg, self.replica.num_parameters, self.replica.fingerprint)
+        except MessageRejected as err:
+            self.rejections.reject(topic, err.kind, str(err))
+            return
+        if not np.any(vector):
+            # An all-zero network scores 0.5 everywhere: under on_threshold it would silently pass everything.
+            self.rejections.reject(topic, "range", "every parameter is zero (a model that scores 0.5 everywhere)")
+            return
+        publishers = graph.publisher_gids(self, topic)
+        # A publisher the graph did not show before is a restarted fear node (resumed, so its step may be
+        # older): take its model. Otherwise one fear node's snapshots only grow, and an older one is stale.
+        restarted = bool(self.known_fear_publishers) and bool(publishers - self.known_fear_publishers)
+        if step < self.model_step and not restarted:
+            self.counts["snapshots_stale"] += 1
+            return
+        self.known_fear_publishers |= publishers
+        self.replica.load_flat_parameters(vector)
+        if not self.model_ready:
+            self.get_logger().info(f"F(s, u) snapshot of step {step} loaded: shielding with the learned model")
+        self.model_ready = True
+        self.model_step = step
+        self.counts["snapshots_loaded"] += 1
+
+    def _request_of(self, msg: Any, now_ns: int) -> Any:
+        """The command a message asks for (float pair or action index); MessageRejected for bad input."""
+        if not self.twist_mode:
+            if type(msg) is not Int32:
+                raise MessageRejected("type", f"expected Int32, got {type(msg).__name__}")
+            try:
+                return self.space.as_command(int(msg.data))
+            except ValueError as err:
+                raise MessageRejected("range", str(err)) from None
+        if self.stamped:
+            if type(msg) is not TwistStamped:
+                raise MessageRejected("type", f"expected TwistStamped, got {type(msg).__name__}")
+            stamp_ns = msg.header.stamp.sec * _NS_PER_S + msg.header.stamp.nanosec
+            # A zero stamp is a publisher that does not stamp: its arrival time counts (as for a plain Twist).
+            if stamp_ns and (now_ns - stamp_ns) / _NS_PER_S > self.options.cmd_timeout_s:
+                age = (now_ns - stamp_ns) / _NS_PER_S
+                raise MessageRejected("range", f"command stamped {age:.3f} s ago > cmd_timeout_s")
+            twist = msg.twist
+        else:
+            twist = msg
+        if type(twist) is not Twist:
+            raise MessageRejected("type", f"expected Twist, got {type(twist).__name__}")
+        linear_x, angular_z = from_msg(twist)
+        factor = self.options.max_command_factor
+        if abs(linear_x) > factor * self.options.max_linear_x or abs(angular_z) > factor * self.options.max_angular_z:
+            raise MessageRejected(
+                "range", f"twist ({linear_x:g}, {angular_z:g}) is over {factor:g}x the limits: not a real command"
+            )
+        return np.array([linear_x, angular_z])
+
+    def _on_command(self, msg: Any) -> None:
+        now_ns = self.get_clock().now().nanoseconds
+        try:
+            request = self._request_of(msg, now_ns)
+        except MessageRejected as err:
+            self.rejections.reject(self.input_topic, err.kind, str(err))
+            return
+        if not self.active:
+            self.counts["inactive_drops"] += 1
+            return
+        if not self.enabled:
+            self.output.publish(msg)
+            self.counts["disabled_passes"] += 1
+            return
+        self.last_command, self.last_command_ns = request, now_ns
+        if self.stamped:
+            self.last_stamped_header = msg.header
+        self._decide(now_ns, msg)
+
+    def _on_control_tick(self) -> None:
+        """Twist types: the controller silent for cmd_timeout_s -> the safe command at the control rate.
+
+        Never in observe mode or disabled, and not before the first request: a controller that has not
+        started yet has nothing to time out (the base is not moving on its behalf).
+        """
+        if not (self.active and self.enabled and self.twist_mode) or self.mode is ShieldMode.OBSERVE:
+            return
+        now_ns = self.get_clock().now().nanoseconds
+        if self.last_command_ns is None or now_ns - self.last_command_ns <= self.options.cmd_timeout_s * _NS_PER_S:
+            return
+        self._decide(now_ns, None)
+
+    # --- the decision ----------------------------------------------------------------------------
+
+    def _score(self, state: np.ndarray, commands: np.ndarray) -> np.ndarray:
+        """F(s, u) of each command; NaN (a fail-safe) if the model cannot score, never an exception."""
+        try:
+            return self.replica.score_candidates(state, commands)
+        except Exception as err:  # a broken model must stop the robot, not the node
+            if not self.counts["score_errors"]:
+                self.get_logger().error(f"F(s, u) failed to score ({err}); failing safe, further errors only counted")
+            self.counts["score_errors"] += 1
+            return np.full(len(commands), np.nan)
+
+    def _decide(self, now_ns: int, msg: Any | None) -> None:
+        """Shield.step on the latest request and state; publish its choice (the request's own message if unchanged)."""
+        state = self.state.latest(now_ns, 2**62)
+        scorer = self._score if self.model_ready else None
+        outcome = self.shield.step(
+            now_ns, self.last_command, self.last_command_ns, state, self.state.oldest_stamp_ns(), scorer
+        )
+        if outcome.warning:
+            self.get_logger().warning(outcome.warning)
+        unchanged = msg is not None and np.array_equal(outcome.command, self.last_command)
+        self._publish_command(outcome.command, msg if unchanged else None)
+        self._publish_state(outcome)
+
+    def _publish_command(self, command: np.ndarray, original: Any | None) -> None:
+        """``original`` as it came when the shield passes it, else a new message of the same type."""
+        if np.array_equal(command, self.space.safe_command):
+            self.counts["safe_commands_sent"] += 1
+        if original is not None:
+            self.output.publish(original)
+            return
+        if not self.twist_mode:
+            self.output.publish(Int32(data=int(command)))
+            return
+        twist = Twist()
+        twist.linear.x, twist.angular.z = float(command[0]), float(command[1])
+        if not self.stamped:
+            self.output.publish(twist)
+            return
+        stamped = TwistStamped(twist=twist)
+        if self.last_stamped_header is not None:
+            stamped.header.frame_id = self.last_stamped_header.frame_id
+        stamped.header.stamp = self.get_clock().now().to_msg()
+        self.output.publish(stamped)
+
+    def _publish_state(self, outcome: ShieldOutcome) -> None:
+        """One DiagnosticStatus per decision: the rule's reason, the request and what was sent, with F(s, u) of both."""
+        decision = outcome.decision
+        if decision.reason.is_fail_safe:
+            kind = "fail_safe"
+        else:
+            kind = "pass" if decision.reason is Reason.PASS else "intervened"
+        observing = self.mode is ShieldMode.OBSERVE
+        sent_danger = outcome.requested_danger if observing and not decision.reason.is_fail_safe else decision.danger
+        values = {
+            "mode": self.mode.value,
+            "reason": decision.reason.value,
+            "intervened": str(kind == "intervened" and not observing).lower(),
+            "would_intervene": str(kind == "intervened").lower(),
+            "requested": _command_text(self.last_command),
+            "requested_danger": _number(outcome.requested_danger),
+            "chosen": _command_text(decision.command),
+            "chosen_danger": _number(decision.danger),
+            "sent": _command_text(outcome.command),
+            "sent_danger": _number(sent_danger),
+            "engaged": str(outcome.engaged).lower(),
+            "model_step": str(self.model_step),
+        }
+        status = DiagnosticStatus(
+            level=_STATE_LEVEL[kind],
+            name="fear_ros/shield_node",
+            message=f"observe: would {decision.reason.value}" if observing else decision.reason.value,
+            hardware_id=self.get_fully_qualified_name(),
+            values=[KeyValue(key=key, value=value) for key, value in values.items()],
+        )
+        self.state_publisher.publish(status)
+
+    # --- diagnostics -----------------------------------------------------------------------------
+
+    def diagnostics_values(self) -> dict[str, Any]:
+        """The counters: decisions, interventions, stops, fail-safes (stale state among them), the model."""
+        counters = self.shield.counters
+        fail_safe = counters.fail_safe_ticks
+        values: dict[str, Any] = {
+            "mode": self.mode.value,
+            "enabled": str(self.enabled).lower(),
+            "active": str(self.active).lower(),
+            "model_step": self.model_step,
+            "decisions": counters.ticks,
+            "passes": counters.passes,
+            "interventions": counters.interventions,
+            "replaced": counters.replaced,
+            "fallbacks": counters.fallbacks,
+            "stops": counters.stops,
+            "engagements": counters.engagements,
+            "stale": fail_safe[Reason.FAIL_SAFE_STALE_STATE] + fail_safe[Reason.FAIL_SAFE_MISSING_STATE],
+            **self.counts,
+        }
+        for reason in Reason:
+            if reason.is_fail_safe:
+                name = reason.value.removeprefix("fail_safe_")
+                values[f"fail_safe/{name}"] = fail_safe[reason]
+                values[f"fail_safe_episodes/{name}"] = counters.fail_safe_episodes[reason]
+        values.update(self.rejections.as_values())
+        values.update(self.guard.as_values())
+        return values
+
+    def _publish_diagnostics(self) -> None:
+        if not self.active:
+            return
+        values = self.diagnostics_values()
+        if not self.model_ready:
+            self.diagnostics.publish(values, "no F(s, u) yet: sending the safe command", DiagnosticStatus.WARN)
+        else:
+            self.diagnostics.publish(values)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_nodes([ShieldNode], args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
