@@ -182,6 +182,9 @@ def _launch(args: argparse.Namespace) -> int:
 
 def _print_results(summary: dict[str, Any]) -> None:
     out = summary["output_dir"]
+    if summary.get("mode") == "observe":  # no agent: what fear_node learnt
+        print(f"results: {out}/summary.json, {summary['fear_checkpoint']}")
+        return
     print(f"results: {out}/summary.json, {out}/metrics.csv; plot: {out}/curves.png")
     if summary.get("bag"):
         print(f"bag: {summary['bag']}")
@@ -212,7 +215,13 @@ def _fear_from_bag(args: argparse.Namespace) -> int:
     held = report["held_out"] or {}
     summary = {key: held.get(key) for key in ("roc_auc", "accuracy", "balanced_accuracy")}
     summary["expected_calibration_error"] = (held.get("calibration") or {}).get("expected_calibration_error")
-    print(json.dumps({"episodes": report["episodes"], "buffers": report["buffers"], "held_out": summary}, indent=2))
+    printed = {"episodes": report["episodes"], "buffers": report["buffers"], "held_out": summary}
+    command = report.get("command_fear") or {}
+    if command.get("held_out"):
+        printed["command_fear"] = {"buffers": command["buffers"], "held_out_roc_auc": command["held_out"]["roc_auc"]}
+    elif command.get("skipped"):
+        printed["command_fear"] = {"skipped": command["skipped"]}
+    print(json.dumps(printed, indent=2))
     print(f"checkpoint: {report['checkpoint']} (fear_node: -p initial_fear_checkpoint:={report['checkpoint']})")
     print(f"report: {Path(args.out) / 'report.json'}")
     return 0

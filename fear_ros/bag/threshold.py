@@ -8,6 +8,7 @@ are :func:`fear_ros.core.calibration.calibration_report`'s.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -38,16 +39,10 @@ def load_learners(path: str | Path) -> tuple[ExperimentConfig, FearLearner, Comm
         command = None
         if COMMAND_FEAR_KEY in payload:
             model_state = payload[COMMAND_FEAR_KEY]["model"]
-            encoding = CommandEncoding.from_dict(_json(model_state["encoding"]))
+            encoding = CommandEncoding.from_dict(json.loads(model_state["encoding"]))
             command = CommandFearLearner(config.common, config.fear, int(model_state["state_size"]), encoding, _CPU)
             command.load_state_dict(payload[COMMAND_FEAR_KEY])
     return config, fear, command
-
-
-def _json(text: str) -> dict:
-    import json
-
-    return json.loads(text)
 
 
 def _state_scores(learner: FearLearner, states: np.ndarray) -> np.ndarray:
