@@ -10,6 +10,7 @@ exactly as before for F(s) and Q, publishes ``command_fear_model`` and keeps F(s
 from __future__ import annotations
 
 import array
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,6 +24,8 @@ from fear_ros.records import ExecutedCommand, StepEvent, StepRecord
 from msg_adapters import MessageRejected
 from msg_adapters.danger import stamped_danger_from_msg, stamped_danger_to_msg
 from msg_adapters.step_record import HEADER_V2_BYTES, LABEL, LABEL_V2, msg_to_record, record_to_msg
+
+REPO = Path(__file__).resolve().parents[1]
 
 # --- the carrier: step_record version 2 ----------------------------------------------------------
 
@@ -219,3 +222,34 @@ def test_the_record_after_an_episode_end_pairs_nothing():
     p.record("a", rec(8.0, action=1))
     assert rows(p.learner.buffers.safe.contents()) == []  # (7, 1) waits in its window of k_r = 1
     assert p.counts.pairs == 2 and p.learner.buffers.counts.unlabelled == 1
+
+
+# --- end to end: the pipeline learns F(s, u) exactly as the in-process trainer does -----------------
+
+
+@pytest.mark.slow
+def test_the_pipeline_learns_f_su_exactly_like_the_reference_trainer(tmp_path):
+    """Same config and seed: fear_node's F(s, u) (commands from step_record v2) equals the trainer's."""
+    import yaml
+
+    from fear_ros.config import load_experiment
+    from fear_ros.core.checkpoint import COMMAND_FEAR_KEY, FEAR_CHECKPOINT, load_checkpoint
+    from fear_ros.core.trainer import Trainer
+    from fear_ros.launcher import launch
+    from fear_ros.run_plan import RunRequest
+
+    document = yaml.safe_load((REPO / "config" / "adventure_seeker.yaml").read_text())
+    document["/**/agent_node"]["ros__parameters"].update(total_steps=1500, checkpoint_interval=0)
+    document["/**/fear_node"]["ros__parameters"]["command_fear"] = True
+    config = tmp_path / "adventure_seeker.yaml"
+    config.write_text(yaml.safe_dump(document))
+    reference = Trainer(load_experiment(config), tmp_path / "trainer").run(progress=False)
+    summary = launch(RunRequest(str(config), str(tmp_path / "pipeline"), composed=True), progress=False)
+    assert reference["catastrophes"] >= 2 and summary["catastrophes"] == reference["catastrophes"]
+    trained, piped = (
+        load_checkpoint(tmp_path / run / FEAR_CHECKPOINT)[COMMAND_FEAR_KEY] for run in ("trainer", "pipeline")
+    )
+    assert piped["updates"] == trained["updates"] > 0
+    assert piped["buffers"]["counts"] == trained["buffers"]["counts"]
+    for name, tensor in trained["model"]["network"].items():
+        assert torch.equal(piped["model"]["network"][name], tensor), name
