@@ -45,14 +45,14 @@ from std_msgs.msg import (
 )
 
 from fear_ros.nodes.diagnostics import rejection_counts, status_values
-from fear_ros.records import EnvInfo, StepEvent, StepRecord
+from fear_ros.records import EnvInfo, ExecutedCommand, StepEvent, StepRecord
 from fear_ros.rules.robot import RobotInterface
 from msg_adapters import KINDS, MessageRejected, arrays, image, laser
 from msg_adapters.composite import StatePart
 from msg_adapters.env_info import env_info_to_msg
 from msg_adapters.observation import observation_to_msg
 from msg_adapters.odometry import OdometryAdapter, quaternion_from_yaw
-from msg_adapters.step_record import HEADER_BYTES, LABEL, record_to_msg
+from msg_adapters.step_record import HEADER_BYTES, LABEL, LABEL_V2, record_to_msg
 
 SEED = 20240607
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "robot_sim.yaml"
@@ -201,7 +201,7 @@ def record_messages(info: EnvInfo, record: SentRecord, rng: np.random.Generator)
     bad: list[Fuzzed] = [
         (observation_to_msg(observation), "type"),  # a plain observation on the record topic
         (UInt8(data=1), "type"),
-        (relabelled(valid, "fear_ros/step_record/2"), "layout"),
+        (relabelled(valid, "fear_ros/step_record/3"), "layout"),  # a version this reader does not know
         (relabelled(valid, None), "layout"),  # no dimension
         (relabelled(valid, LABEL, offset=1), "layout"),
         (resized(valid, payload, dim_size=len(payload) + 1), "layout"),
@@ -212,6 +212,21 @@ def record_messages(info: EnvInfo, record: SentRecord, rng: np.random.Generator)
         (with_bytes(valid, 0, bytes(8)), "range"),  # index 0
         (with_bytes(valid, 12, bytes([int(rng.integers(2, 256))])), "range"),  # catastrophe flag byte
         (with_bytes(valid, 13, bytes([int(rng.integers(4, 256))])), "range"),  # unknown event
+    ]
+    # Version 2 (with the executed command): an unknown command flag, a NaN twist, a v1 body labelled v2.
+    commanded = record_to_msg(
+        record.index,
+        record.observation,
+        record.reward,
+        record.catastrophe,
+        record.event,
+        info.observation_dtype,
+        ExecutedCommand(action=0, twist=(0.1, 0.0)),
+    )
+    bad += [
+        (with_bytes(commanded, 14, bytes([int(rng.integers(4, 256))])), "range"),
+        (with_bytes(commanded, 32 + 8 * int(rng.integers(2)), np.float64(np.nan).tobytes()), "nan"),
+        (relabelled(valid, LABEL_V2), "size"),
     ]
     if info is VECTOR_INFO:  # float observations: a NaN/inf inside the observation
         poisoned = np.float32(rng.choice([np.nan, np.inf, -np.inf])).tobytes()
