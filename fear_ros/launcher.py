@@ -47,12 +47,32 @@ def launch(request: RunRequest, progress: bool = True) -> dict[str, Any]:
         signum = _run_composed(plan, progress)
     else:
         signum = _run_processes(plan, progress)
+    if plan.observing and not signum:
+        write_observe_summary(plan)
     summary = read_summary(plan)
     if signum:
         raise Interrupted(signum, summary)
     if summary is None:
         raise RuntimeError(f"the agent wrote no {plan.output_dir / 'summary.json'}; see the node logs above")
     return summary
+
+
+def write_observe_summary(plan: RunPlan) -> None:
+    """An observe run has no agent to write summary.json: write what fear_node's fear.pt says it learnt."""
+    from fear_ros.core.checkpoint import COMMAND_FEAR_KEY, FEAR_CHECKPOINT, FEAR_FORMAT, load_checkpoint
+
+    path = plan.output_dir / FEAR_CHECKPOINT
+    if not path.exists():
+        return
+    payload = load_checkpoint(path, FEAR_FORMAT)
+    summary = {
+        "mode": "observe",
+        "observe_ticks": plan.experiment.fear_node.observe_ticks,
+        "steps": int(payload["step"]),
+        "command_fear": COMMAND_FEAR_KEY in payload,
+        "fear_checkpoint": str(path),
+    }
+    (plan.output_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
 
 
 def read_summary(plan: RunPlan) -> dict[str, Any] | None:
@@ -72,7 +92,9 @@ def _run_composed(plan: RunPlan, progress: bool) -> int:
     from fear_ros.core.progress import PROGRESS_INTERVAL, TrainingProgress
     from fear_ros.nodes.node_main import StopRequest, run_composed
 
-    bar = TrainingProgress(plan.experiment.agent.total_steps, enabled=progress, description="composed")
+    bar = TrainingProgress(
+        plan.experiment.agent.total_steps, enabled=progress and not plan.observing, description="composed"
+    )
     nodes: dict[str, Any] = {}
     reported_step = 0
 
@@ -97,8 +119,8 @@ def _run_composed(plan: RunPlan, progress: bool) -> int:
         bar.close()
     if code:
         raise RuntimeError(f"composed pipeline failed with exit code {code}")
-    agent = nodes.get("agent_node")
-    finished = agent is not None and agent.finished
+    final = nodes.get(plan.final_node)
+    finished = final is not None and final.finished
     return 0 if finished or not StopRequest.requested else (StopRequest.signum or signal.SIGINT)
 
 
@@ -174,12 +196,12 @@ def _run_processes(plan: RunPlan, progress: bool) -> int:
         stop_signal = signum
 
     previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    listener = _ProgressListener(plan.experiment.agent.total_steps, progress)
+    listener = _ProgressListener(plan.experiment.agent.total_steps, progress and not plan.observing)
     respawn = plan.request.respawn
     respawns = dict.fromkeys(processes, 0)
     recorder_lost = False
     try:
-        while not stop_signal and not _agent_done(processes["agent_node"]):
+        while not stop_signal and not _finished(processes[plan.final_node]):
             crashed = [name for name, p in processes.items() if p.poll() not in (None, 0)]
             if "recorder_node" in crashed and not recorder_lost:
                 recorder_lost = True
@@ -220,9 +242,10 @@ def _run_processes(plan: RunPlan, progress: bool) -> int:
     return stop_signal
 
 
-def _agent_done(agent: subprocess.Popen) -> bool:
-    """The agent finished its run (exit 0); a crashed agent is not done (it may be respawned)."""
-    return agent.poll() == 0
+def _finished(node: subprocess.Popen) -> bool:
+    """The run's final node (agent_node, or fear_node in observe mode) finished (exit 0); a crashed one is
+    not done (it may be respawned)."""
+    return node.poll() == 0
 
 
 def stop_processes(processes: dict[str, subprocess.Popen], grace_s: float = STOP_GRACE_S) -> dict[str, int]:

@@ -47,6 +47,7 @@ NODE_ENTRY_POINTS = {
     "recorder_node": "fear_ros.nodes.recorder_node:RecorderNode",
     "bag_env_node": "fear_ros.nodes.bag_env_node:BagEnvNode",
     "shield_node": "fear_ros.nodes.shield_node:ShieldNode",
+    "wander_node": "fear_ros.nodes.wander_node:WanderNode",
 }
 
 #: Files in the output folder that mean "a run lives here": never overwritten by a new run unasked.
@@ -149,6 +150,17 @@ class RunPlan:
         return self.parameters.experiment
 
     @property
+    def observing(self) -> bool:
+        """fear_node learns from robots something else drives (``learn_from: observe``): no agent_node."""
+        return self.experiment.fear_node.learn_from == "observe"
+
+    @property
+    def final_node(self) -> str:
+        """The node whose exit (code 0) ends the run: agent_node after total_steps, or in observe mode
+        fear_node after observe_ticks."""
+        return "fear_node" if self.observing else "agent_node"
+
+    @property
     def params_path(self) -> Path:
         return self.output_dir / PARAMS_FILE
 
@@ -175,15 +187,22 @@ def plan_run(request: RunRequest) -> RunPlan:
     parameters = _requested_parameters(request)
     experiment = parameters.experiment
     realtime = experiment.agent_node.stepping == "realtime"
-    if request.robots > 1 and (request.composed or realtime):
+    observing = experiment.fear_node.learn_from == "observe"
+    if request.robots > 1 and (request.composed or realtime or observing):
         raise ConfigError("several robots run lockstep env nodes as separate processes (no --composed, no real-time)")
-    if not realtime:
+    if not (realtime or observing):
         from fear_ros.envs.factory import check_env_id
 
         check_env_id(experiment.env)
     from fear_ros.rules.check import check_rules
 
-    rules_note = check_rules(experiment)  # a bad catastrophe or reward rule stops the run here, not in a node
+    if observing:  # fear_node's own robot rule; there is no env and no agent to check
+        from fear_ros.rules.parsing import ROBOT, parse_catastrophe
+
+        parse_catastrophe(experiment.fear_node.catastrophe_rule, "catastrophe_rule", ROBOT)
+        rules_note = None
+    else:
+        rules_note = check_rules(experiment)  # a bad catastrophe or reward rule stops the run here, not in a node
     if "robot_sim_node" in parameters.other_nodes:
         _check_robot_sim(parameters)
     if "shield_node" in parameters.other_nodes and request.robots > 1:
@@ -206,7 +225,12 @@ def plan_run(request: RunRequest) -> RunPlan:
     shield_note = _shield_wiring_note(parameters)
     if shield_note:
         notes.append(shield_note)
-    if realtime and not any(spec.executable == "robot_sim_node" for spec in nodes):
+    if observing and not any(spec.executable == "robot_sim_node" for spec in nodes):
+        notes.append(
+            "observe mode without a robot_sim_node section: your robot and its controller must be running "
+            "(state topics, command topic, catastrophe signal, /clock with use_sim_time)"
+        )
+    elif realtime and not any(spec.executable == "robot_sim_node" for spec in nodes):
         notes.append(
             "real-time config without a robot_sim_node section: no env node is started; your robot stack "
             "must publish the state topics, the catastrophe signal and /clock (with use_sim_time)"
@@ -329,6 +353,8 @@ def _run_parameters(
         sources = robot_namespaces(request.robots)
         experiment.fear_node.record_sources = list(sources)
         experiment.agent_node.record_sources = list(sources)
+    if experiment.fear_node.learn_from == "observe" and request.steps is not None:
+        experiment.fear_node.observe_ticks = request.steps  # --steps counts fear_node's ticks: there is no agent
     if "shield_node" in other_nodes:
         other_nodes["shield_node"] = shield_parameters(experiment, other_nodes["shield_node"])
     return ParameterFile(experiment, other_nodes, {k: dict(v) for k, v in parameters.ros_parameters.items()})
@@ -416,6 +442,15 @@ def _nodes_and_files(
     }
     namespace = request.namespace
     nodes = [NodeSpec("recorder_node", _join_namespace(namespace), params_path)] if record else []
+    if parameters.experiment.fear_node.learn_from == "observe":
+        # The robot, fear_node sampling it, the shield, then the controller that drives it: no env or agent node.
+        names = ("robot_sim_node", "fear_node", "shield_node", "wander_node")
+        nodes += [
+            NodeSpec(name, _join_namespace(namespace), params_path)
+            for name in names
+            if name == "fear_node" or name in parameters.other_nodes
+        ]
+        return nodes, files
     if parameters.experiment.agent_node.stepping == "realtime":
         if "robot_sim_node" in parameters.other_nodes:  # else the user's robot stack is the env side
             nodes.append(NodeSpec("robot_sim_node", _join_namespace(namespace), params_path))

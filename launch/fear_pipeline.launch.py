@@ -7,11 +7,13 @@
 
 The nodes and their parameter file come from ``fear_ros.run_plan.plan_run``, the same plan
 ``fear-ros launch`` starts: env_node (or robot_sim_node for a real-time config with a simulated
-robot, or several env nodes for ``robots:=N``), fear_node, agent_node, and recorder_node with
-``record:=DIR``. The plan writes ``<output_dir>/params.yaml`` and checks everything first (keys,
-env id, output folder), so a bad argument stops the launch with one message. The run ends when
-agent_node exits after ``total_steps``: the launch then shuts down, SIGINT reaches fear_node, and
-it writes its final fear.pt on the way out.
+robot, or several env nodes for ``robots:=N``), fear_node, shield_node when the config has its
+section, agent_node, and recorder_node with ``record:=DIR``; in observe mode (fear_node
+``learn_from: observe``) the robot, fear_node, the shield and the controller (wander_node), no agent.
+The plan writes ``<output_dir>/params.yaml`` and checks everything first (keys, env id, output
+folder), so a bad argument stops the launch with one message. The run ends when agent_node exits
+after ``total_steps`` (observe mode: fear_node after ``observe_ticks``): the launch then shuts down,
+SIGINT reaches the others, and fear_node writes its final fear.pt on the way out.
 """
 
 # ruff would sort `launch` as first-party (this folder is called launch/); it is ROS 2's launch package.

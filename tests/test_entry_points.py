@@ -24,7 +24,7 @@ REPO = Path(__file__).resolve().parents[1]
 CONFIGS = sorted((REPO / "config").glob("*.yaml"))
 #: Real-time configs tick at 10 Hz of sim time: enough ticks that the first few (before the first
 #: scan arrives) cannot make 5 %.
-STEPS = {"robot_sim.yaml": 120, "robot_sim_shield.yaml": 120}
+STEPS = {"robot_sim.yaml": 120, "robot_sim_shield.yaml": 120, "robot_sim_observe.yaml": 60}
 DEFAULT_STEPS = 40
 RUN_TIMEOUT_S = 240
 #: Upper bound on the share of stale ticks in a real-time run.
@@ -48,6 +48,10 @@ def expected_loggers(config: Path, out: Path) -> set[str]:
 
 def check_run(config: Path, out: Path, output: str) -> dict:
     summary = json.loads((out / "summary.json").read_text())
+    if summary.get("mode") == "observe":  # no agent: fear_node ticked --steps times and learnt from the fresh ones
+        assert summary["observe_ticks"] == steps_for(config) and summary["command_fear"], summary
+        assert 0 < summary["steps"] <= steps_for(config), output[-3000:]
+        return summary
     assert summary["steps"] == steps_for(config), output[-3000:]
     if summary.get("ticks"):  # real-time mode
         assert summary["stale_ticks"] / summary["ticks"] < MAX_STALE_SHARE, summary

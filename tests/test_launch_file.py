@@ -300,6 +300,7 @@ STEPS = {"robot_sim.yaml": 120}
 EXPECTED_NODES = {
     "robot_sim.yaml": {"robot_sim_node", "fear_node", "agent_node"},
     "robot_sim_shield.yaml": {"robot_sim_node", "fear_node", "shield_node", "agent_node"},
+    "robot_sim_observe.yaml": {"robot_sim_node", "fear_node", "wander_node"},
 }
 
 
@@ -331,7 +332,7 @@ def test_launch_file_starts_the_plan_of_every_shipped_config(launch_file, config
     plan = plan_run(RunRequest(str(config), str(tmp_path / "twin"), steps=40, source="ros2 launch", overwrite=True))
     assert [(s.executable, s.namespace) for s in plan.nodes] == [(n.kwargs["executable"], n.kwargs["namespace"])
                                                                    for n in nodes.values()]  # fmt: skip
-    launched = params_of(nodes["agent_node"])
+    launched = params_of(nodes["fear_node"])  # every plan has one (observe runs have no agent_node)
     planned = yaml.safe_load(plan.params_path.read_text()) if plan.params_path.exists() else None
     assert planned is None  # plan_run writes nothing; plan.write() does
     plan.write()

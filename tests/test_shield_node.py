@@ -582,3 +582,73 @@ def test_fuzzed_input_on_every_subscription_is_rejected_counted_and_never_acted_
     assert np.array_equal(shield.replica.flat_parameters(), good) and shield.model_step == 100
     assert float(shield.state._readings[OBSTACLE].values[0]) == 0.0
     assert pair(ros.request(ros.cmd, *HALF)) == HALF, "and the shield still shields"
+
+
+# --- the run plan -------------------------------------------------------------------------------
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def shield_config(tmp_path: Path, **shield) -> Path:
+    """config/robot_sim_shield.yaml with the shield section changed."""
+    document = yaml.safe_load((REPO / "config" / "robot_sim_shield.yaml").read_text())
+    document["/**/shield_node"]["ros__parameters"].update(shield)
+    path = tmp_path / "shield.yaml"
+    path.write_text(yaml.safe_dump(document))
+    return path
+
+
+def test_the_plan_puts_the_shield_before_the_agent_with_the_fear_learners_state_and_limits(tmp_path):
+    from fear_ros.run_plan import RunRequest, plan_run
+
+    plan = plan_run(RunRequest(str(REPO / "config" / "robot_sim_shield.yaml"), str(tmp_path / "run")))
+    assert [spec.executable for spec in plan.nodes] == ["robot_sim_node", "fear_node", "shield_node", "agent_node"]
+    shield = plan.parameters.other_nodes["shield_node"]
+    experiment = plan.experiment
+    assert shield["state_topics"] == experiment.agent_node.state_topics
+    assert shield["stamp_source"] == experiment.agent_node.stamp_source
+    assert (
+        (shield["max_linear_x"], shield["max_angular_z"])
+        == (0.5, 2.0)
+        == (
+            experiment.fear.command_max_linear_x,
+            experiment.fear.command_max_angular_z,
+        )
+    )
+    assert plan.final_node == "agent_node" and not plan.notes
+
+
+@pytest.mark.parametrize(
+    "shield, message",
+    [
+        ({"max_angular_z": 1.0}, "max_angular_z 1.0 differs from fear_node's command_max_angular_z 2.0"),
+        ({"command_type": "action", "twist_table": "[[0.0, 0.0]]"}, "needs fear_node's command_encoding discrete"),
+    ],
+)
+def test_the_plan_refuses_a_shield_that_disagrees_with_the_fear_learner(tmp_path, shield, message):
+    from fear_ros.run_plan import RunRequest, plan_run
+
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        plan_run(RunRequest(str(shield_config(tmp_path, **shield)), str(tmp_path / "run")))
+
+
+def test_the_plan_refuses_a_shield_without_any_f_s_u_and_names_an_unwired_agent(tmp_path):
+    from fear_ros.run_plan import RunRequest, plan_run
+
+    document = yaml.safe_load(shield_config(tmp_path).read_text())
+    document["/**/fear_node"]["ros__parameters"]["command_fear"] = False
+    path = tmp_path / "no_fear.yaml"
+    path.write_text(yaml.safe_dump(document))
+    with pytest.raises(ConfigError, match="no F\\(s, u\\) to shield with"):
+        plan_run(RunRequest(str(path), str(tmp_path / "run")))
+    plan = plan_run(RunRequest(str(shield_config(tmp_path, input_topic="elsewhere")), str(tmp_path / "run")))
+    assert any("nothing it sends is shielded" in note for note in plan.notes)
+
+
+def test_an_observe_plan_has_no_agent_and_ends_with_fear_node(tmp_path):
+    from fear_ros.run_plan import RunRequest, plan_run
+
+    plan = plan_run(RunRequest(str(REPO / "config" / "robot_sim_observe.yaml"), str(tmp_path / "run"), steps=77))
+    assert [spec.executable for spec in plan.nodes] == ["robot_sim_node", "fear_node", "wander_node"]
+    assert plan.observing and plan.final_node == "fear_node"
+    assert plan.experiment.fear_node.observe_ticks == 77
