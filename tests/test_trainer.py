@@ -29,13 +29,15 @@ def train(config: ExperimentConfig, out: Path, **overrides) -> dict:
 def test_intrinsic_fear_stops_adventure_seeker_catastrophes(tmp_path, seed):
     """Paper, Sec. 5.1: DQN keeps drifting off the edge; IF-DQN stops dying.
 
-    Measured with these seeds: IF 8-9 catastrophes, none in the second half; DQN ~180.
-    The margins below leave room for platform noise while still failing a broken fear model.
+    Measured with these seeds in 8,000 steps (ε and the fear penalty are fully in by step 3,000):
+    IF 8-9 catastrophes, none in the second half; DQN 105-114, 67-76 of them in the second half
+    (seed 3 alike; 12,000 steps only made DQN's count larger). The margins below leave room for
+    platform noise while still failing a broken fear model.
     """
     base = load_experiment(CONFIG_DIR / "adventure_seeker.yaml")
     base = dataclasses.replace(base, common=dataclasses.replace(base.common, seed=seed))
-    fear = train(base, tmp_path / "if", total_steps=12_000)
-    dqn = train(base, tmp_path / "dqn", total_steps=12_000, fear_factor=0.0)
+    fear = train(base, tmp_path / "if", total_steps=8_000)
+    dqn = train(base, tmp_path / "dqn", total_steps=8_000, fear_factor=0.0)
     first_half = fear["catastrophes"] - fear["catastrophes_last_half"]
     assert fear["catastrophes_last_half"] <= max(1, first_half // 4)
     assert fear["catastrophes"] * 5 <= dqn["catastrophes"]
