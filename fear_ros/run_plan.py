@@ -357,6 +357,8 @@ def _run_parameters(
         experiment.fear_node.observe_ticks = request.steps  # --steps counts fear_node's ticks: there is no agent
     if "shield_node" in other_nodes:
         other_nodes["shield_node"] = shield_parameters(experiment, other_nodes["shield_node"])
+    if "shield_node" in other_nodes:
+        agent_behind_shield(experiment, other_nodes["shield_node"])
     return ParameterFile(experiment, other_nodes, {k: dict(v) for k, v in parameters.ros_parameters.items()})
 
 
@@ -416,6 +418,41 @@ def shield_parameters(experiment: ExperimentConfig, values: dict[str, Any]) -> d
                 )
             values[own] = limit
     return values
+
+
+def agent_behind_shield(experiment: ExperimentConfig, shield: dict[str, Any]) -> None:
+    """Put agent_node behind the shield (in place), decided once; ConfigError where it cannot be.
+
+    Lockstep, ``command_type: action``: the agent publishes on the shield's input (``action_in``), the
+    shield on ``action``, where env_node steps, so each record carries the executed action. Real time,
+    ``twist``: the agent hears what the shield sends (``executed_command_topic``), so its records and replay
+    hold the executed command, not the one it asked for. Observe mode has no agent.
+    """
+    from fear_ros import topics
+
+    agent = experiment.agent_node
+    if experiment.fear_node.learn_from == "observe":
+        return
+    section, command_type = node_section("shield_node"), shield.get("command_type", "twist")
+    if agent.stepping == "realtime":
+        if command_type == "action":
+            raise ConfigError(f"{section}: a real-time agent_node sends geometry_msgs/Twist; use command_type twist")
+        if command_type == "twist" and not agent.executed_command_topic:
+            agent.executed_command_topic = shield.get("output_topic") or "cmd_vel_out"
+        return
+    if command_type != "action":
+        raise ConfigError(f"{section}: a lockstep agent_node sends std_msgs/Int32 actions; use command_type action")
+    listens = shield.get("input_topic") or "action_in"
+    shield["output_topic"] = sends = shield.get("output_topic") or topics.ACTION
+    if sends != topics.ACTION or listens == topics.ACTION:
+        raise ConfigError(
+            f"{section}: env_node steps on '{topics.ACTION}', so the shield sends there (output_topic) and listens "
+            f"elsewhere (input_topic, e.g. action_in); got input '{listens}', output '{sends}'"
+        )
+    if agent.action_topic == topics.ACTION:
+        agent.action_topic = listens
+    elif agent.action_topic != listens:
+        raise ConfigError(f"agent_node action_topic '{agent.action_topic}' is not the shield's input_topic '{listens}'")
 
 
 def robot_namespaces(count: int) -> list[str]:

@@ -157,6 +157,37 @@ class AgentNodeOptions(PublisherTrustOptions):
         "receive time) or from when it arrived ('receive').",
         choices=("header", "receive"),
     )
+    action_topic: str = param(
+        topics.ACTION,
+        "Lockstep: where the actions go (std_msgs/Int32, under each record source); behind a discrete shield its "
+        "input, action_in (fear-ros launch sets it).",
+    )
+    executed_command_topic: str = param(
+        "",
+        "Real-time: the geometry_msgs/Twist topic the robot obeys, behind a shield its output (cmd_vel); the twist "
+        "heard there after a tick is what its record and the replay learn ('' = what the agent sent; fear-ros "
+        "launch sets it behind a shield).",
+    )
+    executed_action_tolerance: float = param(
+        0.05,
+        "Real-time: an executed twist is a twist-table action if this close to it (per axis divided by the "
+        "table's largest magnitude); else the replay learns no action for the tick.",
+        0.0,
+        10.0,
+    )
+    replaced_command_learning: str = param(
+        "executed",
+        "When the shield replaced the agent's command, the replay stores (s, a, r, s') with the executed a "
+        "('executed'; none if no action of the set ran) or with the proposed a ('proposed', as if unshielded).",
+        choices=("executed", "proposed"),
+    )
+    replaced_command_penalty: float = param(
+        0.0,
+        "When the shield replaced the agent's command, also store (s, proposed a, r - this, s') (HIRL's "
+        "blocker; with 'proposed' its one transition gets it); 0 = none.",
+        0.0,
+        1e6,
+    )
 
 
 #: A full circle: the laser's default field of view.

@@ -13,11 +13,16 @@ Per env step (or real-time tick), in this order:
 The reference trainer, the vector trainer, agent_node and its real-time driver all call these two
 methods, so their learning cannot drift apart (the pipeline's metrics.csv is byte-identical to the
 trainer's).
+
+Behind a run-time shield the command executed can differ from the one the agent proposed;
+:func:`replay_transitions` decides what the replay stores for such a step (the step itself is counted
+and accounted once, as it happened).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Hashable
+import dataclasses
+from collections.abc import Callable, Hashable, Sequence
 
 from fear_ros.config import AgentConfig
 from fear_ros.core.dqn import DQNAgent
@@ -56,10 +61,15 @@ class LearningStep:
         """Whether ``total_steps`` steps have been recorded (the caller still trains on the last one)."""
         return self.step >= self.config.total_steps
 
-    def record(self, transition: Transition, source: Hashable = 0) -> int:
-        """Count one env step of ``source`` (an env, a robot), store and account it; returns its step number."""
+    def record(self, transition: Transition, source: Hashable = 0, replay: Sequence[Transition] | None = None) -> int:
+        """Count one env step of ``source`` (an env, a robot), store and account it; returns its step number.
+
+        ``replay``: what the replay buffer stores for this step instead of ``transition`` (see
+        :func:`replay_transitions`; may be empty); the metrics always account ``transition``.
+        """
         self.step += 1
-        self.agent.observe(transition)
+        for stored in (transition,) if replay is None else replay:
+            self.agent.observe(stored)
         self.recorder.on_step(
             self.step,
             transition.reward,
@@ -81,3 +91,38 @@ class LearningStep:
     def rates(self) -> dict[str, float | None]:
         """Steps per second, overall and after ``learning_starts`` (summary.json)."""
         return self.timer.rates(self.step)
+
+
+#: ``replaced_command_learning`` choices: what the replay stores when the shield replaced the agent's command.
+STORE_EXECUTED = "executed"
+STORE_PROPOSED = "proposed"
+REPLACED_COMMAND_LEARNING = (STORE_EXECUTED, STORE_PROPOSED)
+
+
+def replay_transitions(
+    step: Transition, executed_action: int | None, replaced: bool, store: str, penalty: float
+) -> list[Transition]:
+    """The transitions the replay stores for one step; ``step.action`` is the action the agent proposed.
+
+    Args:
+        step: The step as it happened (s, proposed a, r, s', flags).
+        executed_action: The action index that was executed; None when no action of the agent's set is
+            known to have run (a twist the shield chose off the table, or none heard).
+        replaced: The executed command is known and differs from the proposed one.
+        store: ``"executed"``: Q learns (s, executed a, r, s') -- the action that produced r and s' --, and
+            nothing when no action of the set ran (crediting the nearest one would teach Q that the motion
+            the shield blocked had the safe outcome the shield's motion had); ``"proposed"``: (s, proposed a,
+            r, s'), what an agent unaware of the shield stores (the shield's save is credited to the blocked
+            action).
+        penalty: HIRL's blocker (Saunders et al., 2017): when replaced, the proposed action is also stored
+            with ``r - penalty`` (with ``"proposed"``, its one transition gets it); 0 = none.
+    """
+    if store not in REPLACED_COMMAND_LEARNING:
+        raise ValueError(f"unknown replaced_command_learning {store!r}; use one of {REPLACED_COMMAND_LEARNING}")
+    penalised = dataclasses.replace(step, reward=step.reward - penalty)
+    if store == STORE_PROPOSED:
+        return [penalised if replaced and penalty else step]
+    stored = [] if executed_action is None else [dataclasses.replace(step, action=int(executed_action))]
+    if replaced and penalty:
+        stored.append(penalised)
+    return stored

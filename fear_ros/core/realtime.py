@@ -8,6 +8,7 @@ topics and executes what it decides.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
 
@@ -139,3 +140,34 @@ class RealtimeStepper:
 def tick_record(observation: np.ndarray, reward: float, catastrophe: bool, event: StepEvent) -> StepRecord:
     """A tick's record; its index is given when it is published."""
     return StepRecord(0, observation, reward, catastrophe, event)
+
+
+def table_action(table: Sequence[Sequence[float]], twist: Sequence[float], tolerance: float) -> int | None:
+    """The index of the twist-table entry ``twist`` is (within ``tolerance``), else None.
+
+    Behind a shield the twist the robot executed may be no entry of the agent's table (the request
+    slowed, a rotation in place, stop). Distances divide each axis by the table's largest magnitude on
+    it (as the discrete shield's distances do), so ``tolerance`` 0.05 means 5 % of the table's range;
+    the nearest entry wins, the lower index on a tie.
+    """
+    entries = np.asarray(table, np.float64)
+    spread = np.abs(entries).max(axis=0)
+    scale = np.where(spread > 0.0, spread, 1.0)
+    distances = np.linalg.norm((entries - np.asarray(twist, np.float64)) / scale, axis=1)
+    nearest = int(np.argmin(distances))
+    return nearest if distances[nearest] <= tolerance else None
+
+
+def executed_action(
+    table: Sequence[Sequence[float]], sent_action: int, heard: Sequence[float] | None, tolerance: float
+) -> tuple[int | None, bool]:
+    """Behind a shield: (the table action the robot executed or None, whether the shield replaced ``sent_action``).
+
+    ``heard`` is the twist heard on the robot's command topic after the agent sent ``sent_action``: the
+    sent entry (within ``tolerance``, see :func:`table_action`) is no replacement; another entry, or a twist
+    off the table, is. Nothing heard is unknown, ``(None, False)``: never assumed to be what was sent.
+    """
+    if heard is None:
+        return None, False
+    action = table_action(table, heard, tolerance)
+    return action, action != sent_action

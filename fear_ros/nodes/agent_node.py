@@ -9,6 +9,11 @@ curves.png) and agent.pt are the trainer's files.
 With ``stepping: realtime`` the node drives a robot stack instead (``realtime_driver``); with
 ``record_sources`` one learner serves several env nodes (one shared replay, a chain per robot).
 
+Behind a discrete shield (``action_topic: action_in``, the shield's output on ``action``) the env steps
+on the shield's action and its record carries it: the replay learns the executed action
+(``replaced_command_learning``, optionally HIRL's penalty on the proposed one,
+:func:`~fear_ros.core.learning_step.replay_transitions`).
+
 Why this file is over 400 lines: the learning itself is :class:`~fear_ros.core.learning_step.LearningStep`;
 what stays here is the lockstep protocol around it (waiting for the snapshot of a sync step, telling
 a restarted fear node's snapshot from a stale one, the stop drain) and the diagnostics, which only
@@ -43,7 +48,7 @@ from fear_ros.core.checkpoint import (
 )
 from fear_ros.core.dqn import DQNAgent
 from fear_ros.core.fear import FearModel, build_fear_model
-from fear_ros.core.learning_step import LearningStep
+from fear_ros.core.learning_step import LearningStep, replay_transitions
 from fear_ros.core.metrics import RunRecorder
 from fear_ros.core.schedules import is_due
 from fear_ros.nodes import graph
@@ -102,6 +107,8 @@ class AgentNode(FearRosNode):
         self.blocked_since: float | None = None
         self.stale_syncs = 0
         self.fear_resyncs = 0
+        #: Lockstep steps whose executed action (the record's) differed from the one proposed (a shield's doing).
+        self.replaced_commands = 0
         #: Counters of this run's earlier incarnations (from agent.pt on resume), added to this one's.
         self.carried_counts: dict[str, int] = {}
         self.known_fear_publishers: set[graph.Gid] = set()
@@ -141,7 +148,7 @@ class AgentNode(FearRosNode):
                 RecordSubscriber(
                     self, self.rejections, self._on_env_info, self._on_record, source, self.publisher_guard.admit
                 ),
-                self.create_publisher(Int32, topics.in_source(source, topics.ACTION), ACTION_QOS),
+                self.create_publisher(Int32, topics.in_source(source, self.options.action_topic), ACTION_QOS),
             )
             for source in self.options.record_sources
         }
@@ -270,7 +277,11 @@ class AgentNode(FearRosNode):
         return True
 
     def _ingest(self, stream: RecordStream, record: StepRecord) -> None:
-        """Turn (previous record, its action, this record) into a transition, if they belong together."""
+        """Turn (previous record, its action, this record) into a transition, if they belong together.
+
+        The action the env executed is the one its record carries (a shield may have replaced the one this
+        agent proposed); a record without one (v1) executed the proposed action.
+        """
         stream.ingested_index = record.index
         previous, action = stream.previous, stream.previous_action
         if record.gap_before or previous is None or action is None or previous.event.ends_episode:
@@ -284,7 +295,14 @@ class AgentNode(FearRosNode):
             record.event == StepEvent.TRUNCATED,
             record.catastrophe,
         )
-        self.learning.record(transition, stream.source)
+        executed = action if record.command is None or record.command.action is None else record.command.action
+        replaced = executed != action
+        self.replaced_commands += replaced
+        options = self.options
+        replay = replay_transitions(
+            transition, executed, replaced, options.replaced_command_learning, options.replaced_command_penalty
+        )
+        self.learning.record(transition, stream.source, replay)
         self.train_pending = True
 
     def train(self) -> None:
@@ -429,6 +447,7 @@ class AgentNode(FearRosNode):
             "stale_syncs": self.stale_syncs,
             "fear_resyncs": self.fear_resyncs,
             **self._realtime_counts(),
+            "replaced_commands": self.replaced_commands + self._driver_count("replaced_commands"),
         }
         return {name: value + self.carried_counts.get(name, 0) for name, value in counts.items()}
 
@@ -443,7 +462,13 @@ class AgentNode(FearRosNode):
             "waiting_ticks": counters.waiting_ticks,
             "tick_catastrophes": counters.catastrophes,
             "broken_chains": counters.broken_chains,
+            "unmatched_commands": self._driver_count("unmatched_commands"),
+            "unheard_commands": self._driver_count("unheard_commands"),
         }
+
+    def _driver_count(self, name: str) -> int:
+        """A real-time driver's executed-command counter (0 in lockstep)."""
+        return self.realtime.command_counts[name] if self.realtime is not None else 0
 
 
 def main(args: list[str] | None = None) -> int:

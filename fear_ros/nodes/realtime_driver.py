@@ -5,8 +5,13 @@ The robot publishes whatever it publishes (LaserScan, Odometry, a bumper Bool, .
 vector, a catastrophe signal, a reward and a discrete action table. Each tick on ROS time
 (``use_sim_time`` honoured) runs :class:`fear_ros.core.realtime.RealtimeStepper`; its records are
 published on the pipeline's record topics, so fear_node labels robot data with no change at all
-(segments counted in agent ticks). Each record carries its tick's time and the command sent at the
-tick before (the action and its twist), which fear_node pairs with that tick's state for F(s, u).
+(segments counted in agent ticks). Each record carries its tick's time and the command executed since
+the tick before (the action and its twist), which fear_node pairs with that tick's state for F(s, u).
+
+Behind a shield (``executed_command_topic``: the shield's output, what the robot obeys) the executed
+command is the twist heard there after the agent's, not the one the agent sent: the record carries that
+twist (and the table action it is, if any), and the replay stores what
+:func:`~fear_ros.core.learning_step.replay_transitions` says for it.
 """
 
 from __future__ import annotations
@@ -19,8 +24,8 @@ from std_srvs.srv import Empty as EmptyService
 
 from fear_ros.config import AgentNodeOptions, ConfigError
 from fear_ros.core.fear import FearModel
-from fear_ros.core.learning_step import LearningStep
-from fear_ros.core.realtime import RealtimeStepper, TickAction, TickOutcome
+from fear_ros.core.learning_step import LearningStep, replay_transitions
+from fear_ros.core.realtime import RealtimeStepper, TickAction, TickOutcome, executed_action
 from fear_ros.nodes.diagnostics import RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode
 from fear_ros.nodes.record_publisher import RecordPublisher
@@ -29,7 +34,7 @@ from fear_ros.qos import ACTION_QOS, ROBOT_INPUT_QOS
 from fear_ros.records import EnvInfo, ExecutedCommand, StepEvent
 from fear_ros.rules.robot import RobotInterface
 from msg_adapters import MessageRejected
-from msg_adapters.twist import safe_command
+from msg_adapters.twist import from_msg, safe_command
 
 
 class RealtimeDriver:
@@ -72,6 +77,10 @@ class RealtimeDriver:
         self.awaiting_first_state = True
         #: The command sent at the last tick if it acted (None after a safe command): the next record carries it.
         self.sent_command: ExecutedCommand | None = None
+        #: The latest twist heard on executed_command_topic since the agent last sent one.
+        self.heard_twist: tuple[float, float] | None = None
+        #: Executed commands behind a shield: replaced (known and not the one sent), off the table, not heard.
+        self.command_counts = {"replaced_commands": 0, "unmatched_commands": 0, "unheard_commands": 0}
         self.retry_timer = None
 
     def start(self, learning: LearningStep, fear_model: FearModel) -> None:
@@ -81,6 +90,8 @@ class RealtimeDriver:
         for topic, msg_type in self.robot.topics.items():
             node.create_subscription(msg_type, topic, self._sensor_callback(topic), ROBOT_INPUT_QOS)
         self.command_publisher = node.create_publisher(Twist, options.command_topic, ACTION_QOS)
+        if options.executed_command_topic:
+            node.create_subscription(Twist, options.executed_command_topic, self._on_executed, ROBOT_INPUT_QOS)
         self.records = RecordPublisher(node, self.env_info, options.tick_record_source)
         self.reset_client = node.create_client(EmptyService, options.reset_service) if options.reset_service else None
         if options.reset_signal_topic:
@@ -102,22 +113,68 @@ class RealtimeDriver:
 
         return callback
 
+    def _on_executed(self, msg: Any) -> None:
+        try:
+            twist = from_msg(msg)
+        except MessageRejected as err:
+            self.rejections.reject(self.options.executed_command_topic, err.kind, str(err))
+            return
+        # The latest wins: what the robot holds now. Twist has no id, so an answer later than the next tick
+        # is taken for the next command (only when the node is overloaded; unheard_commands shows it).
+        self.heard_twist = twist
+
+    def _executed_command(self) -> tuple[ExecutedCommand | None, int | None, bool]:
+        """What ran since the last tick: (the record's command, the table action it is or None, replaced?).
+
+        Without ``executed_command_topic`` that is what the agent sent. Behind a shield it is the twist heard
+        on that topic: the same entry (within ``executed_action_tolerance``) is no replacement; nothing heard
+        is an unknown command (no record command, no replay transition), never assumed to be the one sent.
+        """
+        sent, options = self.sent_command, self.options
+        if sent is None or not options.executed_command_topic:
+            return sent, None if sent is None else sent.action, False
+        heard = self.heard_twist
+        if heard is None:
+            if not self.command_counts["unheard_commands"]:
+                topic = self.node.resolve_topic_name(options.executed_command_topic)
+                self.node.get_logger().warning(
+                    f"no executed command heard on {topic} after a tick's command: that tick is not learnt "
+                    "(is the shield running?); further ones only counted (unheard_commands)"
+                )
+            self.command_counts["unheard_commands"] += 1
+            return None, None, False
+        action, replaced = executed_action(
+            self.robot.actions.actions, sent.action, heard, options.executed_action_tolerance
+        )
+        self.command_counts["replaced_commands"] += replaced
+        self.command_counts["unmatched_commands"] += action is None
+        return ExecutedCommand(action=action, twist=heard), action, replaced
+
     def tick(self) -> None:
         """One control tick: never an action on stale data, never a missed catastrophe."""
-        node, learning = self.node, self.learning
+        node, learning, options = self.node, self.learning, self.options
         if learning.finished or node.stopping:
             return
         if self.robot.catastrophe.take():
             self.stepper.latch_catastrophe()
         state = self.robot.state.latest(node.get_clock().now().nanoseconds, self.max_age_ns)
         outcome = self.stepper.tick(state, self.robot.reward.take())
-        self._publish_record(outcome, node.get_clock().now().nanoseconds)
+        executed, executed_action, replaced = self._executed_command()
+        self._publish_record(outcome, node.get_clock().now().nanoseconds, executed)
         self.sent_command = None
         if outcome.transition is not None:
-            learning.record(outcome.transition, "")
+            replay = replay_transitions(
+                outcome.transition,
+                executed_action,
+                replaced,
+                options.replaced_command_learning,
+                options.replaced_command_penalty,
+            )
+            learning.record(outcome.transition, "", replay)
             learning.train(self.fear_model)
         if outcome.action is TickAction.ACT and not learning.finished:
             action = learning.agent.act(state, learning.step)
+            self.heard_twist = None  # what the shield sends for this command is heard from now on
             self.command_publisher.publish(self.robot.actions.to_msg(action))
             self.stepper.acted(state, action)
             self.sent_command = ExecutedCommand(action=int(action), twist=self.robot.actions.actions[action])
@@ -136,10 +193,10 @@ class RealtimeDriver:
     def _first_action(self) -> str:
         return f"sensor data fresh: first action at tick {self.stepper.counters.ticks}"
 
-    def _publish_record(self, outcome: TickOutcome, stamp_ns: int) -> None:
+    def _publish_record(self, outcome: TickOutcome, stamp_ns: int, executed: ExecutedCommand | None) -> None:
         record = outcome.record
         if record is not None:
-            command = self.sent_command if record.event != StepEvent.RESET else None
+            command = executed if record.event != StepEvent.RESET else None
             self.records.publish(record.observation, record.reward, record.catastrophe, record.event, command, stamp_ns)
 
     def _request_reset(self) -> None:
