@@ -188,8 +188,7 @@ def plan_run(request: RunRequest) -> RunPlan:
     experiment = parameters.experiment
     realtime = experiment.agent_node.stepping == "realtime"
     observing = experiment.fear_node.learn_from == "observe"
-    if request.robots > 1 and (request.composed or realtime or observing):
-        raise ConfigError("several robots run lockstep env nodes as separate processes (no --composed, no real-time)")
+    _check_robots(request, realtime, observing)
     if not (realtime or observing):
         from fear_ros.envs.factory import check_env_id
 
@@ -205,8 +204,11 @@ def plan_run(request: RunRequest) -> RunPlan:
         rules_note = check_rules(experiment)  # a bad catastrophe or reward rule stops the run here, not in a node
     if "robot_sim_node" in parameters.other_nodes:
         _check_robot_sim(parameters)
-    if "shield_node" in parameters.other_nodes and request.robots > 1:
-        raise ConfigError("shield_node runs in front of one controller: no --robots with a shield_node section yet")
+    if "shield_node" in parameters.other_nodes and request.robots > 1 and not observing:
+        raise ConfigError(
+            "--robots with a shield_node section needs observe mode (fear_node learn_from: observe, one shield per "
+            "robot in front of its controller, e.g. config/robot_sim_fleet.yaml); a shielded agent is one robot"
+        )
     output_dir = _output_dir(request, experiment)
     notes = [rules_note] if rules_note else []
     if request.output_dir is None and not request.resume and output_dir != Path(experiment.agent.output_dir).resolve():
@@ -225,6 +227,11 @@ def plan_run(request: RunRequest) -> RunPlan:
     shield_note = _shield_wiring_note(parameters)
     if shield_note:
         notes.append(shield_note)
+    if observing and request.robots > 1 and "robot_sim_node" in parameters.other_nodes:
+        notes.append(
+            f"{request.robots} simulated robots in robot1..robot{request.robots}, one fear_node; robot1's simulator "
+            "is the /clock, so state ages count from arrival (stamp_source: receive)"
+        )
     if observing and not any(spec.executable == "robot_sim_node" for spec in nodes):
         notes.append(
             "observe mode without a robot_sim_node section: your robot and its controller must be running "
@@ -249,6 +256,24 @@ def _check_request(request: RunRequest) -> None:
         raise ConfigError("resume needs the run folder to continue (--resume DIR, or output_dir:=DIR)")
     if request.config_path is None and not request.resume:
         raise ConfigError("an experiment file is needed (e.g. config/adventure_seeker.yaml)")
+
+
+def _check_robots(request: RunRequest, realtime: bool, observing: bool) -> None:
+    """What ``--robots N`` can run: lockstep env nodes (separate processes), or an observed fleet (either way)."""
+    if request.robots == 1:
+        return
+    if observing:
+        if request.composed and request.namespace:
+            # Composed, only the robots' own nodes take a namespace (node_main.run_composed); fear_node would not.
+            raise ConfigError("--robots --composed runs the fleet in the root namespace: no --namespace with it")
+        return
+    if realtime:
+        raise ConfigError(
+            "--robots with a real-time agent is not supported (one agent_node drives one robot); for a fleet "
+            "that teaches one fear model use observe mode (fear_node learn_from: observe, config/robot_sim_fleet.yaml)"
+        )
+    if request.composed:
+        raise ConfigError("--robots with lockstep env nodes runs them as separate processes (no --composed)")
 
 
 def _requested_parameters(request: RunRequest) -> ParameterFile:
@@ -349,31 +374,59 @@ def _run_parameters(
         experiment.env_node.wait_for_subscribers = max(experiment.env_node.wait_for_subscribers, 3)
     else:
         other_nodes.pop("recorder_node", None)
+    observing = experiment.fear_node.learn_from == "observe"
+    simulated_fleet = observing and request.robots > 1 and "robot_sim_node" in other_nodes
     if request.robots > 1:
         sources = robot_namespaces(request.robots)
         experiment.fear_node.record_sources = list(sources)
         experiment.agent_node.record_sources = list(sources)
-    if experiment.fear_node.learn_from == "observe" and request.steps is not None:
+    if simulated_fleet:
+        # N simulators keep N clocks and only robot1's is /clock: header stamps of the others drift from it
+        # (each started at its own moment, each falls behind on its own), so ages count from arrival.
+        experiment.fear_node.stamp_source = "receive"
+    if observing and request.steps is not None:
         experiment.fear_node.observe_ticks = request.steps  # --steps counts fear_node's ticks: there is no agent
     if "shield_node" in other_nodes:
-        other_nodes["shield_node"] = shield_parameters(experiment, other_nodes["shield_node"])
+        requested_shield = other_nodes["shield_node"]
+        other_nodes["shield_node"] = shield_parameters(experiment, requested_shield)
+        if request.robots > 1:
+            other_nodes["shield_node"].update(fleet_shield_parameters(request, requested_shield))
+        if simulated_fleet:
+            other_nodes["shield_node"]["stamp_source"] = "receive"
     if "shield_node" in other_nodes:
         agent_behind_shield(experiment, other_nodes["shield_node"])
     return ParameterFile(experiment, other_nodes, {k: dict(v) for k, v in parameters.ros_parameters.items()})
 
 
 def _shield_wiring_note(parameters: ParameterFile) -> str | None:
-    """A line when a real-time agent does not publish where the shield listens (it would shield nothing)."""
-    if "shield_node" not in parameters.other_nodes or parameters.experiment.agent_node.stepping != "realtime":
+    """A line when the controller does not publish where the shield listens (it would shield nothing), or, in
+    observe mode, when fear_node learns from the commands before the shield instead of the executed ones."""
+    if "shield_node" not in parameters.other_nodes:
         return None
     values = parameters.other_nodes["shield_node"]
     if values.get("command_type", "twist") == "action":
         return None
     listens = values.get("input_topic") or "cmd_vel_in"
-    publishes = parameters.experiment.agent_node.command_topic
+    experiment = parameters.experiment
+    if experiment.fear_node.learn_from == "observe":
+        sends = values.get("output_topic") or "cmd_vel_out"
+        if experiment.fear_node.command_topic != sends:
+            return (
+                f"fear_node observes '{experiment.fear_node.command_topic}' but shield_node sends on '{sends}': "
+                "F(s, u) would not learn the commands the robot executes"
+            )
+        if "wander_node" not in parameters.other_nodes:
+            return None
+        controller, publishes = "wander_node", parameters.other_nodes["wander_node"].get("command_topic", "cmd_vel")
+    elif experiment.agent_node.stepping == "realtime":
+        controller, publishes = "agent_node", experiment.agent_node.command_topic
+    else:
+        return None
     if publishes == listens:
         return None
-    return f"agent_node publishes on '{publishes}' but shield_node listens on '{listens}': nothing it sends is shielded"
+    return (
+        f"{controller} publishes on '{publishes}' but shield_node listens on '{listens}': nothing it sends is shielded"
+    )
 
 
 def shield_parameters(experiment: ExperimentConfig, values: dict[str, Any]) -> dict[str, Any]:
@@ -418,6 +471,38 @@ def shield_parameters(experiment: ExperimentConfig, values: dict[str, Any]) -> d
                 )
             values[own] = limit
     return values
+
+
+def fleet_shield_parameters(request: RunRequest, values: dict[str, Any]) -> dict[str, Any]:
+    """What a shield in ``robot<i>/`` needs to use the fleet's one F(s, u): fear_node's snapshots by their
+    absolute name, from that fear node only (its fully qualified name), unless the section says otherwise."""
+    from fear_ros import topics
+
+    fear_namespace = _join_namespace(request.namespace)
+    filled = {}
+    if "command_fear_model_topic" not in values:
+        filled["command_fear_model_topic"] = f"{fear_namespace}/{topics.COMMAND_FEAR_MODEL}"
+    if "trusted_fear_publishers" not in values:
+        filled["trusted_fear_publishers"] = [f"{fear_namespace}/fear_node"]
+    return filled
+
+
+def fleet_robot_parameters(parameters: ParameterFile, index: int) -> dict[str, Any]:
+    """The parameter file of robot ``index`` (0-based) of an observed fleet: its own seeds, one /clock.
+
+    The simulator and the controller of robot k draw from seed + k (else every robot would start at the
+    same pose and wander the same way); only robot1's simulator publishes /clock, the one time of the run.
+    """
+    document = parameters.to_dict()
+    common_seed = parameters.experiment.common.seed
+    for name in ("robot_sim_node", "wander_node"):
+        if name in parameters.other_nodes:
+            values = document[node_section(name)]["ros__parameters"]
+            values["seed"] = int(values.get("seed", common_seed)) + index
+    if "robot_sim_node" in parameters.other_nodes:
+        values = document[node_section("robot_sim_node")]["ros__parameters"]
+        values["publish_clock"] = bool(values.get("publish_clock", True)) and index == 0
+    return document
 
 
 def agent_behind_shield(experiment: ExperimentConfig, shield: dict[str, Any]) -> None:
@@ -481,12 +566,22 @@ def _nodes_and_files(
     nodes = [NodeSpec("recorder_node", _join_namespace(namespace), params_path)] if record else []
     if parameters.experiment.fear_node.learn_from == "observe":
         # The robot, fear_node sampling it, the shield, then the controller that drives it: no env or agent node.
-        names = ("robot_sim_node", "fear_node", "shield_node", "wander_node")
-        nodes += [
-            NodeSpec(name, _join_namespace(namespace), params_path)
-            for name in names
-            if name == "fear_node" or name in parameters.other_nodes
-        ]
+        # A fleet has every robot's own nodes in robot<i>/ on its own file, and the one fear_node above them.
+        robots = robot_namespaces(request.robots) if request.robots > 1 else [""]
+        robot_files = [params_path] * len(robots)
+        if request.robots > 1:
+            robot_files = [output_dir / f"params_{robot}.yaml" for robot in robots]
+            for index, path in enumerate(robot_files):
+                files[path] = fleet_robot_parameters(parameters, index)
+
+        def each_robot(name: str) -> list[NodeSpec]:
+            if name not in parameters.other_nodes:
+                return []
+            return [NodeSpec(name, _join_namespace(namespace, r), f) for r, f in zip(robots, robot_files, strict=True)]
+
+        nodes += each_robot("robot_sim_node")
+        nodes.append(NodeSpec("fear_node", _join_namespace(namespace), params_path))
+        nodes += each_robot("shield_node") + each_robot("wander_node")
         return nodes, files
     if parameters.experiment.agent_node.stepping == "realtime":
         if "robot_sim_node" in parameters.other_nodes:  # else the user's robot stack is the env side

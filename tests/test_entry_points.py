@@ -24,7 +24,7 @@ REPO = Path(__file__).resolve().parents[1]
 CONFIGS = sorted((REPO / "config").glob("*.yaml"))
 #: Real-time configs tick at 10 Hz of sim time: enough ticks that the first few (before the first
 #: scan arrives) cannot make 5 %.
-STEPS = {"robot_sim.yaml": 120, "robot_sim_shield.yaml": 120, "robot_sim_observe.yaml": 60}
+STEPS = {"robot_sim.yaml": 120, "robot_sim_shield.yaml": 120, "robot_sim_observe.yaml": 60, "robot_sim_fleet.yaml": 60}
 DEFAULT_STEPS = 40
 RUN_TIMEOUT_S = 240
 #: Upper bound on the share of stale ticks in a real-time run.

@@ -301,6 +301,7 @@ EXPECTED_NODES = {
     "robot_sim.yaml": {"robot_sim_node", "fear_node", "agent_node"},
     "robot_sim_shield.yaml": {"robot_sim_node", "fear_node", "shield_node", "agent_node"},
     "robot_sim_observe.yaml": {"robot_sim_node", "fear_node", "wander_node"},
+    "robot_sim_fleet.yaml": {"robot_sim_node", "fear_node", "shield_node", "wander_node"},
 }
 
 

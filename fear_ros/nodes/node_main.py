@@ -225,15 +225,25 @@ def run_composed(
 ) -> tuple[int, dict[str, FearRosNode]]:
     """A run plan's nodes in this process on one executor, on its one parameter file (:func:`run_nodes`).
 
-    ``built`` (executable -> node) is filled as the nodes start, so ``stop_when`` can watch them;
-    the plan lists the recorder first, and :func:`run_nodes` closes in reverse order, so it closes last.
+    ``built`` (label -> node: ``fear_node``, ``robot_sim_node@robot2``) is filled as the nodes start, so
+    ``stop_when`` can watch them; the plan lists the recorder first, and :func:`run_nodes` closes in
+    reverse order, so it closes last. A node with a file of its own (a fleet robot's ``params_robotK.yaml``)
+    gets that file and its namespace instead of the process's arguments, as its own process would.
     """
     built = {} if built is None else built
 
     def factory(spec: NodeSpec) -> Callable[[], FearRosNode]:
+        own = {}
+        if spec.params_file != plan.params_path:
+            own = {
+                "namespace": spec.namespace or "/",
+                "cli_args": ["--ros-args", "--params-file", str(spec.params_file)],
+                "use_global_arguments": False,
+            }
+
         def build() -> FearRosNode:
-            built[spec.executable] = spec.node_class()()
-            return built[spec.executable]
+            built[spec.label] = spec.node_class()(**own)
+            return built[spec.label]
 
         return build
 

@@ -108,8 +108,8 @@ def _command_text(command: np.ndarray | None) -> str:
 class ShieldNode(FearRosNode, LifecycleNode):
     """The run-time shield between a controller and the robot (a managed node)."""
 
-    def __init__(self) -> None:
-        super().__init__("shield_node")
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__("shield_node", **node_kwargs)
         self.common = declare_config(self, CommonConfig)
         self.options = declare_config(self, ShieldNodeOptions)
         options = self.options

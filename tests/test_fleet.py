@@ -1,0 +1,257 @@
+"""A fleet teaches one model (issue 13): N observed robots, one fear node, one shield per robot.
+
+Plan tests (fast): ``--robots N`` on an observe config starts every robot's simulator, controller and
+shield in ``robot<i>/`` on its own parameter file (seed + i - 1, one /clock) and one fear_node sampling
+all of them; the shields read the fleet's F(s, u) by its absolute name from that fear node only; what
+still cannot run is refused in one line. End to end (slow): two robots through ``fear-ros launch``
+(processes and ``--composed``): both robots' crashes reach the one fear node's D_D as windows of their
+own robot, and both shields judge with the same, updated snapshots.
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from fear_ros.config import ConfigError
+from fear_ros.run_plan import RunRequest, plan_run
+
+REPO = Path(__file__).resolve().parents[1]
+FLEET = REPO / "config" / "robot_sim_fleet.yaml"
+OBSERVE = REPO / "config" / "robot_sim_observe.yaml"
+#: The state layout of the robot_sim configs: 24 scan sectors, then odom x, y, cos, sin, vx, vyaw.
+X, Y = 24, 25
+
+
+def fleet_config(tmp_path: Path, **sections: dict) -> Path:
+    """config/robot_sim_fleet.yaml with some keys of some sections changed."""
+    document = yaml.safe_load(FLEET.read_text())
+    for name, values in sections.items():
+        document[f"/**/{name}"]["ros__parameters"].update(values)
+    path = tmp_path / "fleet.yaml"
+    path.write_text(yaml.safe_dump(document))
+    return path
+
+
+def robot_values(plan, robot: str, name: str) -> dict:
+    return plan.files[plan.output_dir / f"params_{robot}.yaml"][f"/**/{name}"]["ros__parameters"]
+
+
+@pytest.mark.parametrize("composed", [False, True], ids=["processes", "composed"])
+def test_a_fleet_plan_has_every_robots_nodes_in_its_namespace_and_one_fear_node(tmp_path, composed):
+    plan = plan_run(RunRequest(str(FLEET), str(tmp_path / "run"), robots=3, composed=composed))
+    labels = [spec.label for spec in plan.nodes]
+    assert labels == [
+        *(f"robot_sim_node@robot{k}" for k in (1, 2, 3)),
+        "fear_node",
+        *(f"shield_node@robot{k}" for k in (1, 2, 3)),
+        *(f"wander_node@robot{k}" for k in (1, 2, 3)),
+    ]
+    assert plan.node("fear_node").namespace == "" and plan.node("fear_node").params_file == plan.params_path
+    for k in (1, 2, 3):
+        robot = f"robot{k}"
+        for name in ("robot_sim_node", "shield_node", "wander_node"):
+            spec = plan.node(f"{name}@{robot}")
+            assert spec.namespace == f"/{robot}" and spec.params_file == plan.output_dir / f"params_{robot}.yaml"
+        # Each robot starts elsewhere and wanders its own way; only robot1's simulator is the clock.
+        assert robot_values(plan, robot, "robot_sim_node")["seed"] == k - 1
+        assert robot_values(plan, robot, "wander_node")["seed"] == k - 1
+        assert robot_values(plan, robot, "robot_sim_node")["publish_clock"] is (k == 1)
+    fear_node = plan.experiment.fear_node
+    assert fear_node.record_sources == ["robot1", "robot2", "robot3"] and plan.final_node == "fear_node"
+    assert fear_node.stamp_source == "receive"  # three simulators, three sim clocks: ages count from arrival
+    shield = plan.parameters.other_nodes["shield_node"]
+    assert shield["command_fear_model_topic"] == "/command_fear_model"
+    assert shield["trusted_fear_publishers"] == ["/fear_node"]
+    assert shield["stamp_source"] == "receive" and shield["state_topics"] == fear_node.state_topics
+    assert any("3 simulated robots" in note for note in plan.notes)
+    assert not any("shielded" in note or "would not learn" in note for note in plan.notes)
+
+
+def test_a_fleet_in_a_namespace_trusts_the_fear_node_of_that_namespace(tmp_path):
+    plan = plan_run(RunRequest(str(FLEET), str(tmp_path / "run"), robots=2, namespace="site_a"))
+    assert plan.node("fear_node@site_a").namespace == "/site_a"
+    assert plan.node("shield_node@site_a/robot2").namespace == "/site_a/robot2"
+    shield = plan.parameters.other_nodes["shield_node"]
+    assert shield["command_fear_model_topic"] == "/site_a/command_fear_model"
+    assert shield["trusted_fear_publishers"] == ["/site_a/fear_node"]
+
+
+def test_the_shield_sections_own_snapshot_source_and_clock_are_kept_or_overridden_as_documented(tmp_path):
+    config = fleet_config(tmp_path, shield_node={"trusted_fear_publishers": ["/teacher/fear_node"]})
+    shield = plan_run(RunRequest(str(config), str(tmp_path / "run"), robots=2)).parameters.other_nodes["shield_node"]
+    assert shield["trusted_fear_publishers"] == ["/teacher/fear_node"]  # the user's choice stands
+    config = fleet_config(tmp_path, shield_node={"stamp_source": "header"})
+    shield = plan_run(RunRequest(str(config), str(tmp_path / "run"), robots=2)).parameters.other_nodes["shield_node"]
+    assert shield["stamp_source"] == "receive"  # header stamps of robot2's own sim clock would all be stale
+    alone = plan_run(RunRequest(str(FLEET), str(tmp_path / "run")))
+    assert [spec.executable for spec in alone.nodes] == ["robot_sim_node", "fear_node", "shield_node", "wander_node"]
+    assert "command_fear_model_topic" not in alone.parameters.other_nodes["shield_node"]
+
+
+def test_the_observe_config_runs_a_fleet_without_shields(tmp_path):
+    plan = plan_run(RunRequest(str(OBSERVE), str(tmp_path / "run"), robots=2, steps=50))
+    assert [spec.label for spec in plan.nodes] == [
+        "robot_sim_node@robot1",
+        "robot_sim_node@robot2",
+        "fear_node",
+        "wander_node@robot1",
+        "wander_node@robot2",
+    ]
+    assert plan.experiment.fear_node.observe_ticks == 50
+
+
+@pytest.mark.parametrize(
+    "config, request_fields, message",
+    [
+        ("robot_sim_shield.yaml", {}, "--robots with a real-time agent is not supported"),
+        ("robot_sim.yaml", {}, "--robots with a real-time agent is not supported"),
+        ("cartpole.yaml", {"composed": True}, "lockstep env nodes runs them as separate processes"),
+        ("robot_sim_fleet.yaml", {"composed": True, "namespace": "x"}, "no --namespace with it"),
+    ],
+)
+def test_what_a_fleet_cannot_run_is_refused_in_one_line(tmp_path, config, request_fields, message):
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        plan_run(RunRequest(str(REPO / "config" / config), str(tmp_path / "run"), robots=2, **request_fields))
+
+
+def test_a_shield_that_the_controller_bypasses_or_fear_node_cannot_see_is_named(tmp_path):
+    config = fleet_config(tmp_path, wander_node={"command_topic": "cmd_vel"})
+    notes = plan_run(RunRequest(str(config), str(tmp_path / "run"), robots=2)).notes
+    assert any("wander_node publishes on 'cmd_vel' but shield_node listens on 'cmd_vel_in'" in n for n in notes)
+    config = fleet_config(tmp_path, fear_node={"command_topic": "cmd_vel_in"})
+    notes = plan_run(RunRequest(str(config), str(tmp_path / "run"), robots=2)).notes
+    assert any("F(s, u) would not learn the commands the robot executes" in n for n in notes)
+
+
+class FleetWatcher:
+    """A node of the test's own: every robot's odometry poses, its collisions (rising bumper edges) and the
+    model step of every decision its shield publishes on shield_state."""
+
+    def __init__(self, robots: list[str]) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticStatus
+        from nav_msgs.msg import Odometry
+        from std_msgs.msg import Bool
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("fleet_watcher", context=self.context)
+        self.poses: dict[str, list[tuple[float, float]]] = {robot: [] for robot in robots}
+        self.bumped = dict.fromkeys(robots, False)
+        self.collisions = dict.fromkeys(robots, 0)
+        self.model_steps: dict[str, set[int]] = {robot: set() for robot in robots}
+        for robot in robots:
+            self.node.create_subscription(Odometry, f"/{robot}/odom", self._odom(robot), 50)
+            self.node.create_subscription(Bool, f"/{robot}/bumper", self._bumper(robot), 50)
+            self.node.create_subscription(DiagnosticStatus, f"/{robot}/shield_state", self._state(robot), 50)
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.running = True
+        self.thread.start()
+
+    def _spin(self) -> None:
+        while self.running:
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def _odom(self, robot):
+        def callback(msg) -> None:
+            self.poses[robot].append((msg.pose.pose.position.x, msg.pose.pose.position.y))
+
+        return callback
+
+    def _bumper(self, robot):
+        def callback(msg) -> None:
+            self.collisions[robot] += bool(msg.data and not self.bumped[robot])
+            self.bumped[robot] = msg.data
+
+        return callback
+
+    def _state(self, robot):
+        def callback(msg) -> None:
+            values = {kv.key: kv.value for kv in msg.values}
+            self.model_steps[robot].add(int(values["model_step"]))
+
+        return callback
+
+    def close(self) -> None:
+        self.running = False
+        self.thread.join(timeout=5)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+
+#: Ticks of the end-to-end runs: at 0.5 m/s each robot crosses the 4 m room every ~8 s of sim time.
+FLEET_TICKS = 600
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("composed", [False, True], ids=["processes", "composed"])
+def test_two_robots_teach_one_fear_node_and_both_shields_use_its_snapshots(tmp_path, ros_env, composed):
+    from fear_ros.core.checkpoint import FEAR_CHECKPOINT, load_checkpoint
+    from fear_ros.core.danger_log import DangerLog
+
+    # Faster, longer straight stretches: both robots crash within a few hundred ticks. The shields report
+    # only (observe mode) so that they judge every command but prevent no crash this test needs.
+    config = fleet_config(
+        tmp_path,
+        robot_sim_node={"real_time_factor": 3.0},
+        wander_node={"forward_speed": 0.5, "mean_forward_ticks": 40.0},
+        fear_node={"fear_checkpoint_interval": 0},
+        shield_node={"mode": "observe"},
+    )
+    out = tmp_path / "run"
+    watcher = FleetWatcher(["robot1", "robot2"])
+    command = [sys.executable, "-m", "fear_ros.cli", "launch", str(config), "--robots", "2"]
+    command += ["--steps", str(FLEET_TICKS), "--out", str(out), "--no-progress", *(["--composed"] if composed else [])]
+    try:
+        result = subprocess.run(command, capture_output=True, text=True, env=ros_env, timeout=300, cwd=tmp_path)
+    finally:
+        watcher.close()
+    output = result.stdout + result.stderr
+    assert result.returncode == 0, output[-3000:]
+    assert f"after {FLEET_TICKS} observed ticks" in output, output[-3000:]
+    for k in (1, 2):  # every robot's nodes ran in its namespace (rclpy logs robot2.shield_node)
+        for name in ("robot_sim_node", "shield_node", "wander_node"):
+            assert f"[robot{k}.{name}]" in output, output[-3000:]
+
+    collisions = watcher.collisions
+    assert min(collisions.values()) >= 1, collisions  # both robots crashed
+    payload = load_checkpoint(out / FEAR_CHECKPOINT)
+    windows = DangerLog(out / "danger_log.bin", (30,), "float32").read()
+    caught = payload["fear"]["buffers"]["counts"]["catastrophes"]
+    # The watcher also sees crashes before fear_node's first tick and after its last one.
+    assert 2 <= caught <= sum(collisions.values()), (caught, collisions)
+    assert caught - 1 <= len(windows) <= caught  # a crash right after a stale gap has no window
+    driven = {robot: np.array(poses) for robot, poses in watcher.poses.items()}
+    owners = []
+    for window in windows:
+        path = window[:, [X, Y]]
+        # Every state of the window is a pose its robot's odometry went through (float32 of the same
+        # numbers); a window holding another robot's state matches neither robot.
+        on_path = [
+            robot
+            for robot, poses in driven.items()
+            if all(np.abs(poses - point).sum(axis=1).min() < 1e-4 for point in path)
+        ]
+        assert len(on_path) == 1, (path, on_path)
+        owners.append(on_path[0])
+    assert set(owners) == {"robot1", "robot2"}, owners  # both robots' crashes reached the one D_D
+
+    # One model, shared and updated: both shields judged with the same snapshots of fear_node's steps
+    # (its step counts both robots' records), several of them, each due at fear_sync_interval.
+    steps = {robot: {step for step in seen if step >= 0} for robot, seen in watcher.model_steps.items()}  # -1: none yet
+    assert steps["robot1"] == steps["robot2"], steps
+    learned = sorted(step for step in steps["robot1"] if step > 0)
+    assert len(learned) >= 3 and all(step % 100 == 0 for step in learned), learned
+    command_fear = payload["command_fear"]["buffers"]["counts"]
+    assert command_fear["catastrophes"] >= caught - 2 and command_fear["danger"] >= 5 * (caught - 2), command_fear
