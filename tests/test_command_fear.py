@@ -230,6 +230,7 @@ def test_at_the_same_state_the_command_toward_the_wall_is_the_dangerous_one(one_
 # --- in process: F(s, u) next to F(s), and nothing else changes -------------------------------------
 
 
+@pytest.mark.slow
 def test_turning_it_on_leaves_metrics_byte_identical_and_checkpoints_it(tmp_path):
     base = load_experiment(CONFIG_DIR / "adventure_seeker.yaml")
     base = dataclasses.replace(
