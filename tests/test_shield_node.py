@@ -458,6 +458,23 @@ def test_the_shield_starts_from_the_command_fear_model_of_a_fear_checkpoint(make
     assert pair(ros.request(cmd, *FAST)) == HALF
 
 
+def test_the_fear_nodes_first_snapshot_replaces_a_checkpoint_model_whatever_its_step(make_ros, tmp_path):
+    # fear_node started from the same fear.pt counts its steps from 0: its snapshot of step 100 is newer.
+    save_fear_checkpoint(tmp_path, 1234, {}, {}, command_fear_state={"model": hand_made_model().state_dict()})
+    ros = make_ros(initial_fear_checkpoint=str(tmp_path / "fear.pt"))
+    shield = ros.start()
+    learnt = hand_made_model()
+    with torch.no_grad():
+        next(learnt.network.parameters()).add_(0.5)
+    ros.publish_model(learnt, step=100)
+    ros.spin_until(lambda: shield.counts["snapshots_loaded"] == 1)
+    assert shield.model_step == 100 and shield.counts["snapshots_stale"] == 0
+    np.testing.assert_array_equal(shield.replica.flat_parameters(), learnt.flat_parameters())
+    ros.publish_model(hand_made_model(), step=50)  # from then on the fear node's own steps rule: stale
+    ros.spin_until(lambda: shield.counts["snapshots_stale"] == 1)
+    np.testing.assert_array_equal(shield.replica.flat_parameters(), learnt.flat_parameters())
+
+
 def test_a_fear_checkpoint_without_command_fear_is_a_clear_error(make_ros, tmp_path):
     save_fear_checkpoint(tmp_path, 1, {}, {})
     ros = make_ros(initial_fear_checkpoint=str(tmp_path / "fear.pt"))

@@ -148,6 +148,8 @@ class ShieldNode(FearRosNode, LifecycleNode):
         self.model_ready = False
         self.model_step = -1
         self.model_source = ""
+        #: The model is a fear.pt's: its step counts that run's updates, not the snapshot publisher's.
+        self.model_from_checkpoint = False
         self.known_fear_publishers: set[graph.Gid] = set()
         self.shield: Shield | None = None
         self.last_command: np.ndarray | None = None
@@ -237,6 +239,7 @@ class ShieldNode(FearRosNode, LifecycleNode):
         self.model_ready = True
         self.model_step = int(payload.get("step", 0))
         self.model_source = f"{path} (step {self.model_step})"
+        self.model_from_checkpoint = True
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.active = True
@@ -312,11 +315,14 @@ class ShieldNode(FearRosNode, LifecycleNode):
         publishers = graph.publisher_gids(self, topic)
         # A publisher the graph did not show before is a restarted fear node (resumed, so its step may be
         # older): take its model. Otherwise one fear node's snapshots only grow, and an older one is stale.
+        # A fear.pt's step is not on that scale (a fear node started from the same fear.pt counts from 0):
+        # the first trusted snapshot replaces the checkpoint's model whatever its step.
         restarted = bool(self.known_fear_publishers) and bool(publishers - self.known_fear_publishers)
-        if step < self.model_step and not restarted:
+        if step < self.model_step and not restarted and not self.model_from_checkpoint:
             self.counts["snapshots_stale"] += 1
             return
         self.known_fear_publishers |= publishers
+        self.model_from_checkpoint = False
         self.replica.load_flat_parameters(vector)
         if not self.model_ready:
             self.get_logger().info(f"F(s, u) snapshot of step {step} loaded: shielding with the learned model")
