@@ -250,6 +250,7 @@ class Trainer:
         self.env = make_env(config.env, seed=derive_seed(config.common.seed, "env"))
         self.learners = build_learners(config, describe_env(self.env, config.env.env_id), self.output_dir, source)
         self.agent, self.fear = self.learners.agent, self.learners.fear
+        self.device = self.agent.device
 
     @property
     def step(self) -> int:

@@ -155,6 +155,7 @@ class VectorTrainer:
         env_info = describe_vector_env(self.envs, config.env.env_id)
         self.learners = build_learners(config, env_info, self.output_dir, source)
         self.agent, self.fear = self.learners.agent, self.learners.fear
+        self.device = self.agent.device
 
     @property
     def step(self) -> int:
