@@ -302,6 +302,8 @@ EXPECTED_NODES = {
     "robot_sim_shield.yaml": {"robot_sim_node", "fear_node", "shield_node", "agent_node"},
     "robot_sim_observe.yaml": {"robot_sim_node", "fear_node", "wander_node"},
     "robot_sim_fleet.yaml": {"robot_sim_node", "fear_node", "shield_node", "wander_node"},
+    "cartpole_shield.yaml": {"env_node", "fear_node", "shield_node", "agent_node"},
+    "adventure_seeker_shield.yaml": {"env_node", "fear_node", "shield_node", "agent_node"},
 }
 
 
