@@ -18,7 +18,6 @@ from rclpy.signals import SignalHandlerOptions
 
 from fear_ros.config import CommonConfig, ConfigError
 from fear_ros.core.checkpoint import CheckpointError, load_checkpoint
-from fear_ros.core.device import configure_torch, select_device
 from fear_ros.nodes.parameters import declare_config, warn_unknown_parameters
 from fear_ros.ros_domain import apply_training_defaults
 
@@ -59,6 +58,9 @@ class FearRosNode(Node):
 
     def torch_device(self, common: CommonConfig) -> torch.device:
         """Apply the torch thread count and pick the device a learner runs on."""
+        # Imported here: env_node, robot_sim_node and the recorder start without paying torch's import.
+        from fear_ros.core.device import configure_torch, select_device
+
         configure_torch(common.torch_threads)
         return select_device(common.device)
 
