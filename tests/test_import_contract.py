@@ -76,3 +76,13 @@ def test_upward_imports_and_cycles_break_the_contract(tmp_path):
     assert "msg_adapters.arrays -> fear_ros.nodes" in result.stdout
     assert "fear_ros.config is not allowed to import fear_ros.bag" in result.stdout
     assert "No cycles are allowed in fear_ros.robot_sim" in result.stdout
+
+
+def test_nodes_that_learn_nothing_start_without_torch():
+    """torch's import is most of a node's start-up; env, robot, recorder and controller nodes never need it."""
+    modules = ["env_node", "robot_sim_node", "recorder_node", "wander_node"]
+    imports = "; ".join(f"import fear_ros.nodes.{name}" for name in modules)
+    code = imports + "; import sys; print('torch' in sys.modules)"
+    result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "False", "a node that trains nothing imports torch at start-up"
