@@ -28,8 +28,7 @@
     scan_noise_std: 0.01
 /**/wander_node:
   ros__parameters:
-    use_sim_time: true
-    seed: 0
+    use_sim_time: true           # seed: the run's (robot i: seed + i - 1)
     rate_hz: 10.0
     command_topic: cmd_vel_in    # to the shield, not the robot
     forward_speed: 0.25

@@ -50,7 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=1,
         metavar="N",
-        help="N env nodes in namespaces robot1..robotN feeding one fear node and one learner",
+        help="N robots in namespaces robot1..robotN: lockstep env nodes feeding one fear node and one learner, "
+        "or with an observe config (config/robot_sim_fleet.yaml) N robots, controllers and shields, one fear node",
     )
     launch.add_argument(
         "--respawn",

@@ -80,7 +80,8 @@ class RunRequest:
     record: str | None = None
     """Also run recorder_node, writing the run to this bag folder (which must not exist)."""
     robots: int = 1
-    """Lockstep env nodes in namespaces robot1..robotN feeding one fear node and one learner."""
+    """Robots in namespaces robot1..robotN: lockstep env nodes feeding one fear node and one learner, or in
+    observe mode every robot's simulator, controller and shield around one fear node (a fleet)."""
     respawn: int = 0
     """Restarts allowed per crashed node (separate processes only)."""
     resume: bool = False

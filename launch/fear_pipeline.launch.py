@@ -9,7 +9,8 @@ The nodes and their parameter file come from ``fear_ros.run_plan.plan_run``, the
 ``fear-ros launch`` starts: env_node (or robot_sim_node for a real-time config with a simulated
 robot, or several env nodes for ``robots:=N``), fear_node, shield_node when the config has its
 section, agent_node, and recorder_node with ``record:=DIR``; in observe mode (fear_node
-``learn_from: observe``) the robot, fear_node, the shield and the controller (wander_node), no agent.
+``learn_from: observe``) the robot, fear_node, the shield and the controller (wander_node), no agent,
+and with ``robots:=N`` those of every robot in robot1..robotN around the one fear_node.
 The plan writes ``<output_dir>/params.yaml`` and checks everything first (keys, env id, output
 folder), so a bad argument stops the launch with one message. The run ends when agent_node exits
 after ``total_steps`` (observe mode: fear_node after ``observe_ticks``): the launch then shuts down,
@@ -42,7 +43,8 @@ ARGUMENTS = {
     "seed": "Override the experiment seed.",
     "fear_factor": "Override lambda; 0 is the DQN baseline.",
     "total_steps": "Override total_steps.",
-    "robots": "Lockstep env nodes in namespaces robot1..robotN (empty: 1).",
+    "robots": "Robots in namespaces robot1..robotN (empty: 1): lockstep env nodes, or with an observe config "
+    "(config/robot_sim_fleet.yaml) each robot's simulator, controller and shield, and one fear_node for all.",
     "record": "Also record the run to this bag folder (must not exist).",
     "resume": "true: continue the run in output_dir from its checkpoints.",
     "overwrite": "true: start a new run in an output_dir that holds one.",

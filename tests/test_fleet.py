@@ -255,3 +255,35 @@ def test_two_robots_teach_one_fear_node_and_both_shields_use_its_snapshots(tmp_p
     assert len(learned) >= 3 and all(step % 100 == 0 for step in learned), learned
     command_fear = payload["command_fear"]["buffers"]["counts"]
     assert command_fear["catastrophes"] >= caught - 2 and command_fear["danger"] >= 5 * (caught - 2), command_fear
+
+
+def test_the_fleet_bench_counts_collisions_per_robot_by_its_own_ticks():
+    sys.path.insert(0, str(REPO / "bench"))
+    import fleet
+
+    assert fleet.cumulative([30, 5, 90], np.array([0, 5, 29, 30, 100])).tolist() == [0, 1, 1, 2, 3]
+
+    def run(condition, seed, *collisions):
+        robots = {
+            f"robot{k + 1}": {"collisions": list(c), "distance_m": 10.0 * (k + 1)} for k, c in enumerate(collisions)
+        }
+        for robot in robots.values():
+            robot["shield"] = {"interventions": 4, "stops": 1, "stale": 0}
+        return {"condition": condition, "seed": seed, "wall_s": 1.0, "per_robot": robots}
+
+    # 100 ticks: quarters (0, 25], (25, 50], (50, 75], (75, 100]; a crash after tick 100 is not counted.
+    results = [
+        run("alone", 0, [10, 20, 60]),
+        run("alone", 1, [30]),
+        run("fleet", 0, [10], [20, 80, 120]),  # per robot: Q1 1.0, Q4 0.5, total 1.5
+    ]
+    summary = fleet.summarise(results, 100)
+    assert summary["alone"]["collisions_q1"] == {"mean": 1.0, "std": pytest.approx(np.sqrt(2)), "n": 2}
+    assert summary["alone"]["collisions"]["mean"] == 2.0 and summary["alone"]["collisions_q3"]["mean"] == 0.5
+    fleet_row = summary["fleet"]
+    assert (fleet_row["collisions_q1"]["mean"], fleet_row["collisions_q4"]["mean"]) == (1.0, 0.5)
+    assert fleet_row["collisions"]["mean"] == 1.5 and fleet_row["distance_m"]["mean"] == 15.0
+    assert "unshielded" not in summary
+    curves = fleet.robot_curves(results, "fleet", np.array([0.0, 50.0, 100.0]))
+    assert curves.tolist() == [[0.0, 1.0, 1.5]]  # mean over the run's robots, per seed
+    assert "| 4 robots, one fear node | 1.5 ± 0.0 |" in fleet.table(summary)
