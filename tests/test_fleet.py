@@ -20,6 +20,9 @@ import numpy as np
 import pytest
 import yaml
 
+# The launch file imported against launch's stand-ins, as tests/test_launch_file.py runs it.
+from test_launch_file import Node, launch_file, params_of, run_launch  # noqa: F401
+
 from fear_ros.config import ConfigError
 from fear_ros.run_plan import RunRequest, plan_run
 
@@ -287,3 +290,19 @@ def test_the_fleet_bench_counts_collisions_per_robot_by_its_own_ticks():
     curves = fleet.robot_curves(results, "fleet", np.array([0.0, 50.0, 100.0]))
     assert curves.tolist() == [[0.0, 1.0, 1.5]]  # mean over the run's robots, per seed
     assert "| 4 robots, one fear node | 1.5 ± 0.0 |" in fleet.table(summary)
+
+
+def test_the_launch_file_starts_every_robots_nodes_on_its_own_file(launch_file, tmp_path):  # noqa: F811
+    _, actions = run_launch(launch_file, config=str(FLEET), robots="2", output_dir=str(tmp_path / "run"))
+    nodes = {(n.kwargs["executable"], n.kwargs["namespace"]): n for n in actions if isinstance(n, Node)}
+    assert set(nodes) == {("fear_node", "")} | {
+        (name, f"/robot{k}") for name in ("robot_sim_node", "shield_node", "wander_node") for k in (1, 2)
+    }
+    assert params_of(nodes["fear_node", ""])["/**/fear_node"]["ros__parameters"]["record_sources"] == [
+        "robot1",
+        "robot2",
+    ]
+    robot2 = params_of(nodes["robot_sim_node", "/robot2"])["/**/robot_sim_node"]["ros__parameters"]
+    assert robot2["publish_clock"] is False and robot2["seed"] == 1
+    shield = params_of(nodes["shield_node", "/robot2"])["/**/shield_node"]["ros__parameters"]
+    assert shield["trusted_fear_publishers"] == ["/fear_node"]
