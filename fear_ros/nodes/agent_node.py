@@ -109,6 +109,8 @@ class AgentNode(FearRosNode):
         self.fear_resyncs = 0
         #: Lockstep steps whose executed action (the record's) differed from the one proposed (a shield's doing).
         self.replaced_commands = 0
+        #: Sources whose actions are known to reach env_node through the shield (see _route_ready).
+        self.routed_sources: set[str] = set()
         #: Counters of this run's earlier incarnations (from agent.pt on resume), added to this one's.
         self.carried_counts: dict[str, int] = {}
         self.known_fear_publishers: set[graph.Gid] = set()
@@ -271,10 +273,39 @@ class AgentNode(FearRosNode):
         if record.event.ends_episode:
             stream.previous, stream.previous_action = record, None
             return True
+        if not self._route_ready(stream):
+            return False  # retried by the 0.1 s timer
         action = self.agent.act(record.observation, self.step)
         stream.action_publisher.publish(action_to_msg(action, self.agent.num_actions, Int32))
         stream.previous, stream.previous_action = record, action
         return True
+
+    def _route_ready(self, stream: RecordStream) -> bool:
+        """Behind a shield (``action_topic`` not ``action``), act only once the shield hears this agent and the
+        graph shows it publishing to env_node: an action sent before would be lost, and lockstep would wait
+        for it forever. Checked until it holds once; a direct route (env_node's subscription) needs no wait."""
+        if stream.source in self.routed_sources:
+            return True
+        if self.options.action_topic == topics.ACTION:
+            self.routed_sources.add(stream.source)
+            return True
+        env_topic = topics.in_source(stream.source, topics.ACTION)
+        ready = (
+            stream.action_publisher.get_subscription_count() > 0
+            and self.count_publishers(env_topic) > 0
+            and self.count_subscribers(env_topic) > 0
+        )
+        if ready:
+            self.routed_sources.add(stream.source)
+        else:
+            self.run_log.once(
+                f"route/{stream.source}",
+                lambda: (
+                    f"waiting for the shield: a subscriber on {stream.action_publisher.topic_name} and a "
+                    f"publisher to env_node on {self.resolve_topic_name(env_topic)}"
+                ),
+            )
+        return ready
 
     def _ingest(self, stream: RecordStream, record: StepRecord) -> None:
         """Turn (previous record, its action, this record) into a transition, if they belong together.
@@ -367,7 +398,7 @@ class AgentNode(FearRosNode):
         return all(self.count_publishers(topics.in_source(s, topics.LABELLED_RECORD)) == 0 for s in waiting)
 
     def _check_snapshot_timeout(self) -> None:
-        if self.blocked_since is not None:
+        if self.blocked_since is not None or len(self.routed_sources) < len(self.streams):
             self._drain()
 
     def _pairing_counts(self) -> tuple[int, int]:
