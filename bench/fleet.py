@@ -180,15 +180,18 @@ def table(summary: dict[str, Any]) -> str:
     return _common.markdown_table(header, rows)
 
 
-def plot(results: list[dict[str, Any]], ticks: int, path: Path) -> None:
-    """Cumulative collisions per robot vs that robot's ticks, mean ± std over seeds: 1 robot vs 4."""
+def plot(results: list[dict[str, Any]], ticks: int, path: Path, bin_ticks: int = 250) -> None:
+    """Per robot vs that robot's ticks, mean ± std over seeds, 1 robot vs 4: cumulative collisions (left)
+    and collisions per ``bin_ticks`` (right: how soon the rate falls)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     grid = np.linspace(0, ticks, 200)
-    fig, ax = plt.subplots(figsize=(6, 3.6))
+    edges = np.arange(0, ticks + 1, bin_ticks, dtype=float)
+    centres = (edges[:-1] + edges[1:]) / 2
+    fig, (ax_total, ax_rate) = plt.subplots(1, 2, figsize=(10, 3.6))
     styles = {
         "unshielded": ("no shield (wander alone)", "tab:gray"),
         "alone": ("shield, 1 robot learning alone", "tab:red"),
@@ -196,12 +199,20 @@ def plot(results: list[dict[str, Any]], ticks: int, path: Path) -> None:
     }
     for name, (label, color) in styles.items():
         curves = robot_curves(results, name, grid)
-        if len(curves):
-            _common.band_plot(ax, grid, curves, f"{label} ({len(curves)} seeds)", color)
-    ax.set(xlabel="ticks per robot (10 Hz)", ylabel="cumulative collisions per robot", title="robot_sim fleet")
-    ax.grid(alpha=0.3)
-    ax.set_xlim(0, ticks)
-    ax.legend(loc="upper left", fontsize=8)
+        if not len(curves):
+            continue
+        label = f"{label} ({len(curves)} seeds)"
+        _common.band_plot(ax_total, grid, curves, label, color)
+        binned = robot_curves(results, name, edges)
+        _common.band_plot(ax_rate, centres, np.diff(binned, axis=1), label, color)
+    ax_total.set(xlabel="ticks per robot (10 Hz)", ylabel="cumulative collisions per robot", title="robot_sim fleet")
+    ax_rate.set(
+        xlabel="ticks per robot (10 Hz)", ylabel=f"collisions per robot per {bin_ticks} ticks", title="collision rate"
+    )
+    for ax in (ax_total, ax_rate):
+        ax.grid(alpha=0.3)
+        ax.set_xlim(0, ticks)
+    ax_total.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -216,8 +227,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--jobs", type=int, default=1, help="runs at once (1: real time needs the cores)")
     parser.add_argument("--out", default=str(_common.RESULTS_DIR / "fleet"))
     parser.add_argument("--figures", action="store_true", help="also copy the plot and results to bench/figures")
+    parser.add_argument("--plot-only", action="store_true", help="only redraw fleet.png from --out's results.json")
     args = parser.parse_args(argv)
     out = Path(args.out)
+    if args.plot_only:
+        document = json.loads((out / "results.json").read_text())
+        plot(document["results"], document["args"]["ticks"], out / "fleet.png")
+        return 0
     jobs = [
         (name, seed, args.ticks, args.real_time_factor, str(out / name / f"seed{seed}"))
         for seed in args.seeds
