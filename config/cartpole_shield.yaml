@@ -40,8 +40,8 @@
     max_state_age_s: 3600.0      # lockstep: env_node waits for the action, so its last observation is current
     num_actions: 2
     safe_action: 0               # fail-safes (no F(s, u) yet: fear_node publishes one at start) push left
-    on_threshold: 0.5
-    off_threshold: 0.4
+    on_threshold: 0.9            # above an untrained F(s, u) (about 0.5 everywhere); at 0.5 on CartPole it fired
+    off_threshold: 0.8           # at random, episodes stayed under k_r and F(s, u) never got a safe pair to learn
 /**/agent_node:
   ros__parameters:
     fear_factor: 5.0
