@@ -21,8 +21,12 @@ from typing import Any
 from fear_ros.run_plan import RunPlan, RunRequest, plan_run
 
 #: How long nodes get after SIGINT before they are killed. Their checkpoints take well under a second;
-#: the rest is Python tearing torch down, ~2-4 s per process when 10 of them share 2 cores.
+#: the rest is Python tearing torch and DDS down, ~2-4 s per process when 10 of them share 2 cores.
 STOP_GRACE_S = 20.0
+#: The grace is for this many processes; a larger run (a fleet: 3 per robot + fear_node) gets it scaled
+#: up, since they all finalise at once on the same cores (2 shields of a 2-robot fleet took over 20 s
+#: at load 13 on 2 cores, one alone 5-9 s).
+STOP_GRACE_PROCESSES = 4
 
 #: A node's exit code for a fatal configuration or checkpoint error (node_main): respawning cannot help.
 FATAL_EXIT_CODE = 2
@@ -248,11 +252,14 @@ def _finished(node: subprocess.Popen) -> bool:
     return node.poll() == 0
 
 
-def stop_processes(processes: dict[str, subprocess.Popen], grace_s: float = STOP_GRACE_S) -> dict[str, int]:
-    """SIGINT every live node (they checkpoint on the way out), then kill whatever outlives the grace."""
-    for process in processes.values():
-        if process.poll() is None:
-            process.send_signal(signal.SIGINT)
+def stop_processes(processes: dict[str, subprocess.Popen], grace_s: float | None = None) -> dict[str, int]:
+    """SIGINT every live node (they checkpoint on the way out), then kill whatever outlives the grace
+    (default :data:`STOP_GRACE_S`, scaled up for more than :data:`STOP_GRACE_PROCESSES` live processes)."""
+    live = [process for process in processes.values() if process.poll() is None]
+    for process in live:
+        process.send_signal(signal.SIGINT)
+    if grace_s is None:
+        grace_s = STOP_GRACE_S * max(1.0, len(live) / STOP_GRACE_PROCESSES)
     deadline = time.monotonic() + grace_s
     for process in processes.values():
         try:
