@@ -3,36 +3,19 @@
 from __future__ import annotations
 
 import array
-from collections.abc import Callable
 
 import numpy as np
 import pytest
-from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import Image
-from std_msgs.msg import (
-    ByteMultiArray,
-    Float32MultiArray,
-    Float64MultiArray,
-    Int8MultiArray,
-    Int16MultiArray,
-    Int32MultiArray,
-    Int64MultiArray,
-    MultiArrayDimension,
-    UInt8MultiArray,
-    UInt16MultiArray,
-    UInt32MultiArray,
-    UInt64MultiArray,
-)
+from std_msgs import msg as std_msgs
 
-from msg_adapters import MessageRejected
 from msg_adapters.arrays import flat_parameters_to_msg, from_array, msg_to_flat_parameters, require_finite, to_array
-
-
-def rejected_kind(call: Callable[..., object], *args: object, **kwargs: object) -> str:
-    """The ``kind`` of the MessageRejected that ``call`` raises."""
-    with pytest.raises(MessageRejected) as caught:
-        call(*args, **kwargs)
-    return caught.value.kind
+from tests.messages import (
+    assert_data_kept_by_checked_setter,
+    assert_read_only_view_unless_copied,
+    rejected_kind,
+    through_rclpy,
+)
 
 
 @pytest.mark.parametrize("shape", [(7,), (2, 3, 4), (4, 84, 84), (0, 3), (1, 1, 1, 1)])
@@ -57,30 +40,17 @@ def test_layout_records_labels_sizes_and_row_major_strides() -> None:
 
 def test_data_is_assigned_as_array_array_that_the_checked_setter_keeps() -> None:
     msg = from_array(np.arange(6, dtype=np.float64).reshape(2, 3))
-    assert type(msg.data) is array.array
-    assert msg.data.typecode == "f"
-    # With ROS_PYTHON_CHECK_FIELDS on, the generated setter takes an array.array of its own
-    # typecode as is; anything else would be checked element by element (or refused).
-    checked = Float32MultiArray(check_fields=True)
-    checked.data = msg.data
-    assert checked.data is msg.data
+    assert type(msg) is std_msgs.Float32MultiArray
+    assert_data_kept_by_checked_setter(msg, "f")
 
 
 def test_result_is_a_read_only_view_unless_copied() -> None:
-    msg = from_array(np.arange(6, dtype=np.float32).reshape(2, 3))
-    view = to_array(msg)
-    assert np.shares_memory(view, np.frombuffer(msg.data, dtype=np.float32))
-    assert not view.flags.writeable
-    with pytest.raises(ValueError):
-        view[0, 0] = 9.0
-    owned = to_array(msg, copy=True)
-    assert owned.flags.writeable
-    assert not np.shares_memory(owned, np.frombuffer(msg.data, dtype=np.float32))
+    assert_read_only_view_unless_copied(from_array(np.arange(6, dtype=np.float32).reshape(2, 3)), to_array, np.float32)
 
 
 def test_survives_rclpy_serialization() -> None:
     values = np.arange(24, dtype=np.float32).reshape(2, 3, 4)
-    received = deserialize_message(serialize_message(from_array(values, labels=["a", "b", "c"])), Float32MultiArray)
+    received = through_rclpy(from_array(values, labels=["a", "b", "c"]))
     np.testing.assert_array_equal(to_array(received), values)
     assert [d.label for d in received.layout.dim] == ["a", "b", "c"]
 
@@ -88,22 +58,22 @@ def test_survives_rclpy_serialization() -> None:
 @pytest.mark.parametrize(
     ("msg_type", "dtype"),
     [
-        (Float64MultiArray, np.float64),
-        (Int8MultiArray, np.int8),
-        (Int16MultiArray, np.int16),
-        (Int32MultiArray, np.int32),
-        (Int64MultiArray, np.int64),
-        (UInt8MultiArray, np.uint8),
-        (UInt16MultiArray, np.uint16),
-        (UInt32MultiArray, np.uint32),
-        (UInt64MultiArray, np.uint64),
+        (std_msgs.Float64MultiArray, np.float64),
+        (std_msgs.Int8MultiArray, np.int8),
+        (std_msgs.Int16MultiArray, np.int16),
+        (std_msgs.Int32MultiArray, np.int32),
+        (std_msgs.Int64MultiArray, np.int64),
+        (std_msgs.UInt8MultiArray, np.uint8),
+        (std_msgs.UInt16MultiArray, np.uint16),
+        (std_msgs.UInt32MultiArray, np.uint32),
+        (std_msgs.UInt64MultiArray, np.uint64),
     ],
 )
 def test_other_element_types_round_trip(msg_type: type, dtype: type) -> None:
     values = np.array([[0, 1, 2], [3, 4, 5]], dtype=dtype)
     msg = from_array(values, msg_type=msg_type)
     assert type(msg) is msg_type
-    received = deserialize_message(serialize_message(msg), msg_type)
+    received = through_rclpy(msg)
     result = to_array(received)
     assert result.dtype == dtype
     np.testing.assert_array_equal(result, values)
@@ -125,15 +95,18 @@ def test_padded_strides_are_refused_but_missing_strides_accepted() -> None:
 
 
 def test_data_offset_skips_leading_elements() -> None:
-    msg = Float32MultiArray()
+    msg = std_msgs.Float32MultiArray()
     msg.data = array.array("f", [99.0, 1.0, 2.0, 3.0, 4.0])
     msg.layout.data_offset = 1
-    msg.layout.dim = [MultiArrayDimension(label="", size=2, stride=4), MultiArrayDimension(label="", size=2, stride=2)]
+    msg.layout.dim = [
+        std_msgs.MultiArrayDimension(label="", size=2, stride=4),
+        std_msgs.MultiArrayDimension(label="", size=2, stride=2),
+    ]
     np.testing.assert_array_equal(to_array(msg), [[1.0, 2.0], [3.0, 4.0]])
 
 
 def test_message_without_dims_is_flat_or_takes_the_expected_shape() -> None:
-    msg = Float32MultiArray()
+    msg = std_msgs.Float32MultiArray()
     msg.data = array.array("f", [1.0, 2.0, 3.0, 4.0, 5.0, 6.0])
     assert to_array(msg).shape == (6,)
     np.testing.assert_array_equal(to_array(msg, expected_shape=(2, 3)), [[1, 2, 3], [4, 5, 6]])
@@ -170,13 +143,15 @@ def test_require_finite_finds_one_bad_value_anywhere(size: int, dtype: str) -> N
 
 
 def test_casts_that_change_values_are_refused() -> None:
-    assert rejected_kind(from_array, np.array([256]), msg_type=UInt8MultiArray) == "range"
-    assert rejected_kind(from_array, np.array([-1]), msg_type=UInt32MultiArray) == "range"
-    assert rejected_kind(from_array, np.array([1.5]), msg_type=Int32MultiArray) == "dtype"
-    assert rejected_kind(from_array, np.array([np.nan]), msg_type=Int64MultiArray) == "nan"
-    assert rejected_kind(from_array, np.array([2.0**63]), msg_type=Int64MultiArray) == "range"
-    assert rejected_kind(from_array, np.array([1e300]), msg_type=Float32MultiArray) == "range"
-    np.testing.assert_array_equal(to_array(from_array(np.array([3.0, 255.0]), msg_type=UInt8MultiArray)), [3, 255])
+    assert rejected_kind(from_array, np.array([256]), msg_type=std_msgs.UInt8MultiArray) == "range"
+    assert rejected_kind(from_array, np.array([-1]), msg_type=std_msgs.UInt32MultiArray) == "range"
+    assert rejected_kind(from_array, np.array([1.5]), msg_type=std_msgs.Int32MultiArray) == "dtype"
+    assert rejected_kind(from_array, np.array([np.nan]), msg_type=std_msgs.Int64MultiArray) == "nan"
+    assert rejected_kind(from_array, np.array([2.0**63]), msg_type=std_msgs.Int64MultiArray) == "range"
+    assert rejected_kind(from_array, np.array([1e300]), msg_type=std_msgs.Float32MultiArray) == "range"
+    np.testing.assert_array_equal(
+        to_array(from_array(np.array([3.0, 255.0]), msg_type=std_msgs.UInt8MultiArray)), [3, 255]
+    )
 
 
 def test_bad_inputs_raise_only_message_rejected() -> None:
@@ -184,19 +159,19 @@ def test_bad_inputs_raise_only_message_rejected() -> None:
     assert rejected_kind(from_array, [[1.0, 2.0], [3.0]]) == "dtype"
     assert rejected_kind(from_array, np.zeros((2, 2)), labels=["only one"]) == "layout"
     assert rejected_kind(from_array, np.zeros(2), labels="x") == "layout"
-    assert rejected_kind(from_array, np.zeros(2), msg_type=ByteMultiArray) == "type"
+    assert rejected_kind(from_array, np.zeros(2), msg_type=std_msgs.ByteMultiArray) == "type"
     assert rejected_kind(to_array, Image()) == "type"
-    assert rejected_kind(to_array, ByteMultiArray()) == "type"
+    assert rejected_kind(to_array, std_msgs.ByteMultiArray()) == "type"
 
 
 def test_snapshot_round_trip_and_label_format() -> None:
     vector = np.linspace(-1.0, 1.0, 10, dtype=np.float32)
     msg = flat_parameters_to_msg(vector, step=1200, fingerprint="0a1b2c3d4e5f")
-    assert isinstance(msg, Float32MultiArray)
+    assert isinstance(msg, std_msgs.Float32MultiArray)
     assert [(d.label, d.size, d.stride) for d in msg.layout.dim] == [
         ("fear_parameters step=1200 fingerprint=0a1b2c3d4e5f", 10, 10)
     ]
-    received = deserialize_message(serialize_message(msg), Float32MultiArray)
+    received = through_rclpy(msg)
     parameters, step = msg_to_flat_parameters(received, expected_size=10, fingerprint="0a1b2c3d4e5f")
     assert step == 1200
     np.testing.assert_array_equal(parameters, vector)
@@ -219,7 +194,7 @@ def test_snapshot_with_broken_layout_or_values_is_refused() -> None:
     assert rejected_kind(msg_to_flat_parameters, msg, 4, "ff") == "layout"
     plain = from_array(np.zeros((2, 2), dtype=np.float32))
     assert rejected_kind(msg_to_flat_parameters, plain, 4, "ff") == "layout"
-    assert rejected_kind(msg_to_flat_parameters, Float64MultiArray(), 4, "ff") == "type"
+    assert rejected_kind(msg_to_flat_parameters, std_msgs.Float64MultiArray(), 4, "ff") == "type"
 
 
 def test_snapshot_sender_validates_its_inputs() -> None:

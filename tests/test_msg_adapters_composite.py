@@ -7,31 +7,21 @@ import json
 
 import numpy as np
 import pytest
-from builtin_interfaces.msg import Time
-from sensor_msgs.msg import Image, JointState, LaserScan
-from std_msgs.msg import Bool, Float32, Float32MultiArray, Header
+from sensor_msgs.msg import Image, JointState
+from std_msgs.msg import Bool, Float32, Float32MultiArray
 
 from msg_adapters import MessageRejected
 from msg_adapters.arrays import from_array
 from msg_adapters.composite import CompositeState, merged_topics, message_type
 from msg_adapters.image import from_array as image_from_array
 from msg_adapters.odometry import from_planar_pose
+from tests.messages import scan
 
 MS = 1_000_000
 STATE = [
     {"topic": "scan", "type": "sensor_msgs/msg/LaserScan", "num_beams": 2},
     {"topic": "odom", "type": "nav_msgs/msg/Odometry", "fields": ["vx", "vyaw"]},
 ]
-
-
-def scan(ranges: list[float], stamp_ns: int = 0) -> LaserScan:
-    msg = LaserScan(range_min=0.1, range_max=4.0, header=Header(stamp=stamp(stamp_ns)))
-    msg.ranges = array.array("f", ranges)
-    return msg
-
-
-def stamp(ns: int) -> Time:
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 def test_state_concatenates_parts_in_configured_order() -> None:

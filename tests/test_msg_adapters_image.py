@@ -4,23 +4,19 @@ from __future__ import annotations
 
 import array
 import sys
-from collections.abc import Callable
 
 import numpy as np
 import pytest
-from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32MultiArray, Header
 
-from msg_adapters import MessageRejected
 from msg_adapters.image import from_array, to_array
-
-
-def rejected_kind(call: Callable[..., object], *args: object, **kwargs: object) -> str:
-    """The ``kind`` of the MessageRejected that ``call`` raises."""
-    with pytest.raises(MessageRejected) as caught:
-        call(*args, **kwargs)
-    return caught.value.kind
+from tests.messages import (
+    assert_data_kept_by_checked_setter,
+    assert_read_only_view_unless_copied,
+    rejected_kind,
+    through_rclpy,
+)
 
 
 def frame_stack() -> np.ndarray:
@@ -47,28 +43,19 @@ def test_atari_stack_is_8uc4_interleaved_and_round_trips() -> None:
 
 def test_data_is_array_array_that_the_checked_setter_keeps() -> None:
     msg = from_array(frame_stack())
-    assert type(msg.data) is array.array
-    assert msg.data.typecode == "B"
-    checked = Image(check_fields=True)
-    checked.data = msg.data
-    assert checked.data is msg.data
+    assert type(msg) is Image
+    assert_data_kept_by_checked_setter(msg, "B")
 
 
 def test_result_is_a_read_only_view_unless_copied() -> None:
-    msg = from_array(frame_stack())
-    view = to_array(msg)
-    assert np.shares_memory(view, np.frombuffer(msg.data, dtype=np.uint8))
-    assert not view.flags.writeable
-    owned = to_array(msg, copy=True)
-    assert owned.flags.writeable
-    assert not np.shares_memory(owned, np.frombuffer(msg.data, dtype=np.uint8))
+    assert_read_only_view_unless_copied(from_array(frame_stack()), to_array, np.uint8)
 
 
 def test_survives_rclpy_serialization_with_header() -> None:
     stack = frame_stack()
     header = Header(frame_id="camera")
     header.stamp.sec = 12
-    received = deserialize_message(serialize_message(from_array(stack, header=header)), Image)
+    received = through_rclpy(from_array(stack, header=header))
     assert (received.header.frame_id, received.header.stamp.sec) == ("camera", 12)
     np.testing.assert_array_equal(to_array(received), stack)
 
@@ -137,7 +124,7 @@ def test_multi_byte_and_signed_images_round_trip(dtype: type, encoding: str) -> 
     msg = from_array(values)
     assert msg.encoding == encoding
     assert msg.step == 4 * 2 * np.dtype(dtype).itemsize
-    np.testing.assert_array_equal(to_array(deserialize_message(serialize_message(msg), Image)), values)
+    np.testing.assert_array_equal(to_array(through_rclpy(msg)), values)
 
 
 def test_bad_inputs_raise_only_message_rejected() -> None:

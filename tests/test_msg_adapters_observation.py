@@ -3,30 +3,15 @@
 from __future__ import annotations
 
 import array
-from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 import pytest
-from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32MultiArray
 
-from msg_adapters import MessageRejected
 from msg_adapters.image import from_array as image_from_array
 from msg_adapters.observation import msg_to_observation, observation_message_type, observation_to_msg
-
-
-def rejected_kind(call: Callable[..., object], *args: object, **kwargs: object) -> str:
-    """The ``kind`` of the MessageRejected that ``call`` raises."""
-    with pytest.raises(MessageRejected) as caught:
-        call(*args, **kwargs)
-    return caught.value.kind
-
-
-def through_rclpy(msg: Any) -> Any:
-    """``msg`` after serialization and deserialization, as a subscriber receives it."""
-    return deserialize_message(serialize_message(msg), type(msg))
+from tests.messages import rejected_kind, through_rclpy
 
 
 @pytest.mark.parametrize(

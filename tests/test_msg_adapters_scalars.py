@@ -2,15 +2,10 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any
-
 import numpy as np
 import pytest
-from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import Bool, Float32, Int32, Int64, UInt8
 
-from msg_adapters import MessageRejected
 from msg_adapters.scalars import (
     StepEvent,
     action_from_msg,
@@ -22,18 +17,7 @@ from msg_adapters.scalars import (
     reward_from_msg,
     reward_to_msg,
 )
-
-
-def rejected_kind(call: Callable[..., object], *args: object, **kwargs: object) -> str:
-    """The ``kind`` of the MessageRejected that ``call`` raises."""
-    with pytest.raises(MessageRejected) as caught:
-        call(*args, **kwargs)
-    return caught.value.kind
-
-
-def through_rclpy(msg: Any) -> Any:
-    """``msg`` after serialization and deserialization, as a subscriber receives it."""
-    return deserialize_message(serialize_message(msg), type(msg))
+from tests.messages import rejected_kind, through_rclpy
 
 
 @pytest.mark.parametrize("reward", [1.5, -0.25, 0, np.float32(2.0), np.float64(-1.0)])

@@ -2,27 +2,17 @@
 
 from __future__ import annotations
 
-import array
 import json
 
 import numpy as np
 import pytest
-from builtin_interfaces.msg import Time
 from sensor_msgs.msg import LaserScan
-from std_msgs.msg import Header
 
 from fear_ros.rules.robot import RobotInterface
 from msg_adapters.odometry import from_planar_pose
+from tests.messages import scan
 
 MS = 1_000_000
-
-
-def scan(ranges: list[float], stamp_ns: int = 0) -> LaserScan:
-    msg = LaserScan(
-        range_min=0.1, range_max=4.0, header=Header(stamp=Time(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9))
-    )
-    msg.ranges = array.array("f", ranges)
-    return msg
 
 
 STATE = [

@@ -2,29 +2,20 @@
 
 from __future__ import annotations
 
-import array
 import math
 
 import pytest
-from builtin_interfaces.msg import Time
 from sensor_msgs.msg import LaserScan
-from std_msgs.msg import Bool, Float32, Header
+from std_msgs.msg import Bool, Float32
 
 from fear_ros.config import ConfigError
 from fear_ros.rules.robot_catastrophe import CatastropheRule
 from msg_adapters import MessageRejected
 from msg_adapters.composite import CompositeState
 from msg_adapters.odometry import from_planar_pose
+from tests.messages import scan
 
 MS = 1_000_000
-
-
-def scan(ranges: list[float], stamp_ns: int = 0) -> LaserScan:
-    msg = LaserScan(
-        range_min=0.1, range_max=4.0, header=Header(stamp=Time(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9))
-    )
-    msg.ranges = array.array("f", ranges)
-    return msg
 
 
 def test_catastrophes_are_latched_between_ticks() -> None:
