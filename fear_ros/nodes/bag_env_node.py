@@ -199,7 +199,7 @@ def replay_with_fear_node(
     """
     from fear_ros.bag.offline import load_config
     from fear_ros.bag.plots import plot_danger
-    from fear_ros.run_plan import ReplayRequest, plan_replay
+    from fear_ros.replay_plan import ReplayRequest, plan_replay
 
     check_readable(bag)  # one clear line now, rather than a node's fatal error and a failed replay
     if fear_checkpoint:
