@@ -18,16 +18,19 @@ F(s, u) comes from ``command_fear_model`` snapshots of the configured fear node 
 default: while any other publisher is on that topic every snapshot is dropped and counted), never
 all-zero, never of another architecture, and the last good model stays when its source goes away;
 or at start from the F(s, u) in a fear.pt.
+
+Why this file is over 400 lines: a managed node's five transitions, three command message types, two
+model sources with their checks, and the fail-safe timer all meet here; the decision rule is in
+core/shield.py and the command set and state message in shield_setup.py.
 """
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Twist, TwistStamped
 from rclpy.lifecycle import LifecycleNode, LifecyclePublisher, LifecycleState, TransitionCallbackReturn
 from rclpy.publisher import Publisher
@@ -38,19 +41,19 @@ from std_srvs.srv import SetBool
 
 from fear_ros.config import CommonConfig, ConfigError, FearConfig, ShieldNodeOptions
 from fear_ros.core.checkpoint import COMMAND_FEAR_KEY, FEAR_FORMAT, CheckpointError, load_checkpoint, restoring_from
-from fear_ros.core.command_fear import CommandEncoding, CommandFearModel, build_command_fear_model
-from fear_ros.core.shield import Reason, Shield, ShieldMode, ShieldOutcome, twist_commands
-from fear_ros.core.shield_commands import CommandSpace, DiscreteActions
+from fear_ros.core.command_fear import CommandFearModel, build_command_fear_model
+from fear_ros.core.shield import Reason, Shield, ShieldMode, ShieldOutcome
 from fear_ros.nodes import graph
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
 from fear_ros.nodes.parameters import declare_config
 from fear_ros.nodes.publisher_guard import PublisherGuard
+from fear_ros.nodes.shield_setup import command_encoding, command_space, shield_state_status
 from fear_ros.qos import ACTION_QOS, BEST_EFFORT, LATCHED_QOS, RELIABLE, ROBOT_INPUT_QOS, VOLATILE, keep_last
 from msg_adapters import MessageRejected
 from msg_adapters.arrays import msg_to_flat_parameters
 from msg_adapters.composite import CompositeState
-from msg_adapters.twist import TwistTable, from_msg
+from msg_adapters.twist import from_msg
 
 #: Default input and output topics per command type (``input_topic`` / ``output_topic`` left empty).
 DEFAULT_TOPICS = {
@@ -65,44 +68,6 @@ TWIST_OUT_QOS = keep_last(10, RELIABLE, VOLATILE)
 #: Diagnostics period (counters on /diagnostics).
 DIAGNOSTICS_PERIOD_S = 1.0
 _NS_PER_S = 1_000_000_000
-_STATE_LEVEL = {"pass": DiagnosticStatus.OK, "intervened": DiagnosticStatus.WARN, "fail_safe": DiagnosticStatus.ERROR}
-
-
-def command_space(options: ShieldNodeOptions) -> CommandSpace:
-    """The commands the shield chooses among: the twist candidates, or the action set; ConfigError if unusable."""
-    if options.command_type != "action":
-        return twist_commands(options)
-    try:
-        table = TwistTable.from_json(options.twist_table).actions if options.twist_table else None
-        num_actions = options.num_actions or (len(table) if table else 0)
-        if num_actions < 1:
-            raise ValueError("command_type action needs num_actions or a twist_table")
-        if options.safe_action < 0:
-            if table is None:
-                raise ValueError("safe_action -1 means the twist table's [0, 0] entry, but there is no twist_table")
-            if num_actions != len(table):
-                raise ValueError(f"num_actions {num_actions} disagrees with the twist table's {len(table)} entries")
-            return DiscreteActions.from_twist_table(table)
-        return DiscreteActions(num_actions, options.safe_action, table)
-    except ValueError as err:
-        raise ConfigError(f"shield_node: {err}") from None
-
-
-def command_encoding(options: ShieldNodeOptions, space: CommandSpace) -> CommandEncoding:
-    """How the fear node encodes commands for F(s, u): the action set one-hot, or twists over the speed limits."""
-    if isinstance(space, DiscreteActions):
-        return CommandEncoding.discrete(space.num_actions)
-    return CommandEncoding.twist(options.max_linear_x, options.max_angular_z)
-
-
-def _number(value: float) -> str:
-    return "nan" if not math.isfinite(value) else f"{value:.4f}"
-
-
-def _command_text(command: np.ndarray | None) -> str:
-    if command is None:
-        return ""
-    return " ".join(f"{float(v):.4f}" for v in np.atleast_1d(command)) if command.ndim else str(int(command))
 
 
 class ShieldNode(FearRosNode, LifecycleNode):
@@ -440,35 +405,9 @@ class ShieldNode(FearRosNode, LifecycleNode):
 
     def _publish_state(self, outcome: ShieldOutcome) -> None:
         """One DiagnosticStatus per decision: the rule's reason, the request and what was sent, with F(s, u) of both."""
-        decision = outcome.decision
-        if decision.reason.is_fail_safe:
-            kind = "fail_safe"
-        else:
-            kind = "pass" if decision.reason is Reason.PASS else "intervened"
-        observing = self.mode is ShieldMode.OBSERVE
-        sent_danger = outcome.requested_danger if observing and not decision.reason.is_fail_safe else decision.danger
-        values = {
-            "mode": self.mode.value,
-            "reason": decision.reason.value,
-            "intervened": str(kind == "intervened" and not observing).lower(),
-            "would_intervene": str(kind == "intervened").lower(),
-            "requested": _command_text(self.last_command),
-            "requested_danger": _number(outcome.requested_danger),
-            "chosen": _command_text(decision.command),
-            "chosen_danger": _number(decision.danger),
-            "sent": _command_text(outcome.command),
-            "sent_danger": _number(sent_danger),
-            "engaged": str(outcome.engaged).lower(),
-            "model_step": str(self.model_step),
-        }
-        status = DiagnosticStatus(
-            level=_STATE_LEVEL[kind],
-            name="fear_ros/shield_node",
-            message=f"observe: would {decision.reason.value}" if observing else decision.reason.value,
-            hardware_id=self.get_fully_qualified_name(),
-            values=[KeyValue(key=key, value=value) for key, value in values.items()],
+        self.state_publisher.publish(
+            shield_state_status(outcome, self.mode, self.last_command, self.model_step, self.get_fully_qualified_name())
         )
-        self.state_publisher.publish(status)
 
     # --- diagnostics -----------------------------------------------------------------------------
 
