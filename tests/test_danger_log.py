@@ -11,12 +11,18 @@ def windows(count: int, size: int = 3) -> list[np.ndarray]:
     return [np.arange(size * 2, dtype=np.float32).reshape(size, 2) + 100 * i for i in range(count)]
 
 
-def test_entries_read_back_in_order(tmp_path):
-    log = DangerLog(tmp_path / "d.bin", (2,), "float32")
-    assert log.open(keep_existing=True) == []
-    for window in windows(4):
+def write_log(path, entries: list[np.ndarray]) -> list[np.ndarray]:
+    """Open (keeping what is there), append `entries`, close; return what the open read back."""
+    log = DangerLog(path, (2,), "float32")
+    existing = log.open(keep_existing=True)
+    for window in entries:
         log.append(window)
     log.close()
+    return existing
+
+
+def test_entries_read_back_in_order(tmp_path):
+    assert write_log(tmp_path / "d.bin", windows(4)) == []
     read = DangerLog(tmp_path / "d.bin", (2,), "float32").read()
     assert len(read) == 4
     for got, expected in zip(read, windows(4), strict=True):
@@ -25,11 +31,7 @@ def test_entries_read_back_in_order(tmp_path):
 
 def test_torn_last_entry_is_dropped_and_cut_off(tmp_path):
     path = tmp_path / "d.bin"
-    log = DangerLog(path, (2,), "float32")
-    log.open(keep_existing=True)
-    for window in windows(3):
-        log.append(window)
-    log.close()
+    write_log(path, windows(3))
     whole = path.read_bytes()
     path.write_bytes(whole[:-5])  # a kill in the middle of the third append
     reopened = DangerLog(path, (2,), "float32")
@@ -44,11 +46,7 @@ def test_torn_last_entry_is_dropped_and_cut_off(tmp_path):
 
 def test_corrupt_entry_ends_the_valid_part(tmp_path):
     path = tmp_path / "d.bin"
-    log = DangerLog(path, (2,), "float32")
-    log.open(keep_existing=True)
-    for window in windows(3):
-        log.append(window)
-    log.close()
+    write_log(path, windows(3))
     data = bytearray(path.read_bytes())
     data[-3] ^= 0xFF  # a flipped bit in the last payload: its CRC no longer matches
     path.write_bytes(bytes(data))
@@ -57,10 +55,7 @@ def test_corrupt_entry_ends_the_valid_part(tmp_path):
 
 def test_other_shape_or_foreign_file_is_refused(tmp_path):
     path = tmp_path / "d.bin"
-    log = DangerLog(path, (2,), "float32")
-    log.open(keep_existing=True)
-    log.append(windows(1)[0])
-    log.close()
+    write_log(path, windows(1))
     with pytest.raises(CheckpointError, match="another shape"):
         DangerLog(path, (3,), "float32").read()
     (tmp_path / "junk.bin").write_bytes(b"hello world")
@@ -70,10 +65,7 @@ def test_other_shape_or_foreign_file_is_refused(tmp_path):
 
 def test_fresh_start_moves_the_previous_log_aside(tmp_path):
     path = tmp_path / "d.bin"
-    log = DangerLog(path, (2,), "float32")
-    log.open(keep_existing=True)
-    log.append(windows(1)[0])
-    log.close()
+    write_log(path, windows(1))
     fresh = DangerLog(path, (2,), "float32")
     assert fresh.open(keep_existing=False) == []
     fresh.close()
