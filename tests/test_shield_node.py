@@ -229,14 +229,24 @@ def make_ros(tmp_path) -> Iterator[Callable[..., Ros]]:
 
 
 @pytest.fixture
-def shielding(make_ros) -> Ros:
+def make_shielding(make_ros) -> Callable[..., Ros]:
+    """``make_shielding(**shield)``: make_ros(**shield), started, the hand-made model loaded, a controller on."""
+
+    def make(**shield_options) -> Ros:
+        ros = make_ros(**shield_options)
+        shield = ros.start()
+        ros.publish_model(hand_made_model())
+        ros.spin_until(lambda: shield.model_ready)
+        ros.cmd = ros.command_publisher()
+        return ros
+
+    return make
+
+
+@pytest.fixture
+def shielding(make_shielding) -> Ros:
     """A configured, active shield with the hand-made model loaded and a controller connected."""
-    ros = make_ros()
-    shield = ros.start()
-    ros.publish_model(hand_made_model())
-    ros.spin_until(lambda: shield.model_ready)
-    ros.cmd = ros.command_publisher()
-    return ros
+    return make_shielding()
 
 
 def test_a_safe_command_passes_unchanged_and_a_dangerous_one_becomes_the_nearest_safe_candidate(shielding):
@@ -259,12 +269,9 @@ def test_a_safe_command_passes_unchanged_and_a_dangerous_one_becomes_the_nearest
     assert (counters.passes, counters.replaced, counters.interventions) == (1, 1, 1)
 
 
-def test_observe_mode_passes_everything_and_reports_what_filter_would_send(make_ros):
-    ros = make_ros(mode="observe")
-    ros.start()
-    ros.publish_model(hand_made_model())
-    ros.spin_until(lambda: ros.shield.model_ready)
-    cmd = ros.command_publisher()
+def test_observe_mode_passes_everything_and_reports_what_filter_would_send(make_shielding):
+    ros = make_shielding(mode="observe")
+    cmd = ros.cmd
     ros.obstacle(1.0)
     assert pair(ros.request(cmd, *FAST)) == FAST
     ros.spin_until(lambda: ros.states)
@@ -274,12 +281,9 @@ def test_observe_mode_passes_everything_and_reports_what_filter_would_send(make_
     assert float(state["sent_danger"]) == pytest.approx(DANGEROUS, abs=1e-4)
 
 
-def test_stop_only_mode_stops_instead_of_a_dangerous_command(make_ros):
-    ros = make_ros(mode="stop_only")
-    ros.start()
-    ros.publish_model(hand_made_model())
-    ros.spin_until(lambda: ros.shield.model_ready)
-    cmd = ros.command_publisher()
+def test_stop_only_mode_stops_instead_of_a_dangerous_command(make_shielding):
+    ros = make_shielding(mode="stop_only")
+    cmd = ros.cmd
     ros.obstacle(1.0)
     assert pair(ros.request(cmd, *FAST)) == STOP
     assert pair(ros.request(cmd, *HALF)) == HALF  # at F = 0.0067 it passes, hysteresis released (<= off)
@@ -296,12 +300,9 @@ def test_without_a_model_the_shield_sends_the_safe_command(make_ros):
     assert ros.states[-1]["reason"] == "fail_safe_no_model" and ros.states[-1]["level"] == DiagnosticStatus.ERROR
 
 
-def test_missing_and_stale_state_and_a_nan_score_each_send_the_safe_command(make_ros):
-    ros = make_ros(max_state_age_s=0.3)
-    shield = ros.start()
-    ros.publish_model(hand_made_model())
-    ros.spin_until(lambda: shield.model_ready)
-    cmd = ros.command_publisher()
+def test_missing_and_stale_state_and_a_nan_score_each_send_the_safe_command(make_shielding):
+    ros = make_shielding(max_state_age_s=0.3)
+    shield, cmd = ros.shield, ros.cmd
     assert pair(ros.request(cmd, *HALF)) == STOP  # no state yet
     ros.obstacle(0.0)
     assert pair(ros.request(cmd, *HALF)) == HALF  # fresh: passes
@@ -318,12 +319,9 @@ def test_missing_and_stale_state_and_a_nan_score_each_send_the_safe_command(make
     assert shield.diagnostics_values()["stale"] == 2
 
 
-def test_no_command_for_cmd_timeout_s_sends_the_safe_command_at_the_control_rate(make_ros):
-    ros = make_ros(cmd_timeout_s=0.2, control_rate_hz=20.0)
-    shield = ros.start()
-    ros.publish_model(hand_made_model())
-    ros.spin_until(lambda: shield.model_ready)
-    cmd = ros.command_publisher()
+def test_no_command_for_cmd_timeout_s_sends_the_safe_command_at_the_control_rate(make_shielding):
+    ros = make_shielding(cmd_timeout_s=0.2, control_rate_hz=20.0)
+    shield, cmd = ros.shield, ros.cmd
     ros.obstacle(0.0)
     assert pair(ros.request(cmd, *HALF)) == HALF
     count = len(ros.outputs)
