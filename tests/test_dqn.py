@@ -34,17 +34,33 @@ def small_agent(**overrides) -> DQNAgent:
     return DQNAgent(CommonConfig(seed=3, hidden_sizes=[16]), config, (2,), "float32", 2, torch.device("cpu"))
 
 
-def fill(agent: DQNAgent, count: int = 40) -> None:
+def filled_agent(count: int = 40, **overrides) -> DQNAgent:
+    """small_agent(**overrides) with `count` seeded transitions in its replay buffer."""
+    agent = small_agent(**overrides)
     rng = np.random.default_rng(0)
     for i in range(count):
         obs = rng.normal(size=2).astype(np.float32)
         agent.observe(Transition(obs, i % 2, float(rng.normal()), obs + 0.1, i % 7 == 0, i % 11 == 0, i % 7 == 0))
+    return agent
+
+
+def small_fear() -> FearModel:
+    return FearModel((2,), "float32", [16], 1e-3, seed=1, device=torch.device("cpu"))
+
+
+def train(agent: DQNAgent, fear: FearModel | None, steps: int) -> None:
+    """train_step at steps 1 .. `steps` against `fear`."""
+    for step in range(1, steps + 1):
+        agent.train_step(step, fear)
+
+
+def same_parameters(a: torch.nn.Module, b: torch.nn.Module) -> bool:
+    return all(torch.equal(x, y) for x, y in zip(a.parameters(), b.parameters(), strict=True))
 
 
 def test_agent_targets_use_fear_of_next_state_and_truncation_bootstraps():
-    agent = small_agent(fear_factor=3.0, gamma=0.5)
-    fill(agent)
-    fear = FearModel((2,), "float32", [16], 1e-3, seed=1, device=torch.device("cpu"))
+    agent = filled_agent(fear_factor=3.0, gamma=0.5)
+    fear = small_fear()
     batch = agent.replay.sample(32, torch.device("cpu"))
     targets = agent.compute_targets(batch, fear, fear_factor=3.0)
     next_values = agent.target_network(batch.next_observations).max(dim=1).values.detach()
@@ -56,8 +72,7 @@ def test_agent_targets_use_fear_of_next_state_and_truncation_bootstraps():
 
 
 def test_double_dqn_uses_online_argmax():
-    agent = small_agent(double_dqn=True, fear_factor=0.0)
-    fill(agent)
+    agent = filled_agent(double_dqn=True, fear_factor=0.0)
     with torch.no_grad():
         for p in agent.target_network.parameters():
             p.add_(0.5)  # make the two networks disagree
@@ -71,45 +86,27 @@ def test_double_dqn_uses_online_argmax():
 
 def test_zero_fear_factor_trains_exactly_like_dqn():
     """A fear model is present but lambda = 0: parameters match an agent that has no fear model at all."""
-    with_fear, without = small_agent(fear_factor=0.0), small_agent(fear_factor=0.0)
-    fill(with_fear)
-    fill(without)
-    fear = FearModel((2,), "float32", [16], 1e-3, seed=1, device=torch.device("cpu"))
-    for step in range(1, 30):
-        with_fear.train_step(step, fear)
-        without.train_step(step, None)
-    for a, b in zip(with_fear.q_network.parameters(), without.q_network.parameters(), strict=True):
-        assert torch.equal(a, b)
+    with_fear, without = filled_agent(fear_factor=0.0), filled_agent(fear_factor=0.0)
+    train(with_fear, small_fear(), 29)
+    train(without, None, 29)
+    assert same_parameters(with_fear.q_network, without.q_network)
     assert with_fear.updates == 29
 
 
 def test_fear_changes_learning_when_lambda_positive():
-    plain, fearful = small_agent(fear_factor=0.0), small_agent(fear_factor=5.0, phase_in_steps=1)
-    fill(plain)
-    fill(fearful)
-    fear = FearModel((2,), "float32", [16], 1e-3, seed=1, device=torch.device("cpu"))
-    for step in range(1, 10):
-        plain.train_step(step, fear)
-        fearful.train_step(step, fear)
-    differs = any(
-        not torch.equal(a, b)
-        for a, b in zip(plain.q_network.parameters(), fearful.q_network.parameters(), strict=False)
-    )
-    assert differs
+    plain, fearful = filled_agent(fear_factor=0.0), filled_agent(fear_factor=5.0, phase_in_steps=1)
+    fear = small_fear()
+    train(plain, fear, 9)
+    train(fearful, fear, 9)
+    assert not same_parameters(plain.q_network, fearful.q_network)
 
 
 def test_target_network_syncs_on_schedule():
-    agent = small_agent(target_update_interval=5, fear_factor=0.0)
-    fill(agent)
-    for step in range(1, 5):
-        agent.train_step(step, None)
-    assert not all(
-        torch.equal(a, b) for a, b in zip(agent.q_network.parameters(), agent.target_network.parameters(), strict=False)
-    )
+    agent = filled_agent(target_update_interval=5, fear_factor=0.0)
+    train(agent, None, 4)
+    assert not same_parameters(agent.q_network, agent.target_network)
     agent.train_step(5, None)
-    assert all(
-        torch.equal(a, b) for a, b in zip(agent.q_network.parameters(), agent.target_network.parameters(), strict=False)
-    )
+    assert same_parameters(agent.q_network, agent.target_network)
 
 
 def test_epsilon_greedy_explores_then_exploits():
