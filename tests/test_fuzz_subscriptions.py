@@ -96,6 +96,14 @@ def assert_counted(node: Any, expected: Counter, log: LogRecorder) -> None:
     assert {kind for _, kind in expected} <= KINDS | {"duplicate", "unexpected", "changed"}
 
 
+def fuzzed_node(ros: Callable[..., None], make_node: Callable[[], Any], *seed: int) -> tuple[Any, Any, LogRecorder]:
+    """``ros()``, the node ``make_node()`` builds, a generator seeded by ``[SEED, *seed]`` and its rejection log."""
+    ros()
+    rng = np.random.default_rng([SEED, *seed])
+    node = make_node()
+    return node, rng, watch_rejections(node)
+
+
 def callbacks(node: Any) -> dict[str, Callable]:
     """The node's subscription callbacks by resolved topic name (rclpy's own subscriptions left out)."""
     return {s.topic_name: s.callback for s in node.subscriptions if s.topic_name not in RCLPY_TOPICS}
@@ -441,9 +449,7 @@ def test_labelled_record_acknowledgements_survive_fuzzing(ros):
     from fear_ros.nodes.agent_node import AgentNode
     from fear_ros.qos import LATCHED_QOS
 
-    ros()
-    rng = np.random.default_rng([SEED, 6])
-    node = AgentNode()
+    node, rng, _ = fuzzed_node(ros, AgentNode, 6)
     receive = callbacks(node)
     receive["/env_info"](env_info_to_msg(VECTOR_INFO))
     _, published = record_stream(VECTOR_INFO, 40, rng, bad_fraction=0.0)
@@ -481,10 +487,7 @@ def snapshot(values: np.ndarray, label: str, msg_type: type = Float32MultiArray,
 def test_fear_model_snapshots_survive_fuzzing(ros):
     from fear_ros.nodes.agent_node import AgentNode
 
-    ros()
-    rng = np.random.default_rng([SEED, 2])
-    node = AgentNode()
-    log = watch_rejections(node)
+    node, rng, log = fuzzed_node(ros, AgentNode, 2)
     expected = Counter()
     receive = callbacks(node)
     # a bad snapshot before the learner exists is checked (and counted) once the learner is built
@@ -535,10 +538,7 @@ def test_fear_model_snapshots_survive_fuzzing(ros):
 def test_env_node_actions_survive_fuzzing(ros):
     from fear_ros.nodes.env_node import EnvNode
 
-    ros()
-    rng = np.random.default_rng([SEED, 3])
-    node = EnvNode()
-    log = watch_rejections(node)
+    node, rng, log = fuzzed_node(ros, EnvNode, 3)
     assert set(callbacks(node)) == {"/action"}
     receive = callbacks(node)["/action"]
     expected = Counter()
