@@ -118,12 +118,14 @@ def test_fear_learns_from_a_controller_that_knows_nothing_about_fear(tmp_path, p
     command = payload["command_fear"]
     catastrophes = command["buffers"]["counts"]["catastrophes"]
     assert catastrophes >= 5, fear_counts  # the wander controller does crash
-    # F(s) counts every crash; F(s, u) those with a pair before them (not a crash right after a gap).
-    assert catastrophes <= fear_counts["catastrophes"] <= catastrophes + 3
+    # F(s) counts every crash; F(s, u) those with a pair before them, not a crash right after a stale gap
+    # (on a loaded machine ticks go stale more often: 70 of 104 paired at load 9 on 2 cores).
+    unpaired = fear_counts["catastrophes"] - catastrophes
+    assert 0 <= unpaired <= fear_counts["catastrophes"] / 2
     # k_r = 10 pairs before each crash (fewer only when a segment was shorter), all labelled dangerous.
     danger_labelled = command["buffers"]["counts"]["danger"]
     assert 5 * catastrophes <= danger_labelled <= 10 * catastrophes
-    assert danger_labelled <= fear_counts["danger"] <= danger_labelled + 30
+    assert danger_labelled <= fear_counts["danger"] <= danger_labelled + 10 * unpaired + 30
     assert command["updates"] > 1000
 
     encoding = CommandEncoding.twist(0.5, 2.0)
