@@ -19,8 +19,6 @@ from fear_ros.config.node_options import (
     BAG_FLUSH_INTERVAL_S,
     BAG_STORAGES,
     DEFAULT_RECORDED_TOPICS,
-    SHIELD_COMMAND_TYPES,
-    SHIELD_MODES,
     AgentNodeOptions,
     BagEnvNodeOptions,
     EnvNodeOptions,
@@ -28,8 +26,6 @@ from fear_ros.config.node_options import (
     PublisherTrustOptions,
     RecorderOptions,
     RobotSimNodeOptions,
-    ShieldNodeOptions,
-    ShieldOptions,
     WorldConfig,
 )
 from fear_ros.config.parameter_file import (
@@ -50,6 +46,7 @@ from fear_ros.config.parameter_file import (
     with_overrides,
     write_parameter_file,
 )
+from fear_ros.config.shield_options import SHIELD_COMMAND_TYPES, SHIELD_MODES, ShieldNodeOptions, ShieldOptions
 
 #: Old name of :func:`fear_ros.config.fields.coerce` (fear_ros.bag.records uses it).
 _coerce = coerce

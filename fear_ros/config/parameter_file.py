@@ -42,10 +42,10 @@ from fear_ros.config.node_options import (
     FearNodeOptions,
     RecorderOptions,
     RobotSimNodeOptions,
-    ShieldNodeOptions,
     WanderNodeOptions,
     WorldConfig,
 )
+from fear_ros.config.shield_options import ShieldNodeOptions
 
 #: ROS parameter-file section that applies to every node.
 COMMON_SECTION = "/**"

@@ -1,0 +1,142 @@
+"""The run-time shield's options: how it judges and replaces commands (``ShieldOptions``, what
+:class:`fear_ros.core.shield.Shield` reads) and where shield_node's commands, state and model come from."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+from fear_ros import topics
+from fear_ros.config.fields import ConfigError, param
+
+#: The run-time shield's modes (``fear_ros.core.shield.ShieldMode``).
+SHIELD_MODES = ("observe", "filter", "stop_only")
+#: What a shield judges: a Twist, a TwistStamped (Jazzy's Nav2 can publish them) or a discrete action (Int32).
+SHIELD_COMMAND_TYPES = ("twist", "twist_stamped", "action")
+
+
+@dataclass
+class ShieldOptions:
+    """How the shield judges and replaces commands; times in seconds, speeds in m/s and rad/s."""
+
+    mode: str = param(
+        "filter",
+        "observe: pass every command, report what filter would do; filter: nearest safe candidate; stop_only: stop",
+        choices=SHIELD_MODES,
+    )
+    on_threshold: float = param(0.5, "Start intervening when F(s, u) of the request exceeds this", 0.0, 1.0)
+    off_threshold: float = param(
+        0.4,
+        "Stop intervening once F(s, u) of the request is at or under this and the hold has passed; "
+        "while intervening, a candidate is safe at or under this",
+        0.0,
+        1.0,
+    )
+    min_hold_ticks: int = param(0, "Once intervening, intervene for at least this many scored commands", 0, 10**9)
+    min_hold_s: float = param(0.0, "Once intervening, intervene for at least this long", 0.0, 1e6)
+    max_state_age_s: float = param(0.5, "A state older than this is stale: send the safe command", 0.0, 1e6)
+    cmd_timeout_s: float = param(0.5, "No request for this long: send the safe command", 0.0, 1e6)
+    max_linear_x: float = param(
+        0.5, "The robot's forward speed limit (m/s): divides linear_x in distances and in F(s, u)'s encoding", 0.0, 1e6
+    )
+    max_angular_z: float = param(
+        1.0, "The robot's turn-rate limit (rad/s): divides angular_z in distances and in F(s, u)'s encoding", 0.0, 1e6
+    )
+    scale_factors: list[float] = param([0.75, 0.5, 0.25], "The request scaled by each: the slower candidates")
+    rotation_speed: float = param(0.5, "Angular speed of the two rotations in place, always candidates", 0.0, 1e6)
+    reverse_speed: float = param(0.1, "Speed of the straight reverse candidate; 0 leaves it out", 0.0, 1e6)
+
+    def check(self) -> None:
+        """The rules that span fields (ranges are checked from the ``param`` declarations)."""
+        if self.on_threshold < self.off_threshold:
+            raise ConfigError(f"on_threshold {self.on_threshold} is below off_threshold {self.off_threshold}")
+        for name in ("cmd_timeout_s", "max_linear_x", "max_angular_z", "rotation_speed"):
+            if not getattr(self, name) > 0.0:
+                raise ConfigError(f"parameter '{name}' must be positive, got {getattr(self, name)}")
+        if not all(isinstance(f, float | int) and 0.0 < f < 1.0 for f in self.scale_factors):
+            raise ConfigError(f"scale_factors must each be in (0, 1), got {self.scale_factors}")
+
+
+@dataclass
+class ShieldNodeOptions(ShieldOptions):
+    """Parameters of shield_node: the shield's rule (above) and where its commands, state and model come from."""
+
+    autostart: bool = param(
+        True,
+        "Configure and activate at start-up (what fear-ros launch and ros2 run need); false waits, unconfigured, "
+        "for a lifecycle manager (Nav2's lifecycle_manager with autostart: false).",
+    )
+    command_type: str = param(
+        "twist",
+        "What the shield judges: 'twist' (geometry_msgs/Twist), 'twist_stamped' (geometry_msgs/TwistStamped) "
+        "or 'action' (std_msgs/Int32 action index, candidates = the action set).",
+        choices=SHIELD_COMMAND_TYPES,
+    )
+    input_topic: str = param("", "Where the controller's commands arrive ('' = cmd_vel_in, action_in for actions).")
+    output_topic: str = param("", "Where the shielded commands go, same type ('' = cmd_vel_out, action_out).")
+    state_topic: str = param(
+        "shield_state",
+        "diagnostic_msgs/DiagnosticStatus per decision: mode, reason, requested and sent command and their danger.",
+    )
+    control_rate_hz: float = param(
+        10.0,
+        "Twist types: how often the command timeout is checked; with none for cmd_timeout_s the safe command "
+        "goes out at this rate (filter and stop_only; observe never sends what it did not receive).",
+        0.01,
+        10_000.0,
+    )
+    max_command_factor: float = param(
+        10.0,
+        "A twist with |linear_x| or |angular_z| over this many times max_linear_x / max_angular_z is rejected "
+        "as garbage (counted, like a NaN one), not clipped.",
+        1.0,
+        1e9,
+    )
+    state_topics: str = param(
+        "[]",
+        "JSON list of state parts (msg_adapters.composite), the same list as the fear learner's (agent_node's "
+        "real-time state_topics); fear-ros launch fills it from agent_node when left empty.",
+    )
+    stamp_source: str = param(
+        "header",
+        "A reading's age counts from its header stamp ('header', headerless types use receive time) or from "
+        "when it arrived ('receive').",
+        choices=("header", "receive"),
+    )
+    num_actions: int = param(0, "command_type action: size of the action set (0 = the twist table's length).", 0, 10**6)
+    safe_action: int = param(
+        -1, "command_type action: the action sent by a fail-safe (-1 = the twist table's [0, 0] entry).", -1, 10**6
+    )
+    twist_table: str = param(
+        "",
+        "command_type action: JSON list of [linear_x, angular_z] per action, so nearer means a similar motion "
+        "('' = every other action equally far).",
+    )
+    command_fear_model_topic: str = param(
+        topics.COMMAND_FEAR_MODEL,
+        "Where F(s, u) snapshots arrive (latched); a shield in a robot's namespace reads its fleet's "
+        "with an absolute name such as /command_fear_model.",
+    )
+    trusted_fear_publishers: list[str] = param(
+        ["fear_node"],
+        "Nodes that may publish F(s, u) snapshots ('/ns/name' for one namespace only); others are warned about.",
+    )
+    strict_publishers: bool = param(
+        True,
+        "Ignore every snapshot while the snapshot topic has an unexpected publisher (the last good model is "
+        "kept): a rogue all-zero model must not switch the shield off.",
+    )
+    initial_fear_checkpoint: str = param(
+        "",
+        "Start from the F(s, u) in this fear.pt (a run's, or fear-ros fear-from-bag's); newer snapshots replace it.",
+    )
+
+    def check(self) -> None:
+        """ShieldOptions' rules, and a state to judge commands in."""
+        super().check()
+        try:
+            entries = json.loads(self.state_topics)
+        except json.JSONDecodeError as err:
+            raise ConfigError(f"parameter 'state_topics' is not valid JSON: {err}") from None
+        if not isinstance(entries, list):
+            raise ConfigError(f"parameter 'state_topics' must be a JSON list of state parts, got {entries!r}")
