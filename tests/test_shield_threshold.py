@@ -11,7 +11,7 @@ import yaml
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from fear_ros.bag.offline import executed_commands, read_commands
+from fear_ros.bag.bag_commands import executed_commands, read_commands
 from fear_ros.bag.records import read_bag
 from fear_ros.bag.threshold import load_learners, threshold_from_checkpoint
 from fear_ros.cli import main
