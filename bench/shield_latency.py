@@ -1,0 +1,352 @@
+"""Shield latency: a command in on ``cmd_vel_in`` -> the shielded command out on ``cmd_vel_out``, p50 / p99.
+
+A probe node plays robot and controller: it publishes a fixed state stream (robot_sim's 360-beam scan
+and odometry of one pose, 0.35 m in front of the central box, facing it, stamped with the current time)
+at 10 Hz and one Twist request per ``--rate`` period, cycling forward / left / right turns, and times
+each request until the shield's reply arrives (``time.perf_counter`` on both sides, same process). One
+request is in flight at a time: a period whose previous reply has not arrived is skipped (counted). Every
+request is scored with all its candidates in one batch (``core.shield.Shield._score``); facing the box,
+the forward request is the one F(s, u) should replace.
+
+*composed*: shield_node and the probe in one process on one executor (``node_main.run_nodes``, what
+``fear-ros launch --composed`` uses: the EventsExecutor unless ``FEAR_ROS_EXECUTOR=single``).
+*multi-process*: shield_node in its own process (``python -m fear_ros.nodes.shield_node``, what
+``ros2 run fear_ros shield_node`` runs), the probe here; both over DDS on localhost.
+
+F(s, u) comes from a fear.pt (``--fear``; bench/shield.py's phase 1 writes one).
+
+    python bench/shield_latency.py --fear bench/results/shield/phase1/fear.pt --requests 2000
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import _common
+import numpy as np
+import yaml
+
+_common.use_checkout()
+
+#: The state parts of config/robot_sim_observe.yaml's fear_node (what phase 1's F(s, u) was learnt in).
+BASE_CONFIG = _common.CONFIG_DIR / "robot_sim_observe.yaml"
+#: The requests the probe cycles through: forward (into the box), turn left, forward, turn right.
+REQUESTS = ((0.25, 0.0), (0.0, 1.5), (0.25, 0.0), (0.0, -1.5))
+#: Replies before this many are start-up (discovery, first state, first model): not timed.
+WARMUP_REPLIES = 50
+#: A request unanswered for this long is counted lost and the next one goes out.
+LOST_AFTER_S = 1.0
+
+
+def write_params(path: Path, fear_pt: str, threshold: float) -> Path:
+    """A parameter file with the common section and a shield_node section, as fear-ros launch writes it."""
+    base = yaml.safe_load(BASE_CONFIG.read_text())
+    fear_node = base["/**/fear_node"]["ros__parameters"]
+    shield = {
+        "use_sim_time": False,
+        "mode": "filter",
+        "command_type": "twist",
+        "input_topic": "cmd_vel_in",
+        "output_topic": "cmd_vel_out",
+        "on_threshold": threshold,
+        "off_threshold": 0.8 * threshold,
+        "state_topics": fear_node["state_topics"],
+        "max_linear_x": fear_node["command_max_linear_x"],
+        "max_angular_z": fear_node["command_max_angular_z"],
+        "cmd_timeout_s": 2.0,  # longer than LOST_AFTER_S: no timer-driven safe command is taken for a reply
+        "max_state_age_s": 0.5,
+        "initial_fear_checkpoint": fear_pt,
+    }
+    document = {"/**": base["/**"], "/**/shield_node": {"ros__parameters": shield}}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(document, sort_keys=False))
+    return path
+
+
+def fixed_state(stamp: Any) -> dict[str, Any]:
+    """The probe's state messages (topic -> message), stamped ``stamp``: the robot facing the box from 0.35 m."""
+    from std_msgs.msg import Header
+
+    from fear_ros.config import WorldConfig
+    from fear_ros.robot_sim.world import Pose, World
+    from msg_adapters import laser, odometry
+
+    world = World(WorldConfig(), seed=0)
+    world.reset(Pose(-0.5 - 0.35, 0.0, 0.0))  # the box's face is at x = -0.5; facing +x drives into it
+    scan = laser.from_ranges(
+        world.scan(),
+        angle_min=world.angle_min,
+        angle_increment=world.angle_increment,
+        range_min=world.config.range_min,
+        range_max=world.config.range_max,
+        header=Header(stamp=stamp, frame_id="base_scan"),
+        scan_time=0.1,
+    )
+    pose = world.pose
+    odom = odometry.from_planar_pose(pose.x, pose.y, pose.yaw, header=Header(stamp=stamp, frame_id="odom"))
+    return {"scan": scan, "odom": odom}
+
+
+def make_probe(requests: int, rate_hz: float):
+    """The probe node (built after rclpy.init: imports rclpy types)."""
+    from geometry_msgs.msg import Twist
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import LaserScan
+
+    from fear_ros.nodes.node_main import FearRosNode
+    from fear_ros.nodes.shield_node import TWIST_OUT_QOS
+
+    class LatencyProbe(FearRosNode):
+        """Publishes the fixed state and the requests; times each request until the shield's reply."""
+
+        def __init__(self) -> None:
+            super().__init__("latency_probe")
+            self.scan_publisher = self.create_publisher(LaserScan, "scan", qos_profile_sensor_data)
+            self.odom_publisher = self.create_publisher(Odometry, "odom", 10)
+            self.request_publisher = self.create_publisher(Twist, "cmd_vel_in", 10)
+            self.create_subscription(Twist, "cmd_vel_out", self._on_reply, TWIST_OUT_QOS)
+            self.latencies_s: list[float] = []
+            self.replaced = 0
+            self.replies = 0
+            self.sent = 0
+            self.skipped = 0
+            self.lost = 0
+            self.pending: tuple[float, tuple[float, float]] | None = None
+            self.create_timer(0.1, self._publish_state)
+            self.create_timer(1.0 / rate_hz, self._publish_request)
+
+        def _publish_state(self) -> None:
+            messages = fixed_state(self.get_clock().now().to_msg())
+            self.scan_publisher.publish(messages["scan"])
+            self.odom_publisher.publish(messages["odom"])
+
+        def _publish_request(self) -> None:
+            # One request in flight at a time, so each reply is its request's: a late reply is never
+            # credited to a newer request (which would understate the latency).
+            if self.pending is not None:
+                if time.perf_counter() - self.pending[0] < LOST_AFTER_S:
+                    self.skipped += 1  # still waiting for the reply: skip this period
+                    return
+                self.lost += 1
+            linear, angular = REQUESTS[self.sent % len(REQUESTS)]
+            msg = Twist()
+            msg.linear.x, msg.angular.z = linear, angular
+            self.sent += 1
+            self.pending = (time.perf_counter(), (linear, angular))
+            self.request_publisher.publish(msg)
+
+        def _on_reply(self, msg: Twist) -> None:
+            arrived = time.perf_counter()
+            if self.pending is None:
+                return  # a timer-driven safe command, not a reply
+            sent_at, requested = self.pending
+            self.pending = None
+            self.replies += 1
+            if self.replies <= WARMUP_REPLIES:
+                return
+            self.latencies_s.append(arrived - sent_at)
+            self.replaced += (msg.linear.x, msg.angular.z) != requested
+            if len(self.latencies_s) >= requests:
+                self.finished = True
+
+    return LatencyProbe
+
+
+def _percentiles(latencies_s: list[float]) -> dict[str, float]:
+    ms = np.asarray(latencies_s) * 1e3
+    return {
+        "p50_ms": float(np.percentile(ms, 50)),
+        "p90_ms": float(np.percentile(ms, 90)),
+        "p99_ms": float(np.percentile(ms, 99)),
+        "max_ms": float(ms.max()),
+        "mean_ms": float(ms.mean()),
+    }
+
+
+def measure(deployment: str, params: Path, requests: int, rate_hz: float) -> dict[str, Any]:
+    """One deployment's latencies (run in a fresh process: rclpy inits once per process)."""
+    from fear_ros.ros_domain import isolate_this_process
+
+    isolate_this_process()
+    from fear_ros.nodes.node_main import EXECUTOR_ENV, run_nodes
+
+    probe_class = make_probe(requests, rate_hz)
+    built: dict[str, Any] = {}
+
+    def probe() -> Any:
+        built["probe"] = probe_class()
+        return built["probe"]
+
+    args = ["shield_latency", "--ros-args", "--params-file", str(params)]
+    shield_process = None
+    if deployment == "composed":
+        from fear_ros.nodes.shield_node import ShieldNode
+
+        factories = [ShieldNode, probe]
+    else:
+        command = [sys.executable, "-m", "fear_ros.nodes.shield_node", "--ros-args", "--params-file", str(params)]
+        shield_process = subprocess.Popen(command, env=dict(os.environ), stdout=subprocess.DEVNULL)
+        factories = [probe]
+    started = time.monotonic()
+    load_before = os.getloadavg()
+    try:
+        code = run_nodes(factories, args)
+    finally:
+        if shield_process is not None:
+            shield_process.terminate()
+            shield_process.wait(timeout=30)
+    node = built["probe"]
+    if code or len(node.latencies_s) < requests:
+        raise RuntimeError(f"{deployment}: {len(node.latencies_s)} of {requests} replies timed (exit {code})")
+    return {
+        "deployment": deployment,
+        "executor": os.environ.get(EXECUTOR_ENV, "events"),
+        "requests_timed": len(node.latencies_s),
+        "sent": node.sent,
+        "periods_skipped_waiting": node.skipped,
+        "requests_lost": node.lost,
+        "replaced_share": node.replaced / len(node.latencies_s),
+        "rate_hz": rate_hz,
+        "wall_s": time.monotonic() - started,
+        "load_average_before": list(load_before),
+        "load_average_after": list(os.getloadavg()),
+        **_percentiles(node.latencies_s),
+        "latencies_ms": np.round(np.asarray(node.latencies_s) * 1e3, 4).tolist(),
+    }
+
+
+def measure_decision(params: Path, requests: int) -> dict[str, Any]:
+    """The decision alone, no ROS: ``Shield.step`` (request and candidates scored in one batch) per request."""
+    from builtin_interfaces.msg import Time
+
+    from fear_ros.bag.threshold import load_learners
+    from fear_ros.config import ShieldNodeOptions, coerce
+    from fear_ros.core.device import configure_torch
+    from fear_ros.core.shield import Shield
+    from fear_ros.nodes.shield_node import command_space
+    from msg_adapters.composite import CompositeState
+
+    section = yaml.safe_load(params.read_text())["/**/shield_node"]["ros__parameters"]
+    options = coerce(ShieldNodeOptions, {k: v for k, v in section.items() if k != "use_sim_time"}, "shield_node")
+    configure_torch(1)
+    _, _, learner = load_learners(options.initial_fear_checkpoint)
+    shield = Shield(options, command_space(options))
+    state = CompositeState.from_config(options.state_topics, options.stamp_source)
+    for topic, msg in fixed_state(Time(sec=1)).items():
+        state.update(topic, msg, 1_000_000_000)
+    vector = state.latest(1_000_000_000, 2**62)
+    latencies, replaced = [], 0
+    for index in range(WARMUP_REPLIES + requests):
+        request = np.array(REQUESTS[index % len(REQUESTS)])
+        now_ns = time.monotonic_ns()
+        started = time.perf_counter()
+        outcome = shield.step(now_ns, request, now_ns, vector, now_ns, learner.model.score_candidates)
+        if index >= WARMUP_REPLIES:
+            latencies.append(time.perf_counter() - started)
+            replaced += not np.array_equal(outcome.command, request)
+    return {
+        "deployment": "decision only",
+        "executor": "none (Shield.step in a loop)",
+        "requests_timed": requests,
+        "candidates_per_request": 1 + len(shield.space.candidates(np.array(REQUESTS[0]))),
+        "replaced_share": replaced / requests,
+        "load_average_before": list(os.getloadavg()),
+        **_percentiles(latencies),
+        "latencies_ms": np.round(np.asarray(latencies) * 1e3, 4).tolist(),
+    }
+
+
+def _worker(job: tuple) -> dict[str, Any]:
+    if job[0] == "decision only":
+        return measure_decision(*job[1:3])
+    return measure(*job)
+
+
+def plot(results: list[dict[str, Any]], path: Path) -> None:
+    """Latency histograms, composed and multi-process, with p50 and p99 marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 3.4))
+    top = max(r["p99_ms"] for r in results) * 1.5
+    bins = np.linspace(0.0, top, 60)
+    for result, color in zip(results, ("tab:green", "tab:blue", "tab:orange"), strict=False):
+        ms = np.clip(result["latencies_ms"], 0.0, top)
+        label = f"{result['deployment']}: p50 {result['p50_ms']:.2f} ms, p99 {result['p99_ms']:.2f} ms"
+        ax.hist(ms, bins=bins, alpha=0.6, color=color, label=label)
+        ax.axvline(result["p99_ms"], color=color, linestyle="--", linewidth=1)
+    ax.set(xlabel="cmd_vel_in -> cmd_vel_out (ms; last bin: at least)", ylabel="requests", title="shield latency")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import multiprocessing
+
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--fear", default=str(_common.RESULTS_DIR / "shield" / "phase1" / "fear.pt"))
+    parser.add_argument("--threshold", type=float, default=0.3, help="the shield's on_threshold")
+    parser.add_argument("--requests", type=int, default=2000, help="timed requests per deployment")
+    parser.add_argument("--rate", type=float, default=50.0, help="requests per second")
+    parser.add_argument("--out", default=str(_common.RESULTS_DIR / "shield_latency"))
+    parser.add_argument("--figures", action="store_true", help="also copy the plot and results to bench/figures/")
+    args = parser.parse_args(argv)
+    out = Path(args.out).resolve()
+    params = write_params(out / "params.yaml", str(Path(args.fear).resolve()), args.threshold)
+    context = multiprocessing.get_context("spawn")
+    results = []
+    for deployment in ("decision only", "composed", "multi-process"):  # one at a time: they must not share the cores
+        with context.Pool(1) as pool:
+            results.append(pool.apply(_worker, ((deployment, params, args.requests, args.rate),)))
+    rows = [
+        (
+            r["deployment"],
+            r["executor"],
+            r["requests_timed"],
+            f"{r['p50_ms']:.2f}",
+            f"{r['p90_ms']:.2f}",
+            f"{r['p99_ms']:.2f}",
+            f"{r['max_ms']:.2f}",
+            f"{r['replaced_share']:.2f}",
+            " / ".join(f"{v:.1f}" for v in r["load_average_before"]),
+        )
+        for r in results
+    ]
+    header = ("deployment", "executor", "requests", "p50 ms", "p90 ms", "p99 ms", "max ms", "replaced", "load 1/5/15")
+    markdown = _common.markdown_table(header, rows)
+    targets = {"composed": 2.0, "multi-process": 5.0}
+    met = {r["deployment"]: r["p99_ms"] <= targets[r["deployment"]] for r in results if r["deployment"] in targets}
+    document = {
+        "machine": _common.machine_info(),
+        "arguments": vars(args),
+        "targets_p99_ms": targets,
+        "targets_met": met,
+        "results": results,
+        "table": markdown,
+    }
+    (out / "results.json").write_text(json.dumps(document, indent=2))
+    plot(results, out / "shield_latency.png")
+    print(markdown)
+    print(f"p99 targets met: {met}")
+    if args.figures:
+        shutil.copy(out / "shield_latency.png", _common.FIGURES_DIR / "shield_latency.png")
+        shutil.copy(out / "results.json", _common.FIGURES_DIR / "shield_latency_results.json")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,75 @@
+"""bench/shield.py and bench/shield_latency.py in a tiny budget: they run the real nodes and report what they claim."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _bench(script: str, *args: str, timeout: float = 420) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, str(ROOT / "bench" / script), *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+        cwd=ROOT,
+    )
+
+
+@pytest.mark.slow
+def test_shield_bench_smoke(tmp_path: Path) -> None:
+    """Phase 1 learns from wander_node's crashes; phase 2's shield acts only when on, and the numbers add up."""
+    out = tmp_path / "shield"
+    done = _bench(
+        "shield.py",
+        *("--phase1-ticks", "1200", "--ticks", "300", "--seeds", "0", "--jobs", "1"),
+        *("--threshold", "0.3", "--out", str(out)),
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    document = json.loads((out / "results.json").read_text())
+    phase1 = document["phase1"]
+    assert phase1["collisions"] > 0 and phase1["observe"]["catastrophes"] > 0  # wander ignores obstacles
+    assert phase1["observe"]["ticks"] == 1200
+    assert document["shield"]["on_threshold"] == 0.3 and document["shield"]["off_threshold"] == pytest.approx(0.24)
+    runs = {r["condition"]: r for r in document["results"]}
+    assert set(runs) == {"off", "on"}
+    for run in runs.values():
+        shield = run["shield"]
+        # The sampled robot ticks track fear_node's clock (nodes keep up), and every decision is counted once.
+        assert 300 <= run["robot_steps"] <= 450
+        assert shield["decisions"] >= shield["passes"] + shield["interventions"]
+        assert shield["interventions"] == shield["replaced"] + shield["fallbacks"] + shield["stops"]
+        assert shield["model_step"] > 0  # started from phase 1's fear.pt, never without a model
+        assert sum(run["curve"]["collisions"][-1:]) <= run["collisions"]
+        assert run["distance_m"] > 0.0
+    # Off (observe mode) sends every request unchanged: the robot is never held still on the shield's word.
+    assert runs["off"]["shield"]["safe_commands_sent"] == 0
+    assert runs["off"]["stuck_ticks"] <= 0.05 * runs["off"]["robot_steps"]
+    # On, the shield replaced commands (facing obstacles with a trained F(s, u) it must).
+    assert runs["on"]["shield"]["interventions"] > 0
+    assert "| mean ± std | on |" in document["table"]
+    assert (out / "shield_wander.png").stat().st_size > 0
+
+    latency_out = tmp_path / "latency"
+    done = _bench(
+        "shield_latency.py",
+        *("--fear", str(out / "phase1" / "fear.pt"), "--requests", "40", "--out", str(latency_out)),
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    latency = json.loads((latency_out / "results.json").read_text())
+    by_name = {r["deployment"]: r for r in latency["results"]}
+    assert set(by_name) == {"decision only", "composed", "multi-process"}
+    for result in by_name.values():
+        assert result["requests_timed"] == 40 and len(result["latencies_ms"]) == 40
+        assert 0.0 < result["p50_ms"] <= result["p99_ms"] <= result["max_ms"]
+    # Over DDS a reply cannot come faster than the decision that makes it.
+    assert by_name["composed"]["p50_ms"] > by_name["decision only"]["p50_ms"]
+    assert set(latency["targets_met"]) == {"composed", "multi-process"}
