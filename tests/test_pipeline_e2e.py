@@ -9,44 +9,20 @@ from pathlib import Path
 
 import psutil
 import pytest
-import yaml
 
 from fear_ros.config import load_experiment
 from fear_ros.core.checkpoint import AGENT_CHECKPOINT, FEAR_CHECKPOINT, load_checkpoint
 from fear_ros.core.trainer import Trainer
 from fear_ros.launcher import launch
 from fear_ros.run_plan import RunRequest
+from tests.configs import CONFIG_DIR, config_copy, small_atari_config
 
 pytestmark = pytest.mark.slow  # make test-fast skips this module
-
-CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
 
 
 def small_config(tmp_path: Path, name: str, **agent_overrides) -> Path:
     """A copy of a shipped experiment with a smaller budget (sections keyed as in the shipped files)."""
-    document = yaml.safe_load((CONFIG_DIR / f"{name}.yaml").read_text())
-    document["/**/agent_node"]["ros__parameters"].update(agent_overrides)
-    path = tmp_path / f"{name}.yaml"
-    path.write_text(yaml.safe_dump(document))
-    return path
-
-
-def atari_config(tmp_path: Path, game: str, steps: int) -> Path:
-    document = yaml.safe_load((CONFIG_DIR / f"{game}.yaml").read_text())
-    document["/**"]["ros__parameters"]["fear_sync_interval"] = 50
-    document["/**/fear_node"]["ros__parameters"].update(fear_warmup_steps=20, danger_capacity=2000, safe_capacity=2000)
-    document["/**/agent_node"]["ros__parameters"].update(
-        total_steps=steps,
-        learning_starts=50,
-        replay_capacity=2000,
-        phase_in_steps=100,
-        epsilon_decay_steps=100,
-        target_update_interval=100,
-        checkpoint_interval=0,
-    )
-    path = tmp_path / f"{game}.yaml"
-    path.write_text(yaml.safe_dump(document))
-    return path
+    return config_copy(tmp_path, name, {"/**/agent_node": agent_overrides})
 
 
 @pytest.mark.parametrize("composed", [False, True], ids=["multi-process", "composed"])
@@ -67,7 +43,8 @@ def test_pipeline_learns_exactly_like_the_reference_trainer(tmp_path, composed):
 
 def test_atari_pipeline_short_run(tmp_path):
     """Frames as sensor_msgs/Image, CNN fear snapshots of 1.7M parameters, through separate processes."""
-    summary = launch(RunRequest(str(atari_config(tmp_path, "freeway", 150)), str(tmp_path / "out")), progress=False)
+    config_path = small_atari_config(tmp_path, "freeway", 150)
+    summary = launch(RunRequest(str(config_path), str(tmp_path / "out")), progress=False)
     assert summary["steps"] == 150 and summary["q_updates"] > 0 and summary["stale_syncs"] == 0
     fear = load_checkpoint(tmp_path / "out" / FEAR_CHECKPOINT)
     assert fear["fear"]["buffers"]["safe"]["states"].shape[1:] == (4, 84, 84)

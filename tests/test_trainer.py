@@ -12,8 +12,7 @@ from fear_ros.core.checkpoint import AGENT_CHECKPOINT, FEAR_CHECKPOINT, Checkpoi
 from fear_ros.core.metrics import METRIC_COLUMNS
 from fear_ros.core.trainer import Trainer
 from fear_ros.train import main as train_main
-
-CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
+from tests.configs import CONFIG_DIR, small_atari_config
 
 
 def with_agent(config: ExperimentConfig, **overrides) -> ExperimentConfig:
@@ -126,21 +125,6 @@ def test_cli_overrides_and_bad_config(tmp_path, capsys):
 @pytest.mark.slow
 @pytest.mark.parametrize("game", ["seaquest", "asteroids", "freeway"])
 def test_atari_trains_end_to_end_on_cpu(tmp_path, game):
-    config = load_experiment(CONFIG_DIR / f"{game}.yaml")
-    config = dataclasses.replace(
-        config,
-        common=dataclasses.replace(config.common, fear_sync_interval=50),
-        fear=dataclasses.replace(config.fear, fear_warmup_steps=20, danger_capacity=2000, safe_capacity=2000),
-    )
-    summary = train(
-        config,
-        tmp_path,
-        total_steps=300,
-        learning_starts=50,
-        replay_capacity=2000,
-        target_update_interval=100,
-        epsilon_decay_steps=100,
-        phase_in_steps=100,
-    )
+    summary = train(load_experiment(small_atari_config(tmp_path, game, 300)), tmp_path / "run")
     assert summary["steps"] == 300 and summary["q_updates"] == (300 - 50) // 4 + 1
     assert summary["safe_states"] > 0
