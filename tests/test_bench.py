@@ -34,6 +34,12 @@ def run_bench(script: str, *args: str, timeout: float = 120) -> subprocess.Compl
     return result
 
 
+def run_quick(script: str, out: Path, timeout: float = 120, **options: object) -> subprocess.CompletedProcess:
+    """``run_bench`` of a ``--quick`` run into ``out`` without figures; ``num_envs=2`` passes ``--num-envs 2``."""
+    args = [text for name, value in options.items() for text in (f"--{name.replace('_', '-')}", str(value))]
+    return run_bench(script, "--quick", *args, "--out", str(out), "--no-figures", timeout=timeout)
+
+
 def assert_png(path: Path) -> None:
     assert path.exists(), path
     assert path.stat().st_size > 1000
@@ -49,7 +55,7 @@ def assert_machine(results: dict) -> None:
 @pytest.mark.slow
 def test_learning_quick(tmp_path: Path) -> None:
     out = tmp_path / "learning"
-    run_bench("learning.py", "--quick", "--steps", "600", "--jobs", "2", "--out", str(out), "--no-figures")
+    run_quick("learning.py", out, steps=600, jobs=2)
     results = json.loads((out / "results.json").read_text())
     assert_machine(results)
     assert results["source"] == "in-process"
@@ -77,18 +83,7 @@ def test_learning_quick(tmp_path: Path) -> None:
 @pytest.mark.slow
 def test_throughput_quick(tmp_path: Path) -> None:
     out = tmp_path / "throughput"
-    run_bench(
-        "throughput.py",
-        "--quick",
-        "--steps",
-        "400",
-        "--learning-starts",
-        "150",
-        "--out",
-        str(out),
-        "--no-figures",
-        timeout=240,
-    )
+    run_quick("throughput.py", out, steps=400, learning_starts=150, timeout=240)
     results = json.loads((out / "results.json").read_text())
     assert_machine(results)
     modes = results["modes"]
@@ -140,19 +135,7 @@ def assert_atari_results(out: Path, mode: str, game: str, steps: int) -> dict:
 @pytest.mark.parametrize("game", ["Freeway"])
 def test_atari_cpu_smoke_quick(tmp_path: Path, game: str) -> None:
     out = tmp_path / "atari"
-    run_bench(
-        "atari.py",
-        "--mode",
-        "cpu-smoke",
-        "--quick",
-        "--games",
-        game,
-        "--steps",
-        "200",
-        "--out",
-        str(out),
-        "--no-figures",
-    )
+    run_quick("atari.py", out, mode="cpu-smoke", games=game, steps=200)
     results = assert_atari_results(out, "cpu-smoke", game, 200)
     assert results["settings"]["trainer"] == "Trainer"
     assert all(r["summary"]["trainer"] == "Trainer" and r["summary"]["num_envs"] == 1 for r in results["runs"])
@@ -162,23 +145,7 @@ def test_atari_cpu_smoke_quick(tmp_path: Path, game: str) -> None:
 def test_atari_gpu_mode_quick_on_cpu(tmp_path: Path) -> None:
     """The gpu mode's vectorised trainer, shrunk to seconds and kept on the CPU."""
     out = tmp_path / "atari-gpu"
-    run_bench(
-        "atari.py",
-        "--mode",
-        "gpu",
-        "--quick",
-        "--device",
-        "cpu",
-        "--num-envs",
-        "2",
-        "--games",
-        "Freeway",
-        "--steps",
-        "120",
-        "--out",
-        str(out),
-        "--no-figures",
-    )
+    run_quick("atari.py", out, mode="gpu", device="cpu", num_envs=2, games="Freeway", steps=120)
     results = assert_atari_results(out, "gpu", "Freeway", 120)
     assert (results["settings"]["trainer"], results["settings"]["num_envs"]) == ("VectorTrainer", 2)
     for run in results["runs"]:
