@@ -21,12 +21,11 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch import nn
 
 from fear_ros.config import CommonConfig, ConfigError, FearConfig
 from fear_ros.core.buffers import FearBuffers
-from fear_ros.core.device import fused_if_supported
-from fear_ros.core.networks import architecture_fingerprint, build_network
+from fear_ros.core.fear import BalancedLearner, FearModel
+from fear_ros.core.networks import architecture_fingerprint
 from fear_ros.core.seeding import derive_seed, make_rng
 from fear_ros.core.spaces import is_image_observation
 
@@ -136,8 +135,11 @@ def command_state_size(observation_shape: Sequence[int], observation_dtype: str)
     return int(np.prod(observation_shape, dtype=np.int64)) if len(observation_shape) else 1
 
 
-class CommandFearModel:
+class CommandFearModel(FearModel):
     """F(s, u): an MLP on ``concat(state, encoding.encode(command))`` with one logit; BCE like F(s).
+
+    A :class:`~fear_ros.core.fear.FearModel` on the concatenated rows (its update, snapshots and replica
+    copy are F(s)'s); scoring takes states and commands apart, and the fingerprint covers the encoding.
 
     Args:
         state_size: Width of the (flattened) state vector.
@@ -160,12 +162,9 @@ class CommandFearModel:
         self.state_size = int(state_size)
         self.encoding = encoding
         self.input_size = self.state_size + encoding.size
-        self.device = device
-        self.network: nn.Module = build_network(
-            (self.input_size,), "float32", list(hidden_sizes), 1, derive_seed(seed, "command_fear_network")
-        ).to(device)
-        self.optimizer = torch.optim.Adam(self.network.parameters(), lr=learning_rate, **fused_if_supported(device))
-        self.num_parameters = sum(p.numel() for p in self.network.parameters())
+        super().__init__(
+            (self.input_size,), "float32", list(hidden_sizes), learning_rate, seed, device, "command_fear_network"
+        )
         # Architecture *and* encoding: a replica refuses a snapshot whose inputs mean something else
         # (other limits, another action count), even when the shapes happen to agree.
         description = json.dumps(
@@ -203,37 +202,6 @@ class CommandFearModel:
         rows[:, self.state_size :] = encoded
         return self.score_inputs(rows)
 
-    def update(self, danger_inputs: np.ndarray, safe_inputs: np.ndarray) -> float:
-        """One gradient step on a balanced batch of input rows (danger labelled 1, safe 0); returns the loss."""
-        inputs = torch.from_numpy(np.concatenate([danger_inputs, safe_inputs]).astype(np.float32)).to(self.device)
-        labels = torch.cat([torch.ones(len(danger_inputs)), torch.zeros(len(safe_inputs))]).to(self.device)
-        loss = nn.functional.binary_cross_entropy_with_logits(self.network(inputs).squeeze(-1), labels)
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.optimizer.step()
-        return float(loss.detach())
-
-    def flat_parameters(self) -> np.ndarray:
-        """All parameters as one float32 vector (what a ``command_fear_model`` snapshot carries)."""
-        vector = nn.utils.parameters_to_vector(self.network.parameters())
-        return vector.detach().to("cpu", torch.float32).numpy()
-
-    def load_flat_parameters(self, vector: np.ndarray) -> None:
-        """Overwrite the parameters from :meth:`flat_parameters` of a model with the same fingerprint."""
-        vector = np.asarray(vector, dtype=np.float32)
-        if vector.shape != (self.num_parameters,):
-            raise ValueError(f"F(s, u) snapshot has {vector.size} parameters, this model has {self.num_parameters}")
-        if not np.all(np.isfinite(vector)):
-            raise ValueError("F(s, u) snapshot holds NaN or infinite parameters")
-        with torch.no_grad():
-            nn.utils.vector_to_parameters(torch.from_numpy(vector.copy()).to(self.device), self.network.parameters())
-
-    def copy_from(self, other: CommandFearModel) -> None:
-        """Make this replica equal to ``other`` (in-process snapshot)."""
-        if other.fingerprint != self.fingerprint:
-            raise ValueError(f"F(s, u) of architecture {other.fingerprint} cannot replace {self.fingerprint}")
-        self.network.load_state_dict(other.network.state_dict())
-
     def state_dict(self) -> dict:
         return {
             "network": self.network.state_dict(),
@@ -261,7 +229,7 @@ def build_command_fear_model(
     return CommandFearModel(state_size, encoding, common.hidden_sizes, fear.fear_learning_rate, common.seed, device)
 
 
-class CommandFearLearner:
+class CommandFearLearner(BalancedLearner):
     """D_D and D_S of (state, executed command) pairs and F(s, u): the same k_r labelling and updates as F(s).
 
     Feed it with :meth:`observe` once per executed command. Its seed streams are its own
@@ -277,23 +245,20 @@ class CommandFearLearner:
         encoding: CommandEncoding,
         device: torch.device,
     ) -> None:
-        self.config = fear_config
         self.encoding = encoding
         self.state_size = int(state_size)
-        self.model = build_command_fear_model(common, fear_config, state_size, encoding, device)
-        self.buffers = FearBuffers(
+        model = build_command_fear_model(common, fear_config, state_size, encoding, device)
+        buffers = FearBuffers(
             fear_radius=fear_config.fear_radius,
             danger_capacity=fear_config.danger_capacity,
             safe_capacity=fear_config.safe_capacity,
-            state_shape=(self.model.input_size,),
+            state_shape=(model.input_size,),
             state_dtype="float32",
             policy=fear_config.buffer_policy,
             seed=derive_seed(common.seed, "command_fear_holdout"),
             holdout_fraction=fear_config.holdout_fraction,
         )
-        self.rng = make_rng(common.seed, "command_fear_sampling")
-        self.updates = 0
-        self.last_loss: float | None = None
+        self._set_up(fear_config, model, buffers, make_rng(common.seed, "command_fear_sampling"))
 
     def observe(
         self,
@@ -314,23 +279,6 @@ class CommandFearLearner:
         row = self.model.inputs(np.asarray(state, np.float32).reshape(1, -1), _one(command, self.encoding))[0]
         return label_pair(self.buffers, row, next_catastrophe, next_terminated, next_truncated, source)
 
-    def interrupt(self, source: Hashable = 0) -> None:
-        """A record went missing: ``source``'s open window stays unlabelled (as F(s)'s does)."""
-        self.buffers.interrupt(source)
-
-    def train_step(self, step: int) -> float | None:
-        """After env step ``step`` (1-based): one balanced update if due and both buffers hold pairs."""
-        if step < self.config.fear_warmup_steps or not self.buffers.ready():
-            return None
-        if step % self.config.fear_train_frequency:
-            return None
-        half = self.config.fear_batch_size // 2
-        danger = self.buffers.danger.sample(half, self.rng)
-        safe = self.buffers.safe.sample(self.config.fear_batch_size - half, self.rng)
-        self.last_loss = self.model.update(danger, safe)
-        self.updates += 1
-        return self.last_loss
-
     def holdout(self) -> tuple[np.ndarray, np.ndarray]:
         """The held-out danger and safe input rows (never trained on), for calibration."""
         return self.buffers.danger_holdout.contents(), self.buffers.safe_holdout.contents()
@@ -345,20 +293,6 @@ class CommandFearLearner:
         counts = self.buffers.counts
         total = counts.danger + counts.safe
         return counts.danger / total if total else None
-
-    def state_dict(self) -> dict:
-        return {
-            "buffers": self.buffers.state_dict(),
-            "model": self.model.state_dict(),
-            "rng": self.rng.bit_generator.state,
-            "updates": self.updates,
-        }
-
-    def load_state_dict(self, state: dict) -> None:
-        self.model.load_state_dict(state["model"])
-        self.buffers.load_state_dict(state["buffers"])
-        self.rng.bit_generator.state = state["rng"]
-        self.updates = int(state["updates"])
 
 
 def label_pair(

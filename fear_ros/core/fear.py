@@ -31,10 +31,11 @@ class FearModel:
         learning_rate: float,
         seed: int,
         device: torch.device,
+        seed_stream: str = "fear_network",
     ) -> None:
         self.device = device
         self.network: nn.Module = build_network(
-            observation_shape, observation_dtype, hidden_sizes, 1, derive_seed(seed, "fear_network")
+            observation_shape, observation_dtype, hidden_sizes, 1, derive_seed(seed, seed_stream)
         ).to(device)
         self.optimizer = torch.optim.Adam(self.network.parameters(), lr=learning_rate, **fused_if_supported(device))
         self.fingerprint = architecture_fingerprint(self.network)
@@ -68,13 +69,18 @@ class FearModel:
 
     def load_flat_parameters(self, vector: np.ndarray) -> None:
         """Overwrite the parameters from :meth:`flat_parameters` output of the same architecture."""
+        vector = np.asarray(vector, dtype=np.float32)
         if vector.shape != (self.num_parameters,):
             raise ValueError(f"fear snapshot has {vector.size} parameters, this model has {self.num_parameters}")
+        if not np.all(np.isfinite(vector)):
+            raise ValueError("fear snapshot holds NaN or infinite parameters")
         with torch.no_grad():
-            nn.utils.vector_to_parameters(torch.from_numpy(vector).to(self.device), self.network.parameters())
+            nn.utils.vector_to_parameters(torch.from_numpy(vector.copy()).to(self.device), self.network.parameters())
 
     def copy_from(self, other: FearModel) -> None:
         """Make this replica equal to ``other`` (in-process snapshot)."""
+        if other.fingerprint != self.fingerprint:
+            raise ValueError(f"a fear model of architecture {other.fingerprint} cannot replace {self.fingerprint}")
         self.network.load_state_dict(other.network.state_dict())
 
     def state_dict(self) -> dict:
@@ -98,41 +104,26 @@ def build_fear_model(
     )
 
 
-class FearLearner:
-    """D_D, D_S and F together: label each record, then one balanced update per env step."""
+class BalancedLearner:
+    """What F(s) and F(s, u) learn alike: D_D and D_S, a model, and one balanced update per env step.
 
-    def __init__(
-        self,
-        common: CommonConfig,
-        config: FearConfig,
-        observation_shape: tuple[int, ...],
-        observation_dtype: str,
-        device: torch.device,
-    ) -> None:
+    Subclasses build the buffers, the model and the sampling stream with :meth:`_set_up`.
+    """
+
+    def _set_up(self, config: FearConfig, model: FearModel, buffers: FearBuffers, rng: np.random.Generator) -> None:
         self.config = config
-        self.buffers = FearBuffers(
-            fear_radius=config.fear_radius,
-            danger_capacity=config.danger_capacity,
-            safe_capacity=config.safe_capacity,
-            state_shape=tuple(observation_shape),
-            state_dtype=observation_dtype,
-            policy=config.buffer_policy,
-            seed=derive_seed(common.seed, "holdout"),
-            holdout_fraction=config.holdout_fraction,
-        )
-        self.model = build_fear_model(common, config, tuple(observation_shape), observation_dtype, device)
-        self.rng = make_rng(common.seed, "fear_sampling")
+        self.model = model
+        self.buffers = buffers
+        self.rng = rng
         self.updates = 0
         self.last_loss: float | None = None
 
-    def record(
-        self, state: np.ndarray, catastrophe: bool, terminated: bool, truncated: bool, source: Hashable = 0
-    ) -> list[np.ndarray]:
-        """Label one environment record; returns the states it labelled dangerous (:meth:`FearBuffers.record`)."""
-        return self.buffers.record(state, catastrophe, terminated, truncated, source)
+    def interrupt(self, source: Hashable = 0) -> None:
+        """A record went missing: ``source``'s open window can no longer be labelled."""
+        self.buffers.interrupt(source)
 
     def train_step(self, step: int) -> float | None:
-        """After env step ``step`` (1-based): one fear update if due and both buffers hold states."""
+        """After env step ``step`` (1-based): one update on a balanced batch, if due and both buffers hold rows."""
         if step < self.config.fear_warmup_steps or not self.buffers.ready():
             return None
         if step % self.config.fear_train_frequency:
@@ -144,15 +135,6 @@ class FearLearner:
         self.updates += 1
         return self.last_loss
 
-    def holdout_accuracy(self, threshold: float = 0.5) -> float | None:
-        """Balanced accuracy of F on the held-out danger and safe states, or None while either is empty."""
-        danger, safe = self.buffers.danger_holdout.contents(), self.buffers.safe_holdout.contents()
-        if len(danger) == 0 or len(safe) == 0:
-            return None
-        true_positive = float((self.model.score(danger) >= threshold).float().mean())
-        true_negative = float((self.model.score(safe) < threshold).float().mean())
-        return 0.5 * (true_positive + true_negative)
-
     def state_dict(self) -> dict:
         return {
             "buffers": self.buffers.state_dict(),
@@ -162,7 +144,48 @@ class FearLearner:
         }
 
     def load_state_dict(self, state: dict) -> None:
-        self.buffers.load_state_dict(state["buffers"])
+        """Model first: a checkpoint of another architecture fails before the buffers are touched."""
         self.model.load_state_dict(state["model"])
+        self.buffers.load_state_dict(state["buffers"])
         self.rng.bit_generator.state = state["rng"]
         self.updates = int(state["updates"])
+
+
+class FearLearner(BalancedLearner):
+    """D_D, D_S and F together: label each record, then one balanced update per env step."""
+
+    def __init__(
+        self,
+        common: CommonConfig,
+        config: FearConfig,
+        observation_shape: tuple[int, ...],
+        observation_dtype: str,
+        device: torch.device,
+    ) -> None:
+        buffers = FearBuffers(
+            fear_radius=config.fear_radius,
+            danger_capacity=config.danger_capacity,
+            safe_capacity=config.safe_capacity,
+            state_shape=tuple(observation_shape),
+            state_dtype=observation_dtype,
+            policy=config.buffer_policy,
+            seed=derive_seed(common.seed, "holdout"),
+            holdout_fraction=config.holdout_fraction,
+        )
+        model = build_fear_model(common, config, tuple(observation_shape), observation_dtype, device)
+        self._set_up(config, model, buffers, make_rng(common.seed, "fear_sampling"))
+
+    def record(
+        self, state: np.ndarray, catastrophe: bool, terminated: bool, truncated: bool, source: Hashable = 0
+    ) -> list[np.ndarray]:
+        """Label one environment record; returns the states it labelled dangerous (:meth:`FearBuffers.record`)."""
+        return self.buffers.record(state, catastrophe, terminated, truncated, source)
+
+    def holdout_accuracy(self, threshold: float = 0.5) -> float | None:
+        """Balanced accuracy of F on the held-out danger and safe states, or None while either is empty."""
+        danger, safe = self.buffers.danger_holdout.contents(), self.buffers.safe_holdout.contents()
+        if len(danger) == 0 or len(safe) == 0:
+            return None
+        true_positive = float((self.model.score(danger) >= threshold).float().mean())
+        true_negative = float((self.model.score(safe) < threshold).float().mean())
+        return 0.5 * (true_positive + true_negative)
