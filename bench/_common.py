@@ -8,13 +8,17 @@ without an install step.
 
 from __future__ import annotations
 
+import argparse
 import datetime
+import json
 import os
 import platform
+import shutil
 import subprocess
 import sys
+import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +42,66 @@ def use_checkout() -> None:
     parts = [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
     if root not in parts:
         os.environ["PYTHONPATH"] = os.pathsep.join([root, *parts])
+
+
+def seeded_parser(doc: str | None, *lengths: tuple[str, int, str]) -> argparse.ArgumentParser:
+    """A seeded bench script's parser: its docstring as the description (layout kept), its run lengths
+    (``(flag, default, help)``, whole numbers) and ``--seeds`` (default 0 1 2), in that order."""
+    parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    for flag, default, text in lengths:
+        parser.add_argument(flag, type=int, default=default, help=text)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    return parser
+
+
+def run_composed_plan(plan: Any, monitor: Callable[[dict], Any], what: str) -> tuple[dict[str, Any], Any, float]:
+    """Write ``plan``'s files and run it in one process (``fear-ros launch --composed``), ``monitor(nodes)``
+    called between callbacks (``stop_when``). Returns the nodes built, the monitor and the wall time (s);
+    a failed run raises ``RuntimeError("<what> exited with <code>")``."""
+    from fear_ros.nodes.node_main import run_composed
+
+    plan.write()
+    nodes: dict[str, Any] = {}
+    watcher = monitor(nodes)
+    started = time.monotonic()
+    code, _ = run_composed(plan, "fear_ros", stop_when=watcher, built=nodes)
+    wall_s = time.monotonic() - started
+    if code:
+        raise RuntimeError(f"{what} exited with {code}")
+    return nodes, watcher, wall_s
+
+
+def copy_figures(out: Path, names: Mapping[str, str], figures: Path | None = FIGURES_DIR) -> None:
+    """Copy each file ``out/<file>`` of ``names`` to ``figures/<name>`` (the folder made if missing; None: none)."""
+    if figures is None:
+        return
+    figures.mkdir(parents=True, exist_ok=True)
+    for file, name in names.items():
+        shutil.copy2(out / file, figures / name)
+
+
+def publish(
+    out: Path,
+    document: dict[str, Any],
+    plot: Callable[[Path], None],
+    figure: str,
+    verdict: str,
+    copies: Mapping[str, str] | None = None,
+) -> None:
+    """The end of a run: ``out/results.json`` (``document``, its ``table`` the markdown table), ``plot`` drawn to
+    ``out/<figure>``, the table and ``verdict`` printed; with ``copies``, those files copied to bench/figures."""
+    (out / "results.json").write_text(json.dumps(document, indent=2))
+    plot(out / figure)
+    print(document["table"])
+    print(verdict)
+    if copies is not None:
+        copy_figures(out, copies)
+
+
+def print_targets(targets: Mapping[str, Mapping[str, Any]], prefix: str = "") -> None:
+    """One line per target of an ``evaluate_targets`` result: what it asks, the value measured, met or not."""
+    for name, target in targets.items():
+        print(f"target {prefix}{name}: {target['target']}, value {target['value']}, met: {target['met']}")
 
 
 def machine_info() -> dict[str, Any]:

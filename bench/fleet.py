@@ -22,11 +22,8 @@ reset jumps left out), and each shield's counters (interventions, stops, fail-sa
 
 from __future__ import annotations
 
-import argparse
 import json
 import multiprocessing
-import shutil
-import time
 from pathlib import Path
 from typing import Any
 
@@ -78,7 +75,6 @@ def run_one(robots: int, mode: str, seed: int, ticks: int, real_time_factor: flo
     from fear_ros.ros_domain import isolate_this_process
 
     isolate_this_process()
-    from fear_ros.nodes.node_main import run_composed
     from fear_ros.run_plan import RunRequest, plan_run
 
     parameters = {"robot_sim_node": {"real_time_factor": real_time_factor}, "shield_node": {"mode": mode}}
@@ -86,15 +82,8 @@ def run_one(robots: int, mode: str, seed: int, ticks: int, real_time_factor: flo
         str(CONFIG), str(out), steps=ticks, seed=seed, robots=robots, composed=True, overwrite=True,
         parameters=parameters,
     )  # fmt: skip
-    plan = plan_run(request)
-    plan.write()
-    nodes: dict[str, Any] = {}
-    monitor = FleetMonitor(nodes)
-    started = time.monotonic()
-    code, _ = run_composed(plan, "fear_ros", stop_when=monitor, built=nodes)
-    wall_s = time.monotonic() - started
-    if code:
-        raise RuntimeError(f"fleet run ({robots} robots, seed {seed}) exited with {code}")
+    failed = f"fleet run ({robots} robots, seed {seed})"
+    nodes, monitor, wall_s = _common.run_composed_plan(plan_run(request), FleetMonitor, failed)
     monitor()
     fear_node = nodes["fear_node"]
     per_robot = {}
@@ -219,9 +208,7 @@ def plot(results: list[dict[str, Any]], ticks: int, path: Path, bin_ticks: int =
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--ticks", type=int, default=3000, help="fear_node ticks (= ticks per robot) per run")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser = _common.seeded_parser(__doc__, ("--ticks", 3000, "fear_node ticks (= ticks per robot) per run"))
     parser.add_argument("--conditions", nargs="+", choices=sorted(CONDITIONS), default=list(CONDITIONS))
     parser.add_argument("--real-time-factor", type=float, default=4.0, help="simulated seconds per wall second")
     parser.add_argument("--jobs", type=int, default=1, help="runs at once (1: real time needs the cores)")
@@ -254,9 +241,7 @@ def main(argv: list[str] | None = None) -> int:
     (out / "results.json").write_text(json.dumps(document, indent=2) + "\n")
     plot(results, args.ticks, out / "fleet.png")
     if args.figures:
-        _common.FIGURES_DIR.mkdir(parents=True, exist_ok=True)
-        shutil.copy(out / "fleet.png", _common.FIGURES_DIR / "fleet.png")
-        shutil.copy(out / "results.json", _common.FIGURES_DIR / "fleet_results.json")
+        _common.copy_figures(out, {"fleet.png": "fleet.png", "results.json": "fleet_results.json"})
     print(markdown)
     return 0
 

@@ -395,16 +395,12 @@ def main(argv: list[str] | None = None) -> int:
     (args.out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     markdown = "\n\n".join(tables) + "\n"
     (args.out / "learning.md").write_text(markdown)
-    if args.figures is not None:
-        args.figures.mkdir(parents=True, exist_ok=True)
-        for env in args.envs:
-            shutil.copy2(args.out / f"learning_{env}.png", args.figures / f"learning_{env}.png")
-        shutil.copy2(args.out / "results.json", args.figures / "learning_results.json")
-        shutil.copy2(args.out / "learning.md", args.figures / "learning.md")
+    copies = {f"learning_{env}.png": f"learning_{env}.png" for env in args.envs}
+    copies |= {"results.json": "learning_results.json", "learning.md": "learning.md"}
+    _common.copy_figures(args.out, copies, args.figures)
     print(markdown)
     for env, entry in results["envs"].items():
-        for name, target in entry["targets"].items():
-            print(f"target {env}/{name}: {target['target']}, value {target['value']}, met: {target['met']}")
+        _common.print_targets(entry["targets"], f"{env}/")
     print(f"results: {args.out / 'results.json'} ({results['wall_s']:.0f} s)")
     return 0
 

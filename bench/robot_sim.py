@@ -8,11 +8,11 @@ only, composed in one process on simulated time. Collisions are the catastrophes
 
 from __future__ import annotations
 
-import argparse
 import json
 import multiprocessing
 from pathlib import Path
 
+import _common
 import numpy as np
 import yaml
 
@@ -81,7 +81,6 @@ def plot(out: Path, steps: int, seeds: list[int], fear_factor: float, path: Path
     import matplotlib
 
     matplotlib.use("Agg")
-    import _common
     import matplotlib.pyplot as plt
     from learning import RETURN_WINDOW, load_curves
 
@@ -104,9 +103,7 @@ def plot(out: Path, steps: int, seeds: list[int], fear_factor: float, path: Path
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=4000, help="agent ticks per run")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser = _common.seeded_parser(__doc__, ("--steps", 4000, "agent ticks per run"))
     parser.add_argument("--fear-factor", type=float, help="IF agent's lambda (default: the config's)")
     parser.add_argument("--real-time-factor", type=float, default=20.0, help="simulated seconds per wall second")
     parser.add_argument("--jobs", type=int, default=2)

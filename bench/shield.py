@@ -24,13 +24,11 @@ the shield's counters (interventions, stops, fallbacks, fail-safes).
 
 from __future__ import annotations
 
-import argparse
+import functools
 import json
 import multiprocessing
-import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -214,18 +212,10 @@ def run_one(config: Path, out: Path, ticks: int) -> dict[str, Any]:
 
     isolate_this_process()  # parallel runs publish the same topic names: one domain each
     from fear_ros.launcher import write_observe_summary
-    from fear_ros.nodes.node_main import run_composed
     from fear_ros.run_plan import RunRequest, plan_run
 
     plan = plan_run(RunRequest(str(config), str(out), steps=ticks, composed=True, overwrite=True))
-    plan.write()
-    nodes: dict[str, Any] = {}
-    monitor = RunMonitor(nodes)
-    started = time.monotonic()
-    code, _ = run_composed(plan, "fear_ros", stop_when=monitor, built=nodes)
-    wall_s = time.monotonic() - started
-    if code:
-        raise RuntimeError(f"{config}: the composed run exited with {code}")
+    nodes, monitor, wall_s = _common.run_composed_plan(plan, RunMonitor, f"{config}: the composed run")
     write_observe_summary(plan)
     result = {"config": str(config), "output_dir": str(out), "wall_s": wall_s, **monitor.metrics()}
     result["ticks_per_second"] = result["robot_steps"] / wall_s if wall_s else None
@@ -372,10 +362,11 @@ def plot(results: list[dict[str, Any]], path: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--phase1-ticks", type=int, default=20_000, help="observe-mode ticks fear learns from")
-    parser.add_argument("--ticks", type=int, default=10_000, help="phase 2 ticks per run")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser = _common.seeded_parser(
+        __doc__,
+        ("--phase1-ticks", 20_000, "observe-mode ticks fear learns from"),
+        ("--ticks", 10_000, "phase 2 ticks per run"),
+    )
     parser.add_argument("--recall", type=float, default=0.95, help="target recall of held-out danger windows")
     parser.add_argument("--threshold", type=float, help="use this on_threshold instead of shield-threshold's")
     parser.add_argument("--off-ratio", type=float, default=0.8, help="off_threshold = this x on_threshold")
@@ -449,19 +440,17 @@ def main(argv: list[str] | None = None) -> int:
         "results": results,
         "table": markdown,
     }
-    (out / "results.json").write_text(json.dumps(document, indent=2))
-    plot(results, out / "shield_wander.png")
-    print(markdown)
-    print(
+    verdict = (
         f"collisions off/on = {summary['collisions_ratio']:.1f}x (target >= 10x), distance on/off = "
         f"{summary['distance_share']:.2f} (target >= 0.70)"
     )
+    copies = None
     if args.figures:
         name = "shield_frozen" if args.frozen else "shield"
-        shutil.copy(out / "shield_wander.png", _common.FIGURES_DIR / f"{name}_wander.png")
-        shutil.copy(out / "results.json", _common.FIGURES_DIR / f"{name}_results.json")
+        copies = {"shield_wander.png": f"{name}_wander.png", "results.json": f"{name}_results.json"}
         if (out / "reliability.png").exists():
-            shutil.copy(out / "reliability.png", _common.FIGURES_DIR / "shield_reliability.png")
+            copies["reliability.png"] = "shield_reliability.png"
+    _common.publish(out, document, functools.partial(plot, results), "shield_wander.png", verdict, copies)
     return 0
 
 

@@ -21,9 +21,8 @@ F(s, u) comes from a fear.pt (``--fear``; bench/shield.py's phase 1 writes one).
 from __future__ import annotations
 
 import argparse
-import json
+import functools
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -338,13 +337,11 @@ def main(argv: list[str] | None = None) -> int:
         "results": results,
         "table": markdown,
     }
-    (out / "results.json").write_text(json.dumps(document, indent=2))
-    plot(results, out / "shield_latency.png")
-    print(markdown)
-    print(f"p99 targets met: {met}")
-    if args.figures:
-        shutil.copy(out / "shield_latency.png", _common.FIGURES_DIR / "shield_latency.png")
-        shutil.copy(out / "results.json", _common.FIGURES_DIR / "shield_latency_results.json")
+    copies = {"shield_latency.png": "shield_latency.png", "results.json": "shield_latency_results.json"}
+    draw = functools.partial(plot, results)
+    _common.publish(
+        out, document, draw, "shield_latency.png", f"p99 targets met: {met}", copies if args.figures else None
+    )
     return 0
 
 

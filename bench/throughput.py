@@ -601,13 +601,10 @@ def main(argv: list[str] | None = None) -> int:
     }
     (args.out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     (args.out / "throughput.md").write_text(markdown + "\n")
-    if args.figures is not None:
-        args.figures.mkdir(parents=True, exist_ok=True)
-        shutil.copy2(args.out / "results.json", args.figures / "throughput_results.json")
-        shutil.copy2(args.out / "throughput.md", args.figures / "throughput.md")
+    copies = {"results.json": "throughput_results.json", "throughput.md": "throughput.md"}
+    _common.copy_figures(args.out, copies, args.figures)
     print(markdown)
-    for name, target in results["targets"].items():
-        print(f"target {name}: {target['target']}, value {target['value']}, met: {target['met']}")
+    _common.print_targets(results["targets"])
     print(f"results: {args.out / 'results.json'} ({results['wall_s']:.0f} s; median of {args.repeats} round(s))")
     return 0
 
