@@ -108,6 +108,22 @@ def split_episodes(count: int, holdout_fraction: float, rng: np.random.Generator
     return mask
 
 
+def evaluation_buffers(
+    config: ExperimentConfig,
+    episodes: Sequence[Sequence[StepRecord]],
+    held_out: np.ndarray,
+    shape: tuple[int, ...],
+    dtype: str,
+    seed_stream: str,
+) -> FearBuffers:
+    """Buffers big enough for every held-out record, labelled with the run's k_r (evaluation only)."""
+    held_records = sum(len(e) for e, held in zip(episodes, held_out, strict=True) if held)
+    capacity = held_records + 1
+    return FearBuffers(
+        config.fear.fear_radius, capacity, capacity, shape, dtype, "fifo", derive_seed(config.common.seed, seed_stream)
+    )
+
+
 def score_states(model: FearModel, states: np.ndarray) -> np.ndarray:
     """F(s) for many states, in chunks (frame stacks would not fit one batch)."""
     if len(states) == 0:
@@ -227,16 +243,7 @@ def train_fear_from_bags(
     device = select_device(config.common.device)
     offline_fear = dataclasses.replace(config.fear, holdout_fraction=0.0, fear_warmup_steps=0, fear_train_frequency=1)
     learner = FearLearner(config.common, offline_fear, shape, dtype, device)
-    held_records = sum(len(e) for e, held in zip(episodes, held_out, strict=True) if held)
-    evaluation = FearBuffers(
-        config.fear.fear_radius,
-        held_records + 1,
-        held_records + 1,
-        shape,
-        dtype,
-        "fifo",
-        derive_seed(config.common.seed, "holdout"),
-    )
+    evaluation = evaluation_buffers(config, episodes, held_out, shape, dtype, "holdout")
     for episode, held in zip(episodes, held_out, strict=True):
         label_episode(evaluation if held else learner.buffers, episode)
     if not learner.buffers.ready():
@@ -328,15 +335,8 @@ def _train_command_fear(
         return None, {"skipped": str(err)}
     encoding = command_encoding_for(msgtypes.pop(), config, num_actions)
     learner = CommandFearLearner(config.common, offline_fear, state_size, encoding, device)
-    held_records = sum(len(e) for e, held in zip(episodes, held_out, strict=True) if held)
-    evaluation = FearBuffers(
-        config.fear.fear_radius,
-        held_records + 1,
-        held_records + 1,
-        (learner.model.input_size,),
-        "float32",
-        "fifo",
-        derive_seed(config.common.seed, "command_fear_holdout"),
+    evaluation = evaluation_buffers(
+        config, episodes, held_out, (learner.model.input_size,), "float32", "command_fear_holdout"
     )
     commands_of = {id(r): c for r, c in found}
     # ``episodes`` lists each recording's episodes in order; walk them the same way to know their bag.

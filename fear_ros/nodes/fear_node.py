@@ -45,7 +45,7 @@ from fear_ros.core.command_fear import (
 )
 from fear_ros.core.command_records import CommandRecordPairing
 from fear_ros.core.danger_log import DANGER_LOG, DangerLog
-from fear_ros.core.fear import FearLearner
+from fear_ros.core.fear import BalancedLearner, FearLearner
 from fear_ros.core.schedules import is_due
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
@@ -316,21 +316,15 @@ class FearNode(FearRosNode):
         if learner is not None:
             counts = learner.buffers.counts
             values.update(
-                danger_size=len(learner.buffers.danger),
-                safe_size=len(learner.buffers.safe),
+                learning_values(learner),
                 catastrophes=counts.catastrophes,
                 unlabelled=counts.unlabelled,
-                fear_updates=learner.updates,
-                fear_loss=learner.last_loss,
                 holdout_accuracy=learner.holdout_accuracy(),
             )
         if self.command_learner is not None:
-            command, pairing = self.command_learner, self.command_pairing.counts
+            pairing = self.command_pairing.counts
             values.update(
-                command_danger_size=len(command.buffers.danger),
-                command_safe_size=len(command.buffers.safe),
-                command_fear_updates=command.updates,
-                command_fear_loss=command.last_loss,
+                learning_values(self.command_learner, "command_"),
                 command_pairs=pairing.pairs,
                 command_unpaired=pairing.unpaired,
                 command_bad=pairing.bad_commands,
@@ -376,6 +370,16 @@ class FearNode(FearRosNode):
         self.run_log.results(
             f"stopped at step {self.steps}{ticks} with D_D {len(self.learner.buffers.danger)}{also}", files
         )
+
+
+def learning_values(learner: BalancedLearner, prefix: str = "") -> dict[str, object]:
+    """A learner's buffer sizes, update count and last loss, as fear_node's diagnostics name them."""
+    return {
+        f"{prefix}danger_size": len(learner.buffers.danger),
+        f"{prefix}safe_size": len(learner.buffers.safe),
+        f"{prefix}fear_updates": learner.updates,
+        f"{prefix}fear_loss": learner.last_loss,
+    }
 
 
 def main(args: list[str] | None = None) -> int:
