@@ -281,6 +281,22 @@ def test_observe_mode_passes_everything_and_reports_what_filter_would_send(make_
     assert float(state["sent_danger"]) == pytest.approx(DANGEROUS, abs=1e-4)
 
 
+def test_during_the_warm_up_commands_pass_until_a_snapshot_of_shield_from_step(make_ros):
+    """An untrained F(s, u) must not pick the data it learns from: pass (and report) until fear step 500."""
+    ros = make_ros(shield_from_step=500)
+    shield = ros.start()
+    ros.publish_model(hand_made_model(), step=100)
+    ros.spin_until(lambda: shield.model_ready)
+    cmd = ros.command_publisher()
+    ros.obstacle(1.0)
+    assert pair(ros.request(cmd, *FAST)) == FAST, "warm-up: a dangerous command still passes"
+    ros.spin_until(lambda: ros.states)
+    assert ros.states[-1]["message"] == "observe: would replaced"
+    ros.publish_model(hand_made_model(), step=500)
+    ros.spin_until(lambda: shield.model_step == 500)
+    assert pair(ros.request(cmd, *FAST)) == HALF, "shielding once the model is of step 500"
+
+
 def test_stop_only_mode_stops_instead_of_a_dangerous_command(make_shielding):
     ros = make_shielding(mode="stop_only")
     cmd = ros.cmd

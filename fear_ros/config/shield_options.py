@@ -130,6 +130,14 @@ class ShieldNodeOptions(ShieldOptions):
         "",
         "Start from the F(s, u) in this fear.pt (a run's, or fear-ros fear-from-bag's); newer snapshots replace it.",
     )
+    shield_from_step: int = param(
+        0,
+        "Warm-up: pass every command through (as observe mode) until a snapshot of at least this fear step (or a "
+        "fear.pt) arrives; an untrained F(s, u) scores about 0.5 everywhere, and its arbitrary replacements "
+        "would decide which data it learns from. 0: shield from the first model.",
+        0,
+        10**12,
+    )
 
     def check(self) -> None:
         """ShieldOptions' rules, and a state to judge commands in."""

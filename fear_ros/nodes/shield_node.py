@@ -78,7 +78,6 @@ class ShieldNode(FearRosNode, LifecycleNode):
         self.common = declare_config(self, CommonConfig)
         self.options = declare_config(self, ShieldNodeOptions)
         options = self.options
-        self.mode = ShieldMode(options.mode)
         self.twist_mode = options.command_type != "action"
         self.stamped = options.command_type == "twist_stamped"
         default_in, default_out = DEFAULT_TOPICS[options.command_type]
@@ -109,6 +108,9 @@ class ShieldNode(FearRosNode, LifecycleNode):
 
     def _reset_configuration(self) -> None:
         """Forget everything configure built (the state after cleanup)."""
+        #: False during the warm-up (``shield_from_step``): commands pass as in observe mode, and are reported.
+        self.shielding = self.options.shield_from_step == 0
+        self.mode = ShieldMode(self.options.mode) if self.shielding else ShieldMode.OBSERVE
         self.replica: CommandFearModel | None = None
         self.model_ready = False
         self.model_step = -1
@@ -155,6 +157,7 @@ class ShieldNode(FearRosNode, LifecycleNode):
         if options.initial_fear_checkpoint:
             self._load_checkpoint(Path(options.initial_fear_checkpoint))
         self.shield = Shield(options, self.space)
+        self.shield.mode = self.mode
         message_type = Int32 if not self.twist_mode else TwistStamped if self.stamped else Twist
         overriding = QoSOverridingOptions.with_default_policies()
         in_qos = TWIST_IN_QOS if self.twist_mode else ACTION_QOS
@@ -205,6 +208,7 @@ class ShieldNode(FearRosNode, LifecycleNode):
         self.model_step = int(payload.get("step", 0))
         self.model_source = f"{path} (step {self.model_step})"
         self.model_from_checkpoint = True
+        self._end_warm_up()
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.active = True
@@ -294,6 +298,17 @@ class ShieldNode(FearRosNode, LifecycleNode):
         self.model_ready = True
         self.model_step = step
         self.counts["snapshots_loaded"] += 1
+        self._end_warm_up()
+
+    def _end_warm_up(self) -> None:
+        """Start shielding once the model is trained enough: a fear.pt, or a snapshot of ``shield_from_step``."""
+        if self.shielding or not (self.model_from_checkpoint or self.model_step >= self.options.shield_from_step):
+            return
+        self.shielding = True
+        self.mode = ShieldMode(self.options.mode)
+        if self.shield is not None:
+            self.shield.mode = self.mode
+        self.get_logger().info(f"F(s, u) of fear step {self.model_step}: warm-up over, shielding ({self.mode.value})")
 
     def _request_of(self, msg: Any, now_ns: int) -> Any:
         """The command a message asks for (float pair or action index); MessageRejected for bad input."""
