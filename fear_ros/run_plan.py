@@ -42,6 +42,7 @@ from fear_ros.shield_wiring import (
     shield_parameters,
     shield_wiring_note,
 )
+from fear_ros.topics import join_namespace
 
 PACKAGE = "fear_ros"
 
@@ -411,11 +412,6 @@ def robot_namespaces(count: int) -> list[str]:
     return [f"robot{k}" for k in range(1, count + 1)]
 
 
-def _join_namespace(*parts: str) -> str:
-    names = [part.strip("/") for part in parts if part.strip("/")]
-    return "/" + "/".join(names) if names else ""
-
-
 def _nodes_and_files(
     request: RunRequest, parameters: ParameterFile, output_dir: Path, record: bool
 ) -> tuple[list[NodeSpec], dict[Path, dict[str, Any]]]:
@@ -429,7 +425,7 @@ def _nodes_and_files(
         },
     }
     namespace = request.namespace
-    nodes = [NodeSpec("recorder_node", _join_namespace(namespace), params_path)] if record else []
+    nodes = [NodeSpec("recorder_node", join_namespace(namespace), params_path)] if record else []
     if parameters.experiment.fear_node.learn_from == "observe":
         # The robot, fear_node sampling it, the shield, then the controller that drives it: no env or agent node.
         # A fleet has every robot's own nodes in robot<i>/ on its own file, and the one fear_node above them.
@@ -443,15 +439,15 @@ def _nodes_and_files(
         def each_robot(name: str) -> list[NodeSpec]:
             if name not in parameters.other_nodes:
                 return []
-            return [NodeSpec(name, _join_namespace(namespace, r), f) for r, f in zip(robots, robot_files, strict=True)]
+            return [NodeSpec(name, join_namespace(namespace, r), f) for r, f in zip(robots, robot_files, strict=True)]
 
         nodes += each_robot("robot_sim_node")
-        nodes.append(NodeSpec("fear_node", _join_namespace(namespace), params_path))
+        nodes.append(NodeSpec("fear_node", join_namespace(namespace), params_path))
         nodes += each_robot("shield_node") + each_robot("wander_node")
         return nodes, files
     if parameters.experiment.agent_node.stepping == "realtime":
         if "robot_sim_node" in parameters.other_nodes:  # else the user's robot stack is the env side
-            nodes.append(NodeSpec("robot_sim_node", _join_namespace(namespace), params_path))
+            nodes.append(NodeSpec("robot_sim_node", join_namespace(namespace), params_path))
     elif request.robots > 1:
         for index, robot in enumerate(robot_namespaces(request.robots)):
             # A node section beats -p on the command line, so each robot gets its own file (its env seed).
@@ -462,11 +458,11 @@ def _nodes_and_files(
                 env["step_log_path"] = str(output_dir / f"env_steps_{robot}.jsonl")
             robot_params = output_dir / f"params_{robot}.yaml"
             files[robot_params] = robot_document
-            nodes.append(NodeSpec("env_node", _join_namespace(namespace, robot), robot_params))
+            nodes.append(NodeSpec("env_node", join_namespace(namespace, robot), robot_params))
     else:
-        nodes.append(NodeSpec("env_node", _join_namespace(namespace), params_path))
-    nodes.append(NodeSpec("fear_node", _join_namespace(namespace), params_path))
+        nodes.append(NodeSpec("env_node", join_namespace(namespace), params_path))
+    nodes.append(NodeSpec("fear_node", join_namespace(namespace), params_path))
     if "shield_node" in parameters.other_nodes:  # before the agent, so its first command is shielded
-        nodes.append(NodeSpec("shield_node", _join_namespace(namespace), params_path))
-    nodes.append(NodeSpec("agent_node", _join_namespace(namespace), params_path))
+        nodes.append(NodeSpec("shield_node", join_namespace(namespace), params_path))
+    nodes.append(NodeSpec("agent_node", join_namespace(namespace), params_path))
     return nodes, files

@@ -11,7 +11,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from fear_ros.config import ConfigError, ExperimentConfig, ParameterFile, node_section
+from fear_ros import topics
+from fear_ros.config import ConfigError, ExperimentConfig, ParameterFile, ShieldNodeOptions, coerce, node_section
 
 
 def shield_wiring_note(parameters: ParameterFile) -> str | None:
@@ -54,8 +55,6 @@ def shield_parameters(experiment: ExperimentConfig, values: dict[str, Any]) -> d
     fear_node's ``command_max_linear_x`` / ``command_max_angular_z``. And it needs an F(s, u) at all:
     fear_node's ``command_fear``, or an ``initial_fear_checkpoint``.
     """
-    from fear_ros.config import ShieldNodeOptions, coerce
-
     section = node_section("shield_node")
     values = dict(values)
     fear, fear_node, agent_node = experiment.fear, experiment.fear_node, experiment.agent_node
@@ -92,9 +91,7 @@ def shield_parameters(experiment: ExperimentConfig, values: dict[str, Any]) -> d
 def fleet_shield_parameters(namespace: str, values: dict[str, Any]) -> dict[str, Any]:
     """What a shield in ``robot<i>/`` needs to use the fleet's one F(s, u): fear_node's snapshots by their
     absolute name, from that fear node only (its fully qualified name), unless the section says otherwise."""
-    from fear_ros import topics
-
-    fear_namespace = "/" + namespace.strip("/") if namespace.strip("/") else ""
+    fear_namespace = topics.join_namespace(namespace)
     filled = {}
     if "command_fear_model_topic" not in values:
         filled["command_fear_model_topic"] = f"{fear_namespace}/{topics.COMMAND_FEAR_MODEL}"
@@ -129,8 +126,6 @@ def agent_behind_shield(experiment: ExperimentConfig, shield: dict[str, Any]) ->
     ``twist``: the agent hears what the shield sends (``executed_command_topic``), so its records and replay
     hold the executed command, not the one it asked for. Observe mode has no agent.
     """
-    from fear_ros import topics
-
     agent = experiment.agent_node
     if experiment.fear_node.learn_from == "observe":
         return

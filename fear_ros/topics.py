@@ -18,3 +18,9 @@ DIAGNOSTICS = "/diagnostics"  #: diagnostic_msgs/DiagnosticArray, every node -> 
 def in_source(source: str, name: str) -> str:
     """Topic ``name`` of one record source (a robot namespace such as ``robot2``; ``''`` = this namespace)."""
     return f"{source}/{name}" if source else name
+
+
+def join_namespace(*parts: str) -> str:
+    """An absolute namespace from its parts (``('', 'robot2')`` -> ``'/robot2'``); ``''`` for the root."""
+    names = [part.strip("/") for part in parts if part.strip("/")]
+    return "/" + "/".join(names) if names else ""

@@ -85,7 +85,7 @@ def write_pipeline_bag(
     namespace: str = "",
 ) -> Path:
     """Write ``records`` on the pipeline topics as fear_ros' recorder would; returns the bag path."""
-    prefix = f"/{namespace.strip('/')}" if namespace.strip("/") else ""
+    prefix = topics.join_namespace(namespace)
     obs_type = observation_message_type(env_info.observation_shape, env_info.observation_dtype)
     obs_msgtype = "sensor_msgs/msg/Image" if obs_type.__name__ == "Image" else "std_msgs/msg/Float32MultiArray"
     step_topics = {
