@@ -10,6 +10,8 @@ For machines without ``ros2 launch``; users with a full ROS 2 install can use th
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import json
 import os
 import signal
@@ -30,6 +32,21 @@ STOP_GRACE_PROCESSES = 4
 
 #: A node's exit code for a fatal configuration or checkpoint error (node_main): respawning cannot help.
 FATAL_EXIT_CODE = 2
+
+#: Linux's prctl option that signals a child when its parent dies (linux/prctl.h).
+_PR_SET_PDEATHSIG = 1
+_LIBC = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True) if sys.platform == "linux" else None
+
+
+def _die_with_launcher() -> None:
+    """In the child, before exec: SIGTERM when the launcher dies, even by SIGKILL (a timeout, the OOM
+    killer). Otherwise its nodes would go on as orphans, training and publishing into the next run's graph."""
+    _LIBC.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+def start_node(command: list[str]) -> subprocess.Popen:
+    """One node process, in the launcher's environment, that does not outlive the launcher (on Linux)."""
+    return subprocess.Popen(command, env=os.environ.copy(), preexec_fn=_die_with_launcher if _LIBC else None)
 
 
 class Interrupted(RuntimeError):
@@ -192,7 +209,7 @@ def _run_processes(plan: RunPlan, progress: bool) -> int:
 
     apply_training_defaults()  # before the children start: they inherit the domain and discovery range
     commands = node_commands(plan)
-    processes = {name: subprocess.Popen(command, env=os.environ.copy()) for name, command in commands.items()}
+    processes = {name: start_node(command) for name, command in commands.items()}
     stop_signal = 0
 
     def request_stop(signum, frame) -> None:
@@ -224,9 +241,7 @@ def _run_processes(plan: RunPlan, progress: bool) -> int:
                     f"[fear_ros] {name} exited with {processes[name].returncode}: respawn {respawns[name]}/{respawn}",
                     file=sys.stderr,
                 )
-                processes[name] = subprocess.Popen(
-                    plan.node(name).command(plan.resume_params_path), env=os.environ.copy()
-                )
+                processes[name] = start_node(plan.node(name).command(plan.resume_params_path))
             listener.spin_once(0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         stop_signal = stop_signal or signal.SIGINT

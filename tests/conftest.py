@@ -2,14 +2,22 @@
 
 The environment is set at import time, before any test module imports rclpy, so this process and
 every process a test starts (they inherit ``os.environ``) discover only each other.
+
+No process outlives the test that started it: this session is its descendants' subreaper (Linux), so
+a node orphaned by a killed launcher becomes its child, and :func:`no_leftover_processes` stops every
+child a test leaves behind. One hung run's orphans would otherwise keep publishing as ``/fear_node``
+into every later test of the session.
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import os
 import re
 import signal
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -19,6 +27,62 @@ import pytest
 from fear_ros.ros_domain import isolate_this_process
 
 ROS_DOMAIN_ID = isolate_this_process()
+
+_PR_SET_CHILD_SUBREAPER = 36  # linux/prctl.h
+SUBREAPER = sys.platform == "linux" and (
+    ctypes.CDLL(ctypes.util.find_library("c") or None).prctl(_PR_SET_CHILD_SUBREAPER, 1) == 0
+)
+
+
+def _children() -> set[int]:
+    """This process's running children (orphans adopted as subreaper among them); exited ones are reaped."""
+    pids: set[int] = set()
+    for task in os.listdir("/proc/self/task"):
+        try:
+            pids.update(int(pid) for pid in open(f"/proc/self/task/{task}/children").read().split())
+        except OSError:
+            continue
+    running = set()
+    for pid in pids:
+        try:
+            zombie = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0] == "Z"
+        except OSError:
+            continue
+        if zombie:
+            try:
+                os.waitpid(pid, os.WNOHANG)
+            except ChildProcessError:
+                pass  # a Popen object reaped it meanwhile
+        else:
+            running.add(pid)
+    return running
+
+
+@pytest.fixture(autouse=True)
+def no_leftover_processes() -> Iterator[None]:
+    """After each test, SIGTERM then SIGKILL every child it left running (and reap it), with a warning."""
+    if not SUBREAPER:
+        yield
+        return
+    before = _children()  # a module fixture's processes are started before this and kept
+    yield
+    leftovers = _children() - before
+    if not leftovers:
+        return
+    print(
+        f"[conftest] stopping {len(leftovers)} process(es) the test left running: {sorted(leftovers)}", file=sys.stderr
+    )
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        for pid in leftovers:
+            try:
+                os.kill(pid, sig)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and leftovers & _children():
+            time.sleep(0.05)
+        if not leftovers & _children():
+            return
 
 
 @pytest.fixture

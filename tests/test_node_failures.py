@@ -139,3 +139,25 @@ def test_respawn_survives_each_node_being_killed(tmp_path, processes):
     danger = np.concatenate([buffers["danger"]["states"], buffers["danger_holdout"]["states"]])
     held = {tuple(row) for row in np.asarray(danger)}
     assert all(tuple(row) in held for row in np.concatenate(logged))
+
+
+def test_a_killed_launcher_takes_its_nodes_with_it(tmp_path, processes):
+    """SIGKILL (a timeout, the OOM killer) leaves the launcher no time to stop its nodes: each node must end
+    on its own, not train on as an orphan that publishes into the next run's graph."""
+    command = [sys.executable, "-m", "fear_ros.cli", "launch", str(CONFIG), "--steps", "1000000"]
+    command += ["--out", str(tmp_path / "run"), "--no-progress"]
+    launcher = processes(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=False)
+    parent = psutil.Process(launcher.pid)
+    deadline = time.monotonic() + 120
+    while len(parent.children()) < 3:
+        assert launcher.poll() is None and time.monotonic() < deadline, "the launcher did not start its nodes"
+        time.sleep(0.05)
+    nodes = parent.children()
+    launcher.kill()
+    launcher.wait(timeout=10)
+    deadline = time.monotonic() + 60
+    alive = nodes
+    while alive and time.monotonic() < deadline:
+        alive = [node for node in alive if node.is_running() and node.status() != psutil.STATUS_ZOMBIE]
+        time.sleep(0.1)
+    assert not alive, f"nodes outlived their launcher: {[node.cmdline()[-3:] for node in alive]}"
