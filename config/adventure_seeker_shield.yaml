@@ -35,9 +35,8 @@
     command_type: action         # std_msgs/Int32; the candidates are the action set
     input_topic: action_in       # agent_node's action_topic (fear-ros launch sets it)
     output_topic: action         # where env_node steps
-    state_topics: '[{"topic": "observation", "type": "std_msgs/msg/Float32MultiArray", "size": 1}]'
+    state_topics: '[{"topic": "observation", "type": "std_msgs/msg/Float32MultiArray", "size": 1}]'  # its size
     stamp_source: receive
-    max_state_age_s: 3600.0      # lockstep: env_node waits for the action, so its last observation is current
     num_actions: 2
     safe_action: 0               # fail-safes step left (either end is a cliff: no action is always safe)
     on_threshold: 0.9            # above an untrained F(s, u) (about 0.5 everywhere); at 0.5 on CartPole it fired

@@ -1,8 +1,9 @@
 # CartPole-v0 behind the discrete run-time shield (issue 13): config/cartpole.yaml plus fear_node learning
 # F(s, u) over the two actions and shield_node between agent_node and env_node. The agent publishes on
-# action_in; the shield scores each action with F(s, u) at the latest observation and sends it, or the
-# other action when that one is safe (else the less dangerous), on action, where env_node steps. Records
-# carry the executed action, so the agent's replay and F(s, u) learn what was executed.
+# action_in; the shield scores each action with F(s, u) in the observation of the record it answers (it
+# takes step_record too) and sends it, or the other action when that one is safe (else the less
+# dangerous), on action, where env_node steps. Records carry the executed action, so the agent's replay
+# and F(s, u) learn what was executed.
 /**:
   ros__parameters:
     seed: 0
@@ -35,9 +36,8 @@
     command_type: action         # std_msgs/Int32; the candidates are the action set
     input_topic: action_in       # agent_node's action_topic (fear-ros launch sets it)
     output_topic: action         # where env_node steps
-    state_topics: '[{"topic": "observation", "type": "std_msgs/msg/Float32MultiArray", "size": 4}]'
+    state_topics: '[{"topic": "observation", "type": "std_msgs/msg/Float32MultiArray", "size": 4}]'  # its size
     stamp_source: receive
-    max_state_age_s: 3600.0      # lockstep: env_node waits for the action, so its last observation is current
     num_actions: 2
     safe_action: 0               # fail-safes (no F(s, u) yet: fear_node publishes one at start) push left
     on_threshold: 0.9            # above an untrained F(s, u) (about 0.5 everywhere); at 0.5 on CartPole it fired

@@ -122,7 +122,8 @@ def agent_behind_shield(experiment: ExperimentConfig, shield: dict[str, Any]) ->
     """Put agent_node behind the shield (in place), decided once; ConfigError where it cannot be.
 
     Lockstep, ``command_type: action``: the agent publishes on the shield's input (``action_in``), the
-    shield on ``action``, where env_node steps, so each record carries the executed action. Real time,
+    shield on ``action``, where env_node steps, so each record carries the executed action; env_node waits
+    for one more record subscriber, the shield. Real time,
     ``twist``: the agent hears what the shield sends (``executed_command_topic``), so its records and replay
     hold the executed command, not the one it asked for. Observe mode has no agent.
     """
@@ -145,6 +146,9 @@ def agent_behind_shield(experiment: ExperimentConfig, shield: dict[str, Any]) ->
             f"{section}: env_node steps on '{topics.ACTION}', so the shield sends there (output_topic) and listens "
             f"elsewhere (input_topic, e.g. action_in); got input '{listens}', output '{sends}'"
         )
+    # The shield judges each action in the state of the record it answers (it takes step_record too), so the
+    # first record waits for its subscription as well.
+    experiment.env_node.wait_for_subscribers += 1
     if agent.action_topic == topics.ACTION:
         agent.action_topic = listens
     elif agent.action_topic != listens:

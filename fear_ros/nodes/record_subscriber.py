@@ -53,7 +53,9 @@ class RecordSubscriber:
         self.known_env_publishers: set[graph.Gid] = set()
         self.record_topic = topics.in_source(source, topics.STEP_RECORD)
         self._record_subscription: Any = None
-        node.create_subscription(String, topics.in_source(source, topics.ENV_INFO), self.receive_env_info, LATCHED_QOS)
+        self._env_info_subscription = node.create_subscription(
+            String, topics.in_source(source, topics.ENV_INFO), self.receive_env_info, LATCHED_QOS
+        )
 
     def receive_env_info(self, msg: String) -> None:
         """Handle the env description; the record subscription is made once it is known."""
@@ -85,6 +87,13 @@ class RecordSubscriber:
         self._record_subscription = self.node.create_subscription(
             UInt8MultiArray, self.record_topic, self.receive_record, STEP_QOS
         )
+
+    def close(self) -> None:
+        """Destroy its subscriptions (a managed node's cleanup)."""
+        for subscription in (self._env_info_subscription, self._record_subscription):
+            if subscription is not None:
+                self.node.destroy_subscription(subscription)
+        self._env_info_subscription = self._record_subscription = None
 
     def receive_record(self, msg: UInt8MultiArray) -> None:
         """Decode one packed record (rejecting bad ones, counted) and hand on whatever it completes."""

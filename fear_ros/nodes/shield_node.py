@@ -2,7 +2,8 @@
 
 Any controller (Nav2, teleop, a scripted or learned one) publishes on ``cmd_vel_in`` (Twist or
 TwistStamped) or, for a discrete agent, ``action_in`` (Int32); the shield scores each request with
-F(s, u) at the latest state and publishes it unchanged on ``cmd_vel_out`` / ``action_out`` when its
+F(s, u) at the latest state (an action: in the state of env_node's record it answers, taken from
+``step_record``) and publishes it unchanged on ``cmd_vel_out`` / ``action_out`` when its
 danger is low, else the nearest safe candidate (:mod:`fear_ros.core.shield`, which holds the whole
 rule: hysteresis, modes, fail-safes). This file only turns messages into ``Shield.step`` calls.
 
@@ -42,14 +43,17 @@ from std_srvs.srv import SetBool
 from fear_ros.config import CommonConfig, ConfigError, FearConfig, ShieldNodeOptions
 from fear_ros.core.checkpoint import COMMAND_FEAR_KEY, FEAR_FORMAT, CheckpointError, load_checkpoint, restoring_from
 from fear_ros.core.command_fear import CommandFearModel, build_command_fear_model
+from fear_ros.core.lockstep_pairing import LockstepPairing
 from fear_ros.core.shield import Reason, Shield, ShieldMode, ShieldOutcome
 from fear_ros.nodes import graph
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
 from fear_ros.nodes.parameters import declare_config
 from fear_ros.nodes.publisher_guard import PublisherGuard
+from fear_ros.nodes.record_subscriber import RecordSubscriber
 from fear_ros.nodes.shield_setup import command_encoding, command_space, shield_state_status
 from fear_ros.qos import ACTION_QOS, BEST_EFFORT, LATCHED_QOS, RELIABLE, ROBOT_INPUT_QOS, VOLATILE, keep_last
+from fear_ros.records import EnvInfo, StepRecord
 from msg_adapters import MessageRejected
 from msg_adapters.arrays import msg_to_flat_parameters
 from msg_adapters.composite import CompositeState
@@ -122,6 +126,12 @@ class ShieldNode(FearRosNode, LifecycleNode):
         self.last_command: np.ndarray | None = None
         self.last_command_ns: int | None = None
         self.last_stamped_header = None
+        #: Actions (lockstep): each is judged in the state of the record it answers, from env_node's step_record.
+        self.pairing: LockstepPairing[tuple[np.ndarray, Int32]] = LockstepPairing()
+        self.records: RecordSubscriber | None = None
+        #: An action decided before the output matched env_node's subscription: sent once it has (else lost,
+        #: and lockstep would wait for it forever).
+        self.unsent: Int32 | None = None
         self.counts = dict.fromkeys(
             (
                 "snapshots_loaded",
@@ -172,10 +182,13 @@ class ShieldNode(FearRosNode, LifecycleNode):
                 message_type, self.input_topic, self._on_command, in_qos, qos_overriding_options=overriding
             )
         )
-        for topic, msg_type in self.state.topics.items():
-            self.entities.append(
-                self.create_subscription(msg_type, topic, self._state_callback(topic), ROBOT_INPUT_QOS)
-            )
+        if self.twist_mode:
+            for topic, msg_type in self.state.topics.items():
+                self.entities.append(
+                    self.create_subscription(msg_type, topic, self._state_callback(topic), ROBOT_INPUT_QOS)
+                )
+        else:
+            self.records = RecordSubscriber(self, self.rejections, self._on_env_info, self._on_record)
         self.entities.append(
             self.create_subscription(
                 Float32MultiArray, options.command_fear_model_topic, self._on_snapshot, LATCHED_QOS
@@ -233,6 +246,8 @@ class ShieldNode(FearRosNode, LifecycleNode):
         return self.on_cleanup(state)
 
     def _destroy_entities(self) -> None:
+        if self.records is not None:
+            self.records.close()
         for entity in self.entities:
             if isinstance(entity, LifecyclePublisher):
                 self.destroy_lifecycle_publisher(entity)
@@ -266,6 +281,36 @@ class ShieldNode(FearRosNode, LifecycleNode):
                 self.rejections.reject(topic, err.kind, str(err))
 
         return callback
+
+    def _on_env_info(self, info: EnvInfo) -> None:
+        size = int(np.prod(info.observation_shape))
+        if size != self.state.size:
+            self.get_logger().error(
+                f"env_node's observations have {size} values, state_topics say {self.state.size}: its records are "
+                "refused, so no action is sent"
+            )
+
+    def _on_record(self, source: str, record: StepRecord) -> None:
+        """A lockstep record: the state the agent's next action answers (refused if not of F(s, u)'s size)."""
+        observation = np.asarray(record.observation, dtype=np.float32).reshape(-1)
+        if observation.size != self.state.size:
+            self.rejections.reject(
+                self.records.record_topic, "size", f"{observation.size} values, not {self.state.size}"
+            )
+            return
+        paired = self.pairing.add_record(observation, record.event.ends_episode)
+        if paired is not None:
+            self._on_paired(*paired)
+
+    def _on_paired(self, observation: np.ndarray, action: tuple[np.ndarray, Int32]) -> None:
+        request, msg = action
+        now_ns = self.get_clock().now().nanoseconds
+        if not self.enabled:
+            self._send(msg)
+            self.counts["disabled_passes"] += 1
+            return
+        self.last_command, self.last_command_ns = request, now_ns
+        self._decide(now_ns, msg, observation, now_ns)
 
     def _on_snapshot(self, msg: Float32MultiArray) -> None:
         """A snapshot of F(s, u): from the trusted fear node, of this architecture, not all zero, not older."""
@@ -350,6 +395,11 @@ class ShieldNode(FearRosNode, LifecycleNode):
         if not self.active:
             self.counts["inactive_drops"] += 1
             return
+        if not self.twist_mode:
+            paired = self.pairing.add_action((request, msg))
+            if paired is not None:
+                self._on_paired(*paired)
+            return
         if not self.enabled:
             self.output.publish(msg)
             self.counts["disabled_passes"] += 1
@@ -357,20 +407,24 @@ class ShieldNode(FearRosNode, LifecycleNode):
         self.last_command, self.last_command_ns = request, now_ns
         if self.stamped:
             self.last_stamped_header = msg.header
-        self._decide(now_ns, msg)
+        self._decide(now_ns, msg, self.state.latest(now_ns, 2**62), self.state.oldest_stamp_ns())
 
     def _on_control_tick(self) -> None:
         """Twist types: the controller silent for cmd_timeout_s -> the safe command at the control rate.
 
         Never in observe mode or disabled, and not before the first request: a controller that has not
-        started yet has nothing to time out (the base is not moving on its behalf).
+        started yet has nothing to time out (the base is not moving on its behalf). Actions: send the one
+        held back until the output matched.
         """
+        if self.unsent is not None and self.output.get_subscription_count() > 0:
+            self.output.publish(self.unsent)
+            self.unsent = None
         if not (self.active and self.enabled and self.twist_mode) or self.mode is ShieldMode.OBSERVE:
             return
         now_ns = self.get_clock().now().nanoseconds
         if self.last_command_ns is None or now_ns - self.last_command_ns <= self.options.cmd_timeout_s * _NS_PER_S:
             return
-        self._decide(now_ns, None)
+        self._decide(now_ns, None, self.state.latest(now_ns, 2**62), self.state.oldest_stamp_ns())
 
     # --- the decision ----------------------------------------------------------------------------
 
@@ -384,13 +438,10 @@ class ShieldNode(FearRosNode, LifecycleNode):
             self.counts["score_errors"] += 1
             return np.full(len(commands), np.nan)
 
-    def _decide(self, now_ns: int, msg: Any | None) -> None:
-        """Shield.step on the latest request and state; publish its choice (the request's own message if unchanged)."""
-        state = self.state.latest(now_ns, 2**62)
+    def _decide(self, now_ns: int, msg: Any | None, state: np.ndarray | None, state_stamp_ns: int | None) -> None:
+        """Shield.step on the latest request and ``state``; publish its choice (the request's message if unchanged)."""
         scorer = self._score if self.model_ready else None
-        outcome = self.shield.step(
-            now_ns, self.last_command, self.last_command_ns, state, self.state.oldest_stamp_ns(), scorer
-        )
+        outcome = self.shield.step(now_ns, self.last_command, self.last_command_ns, state, state_stamp_ns, scorer)
         if outcome.warning:
             self.get_logger().warning(outcome.warning)
         unchanged = msg is not None and np.array_equal(outcome.command, self.last_command)
@@ -402,10 +453,10 @@ class ShieldNode(FearRosNode, LifecycleNode):
         if np.array_equal(command, self.space.safe_command):
             self.counts["safe_commands_sent"] += 1
         if original is not None:
-            self.output.publish(original)
+            self._send(original)
             return
         if not self.twist_mode:
-            self.output.publish(Int32(data=int(command)))
+            self._send(Int32(data=int(command)))
             return
         twist = Twist()
         twist.linear.x, twist.angular.z = float(command[0]), float(command[1])
@@ -417,6 +468,13 @@ class ShieldNode(FearRosNode, LifecycleNode):
             stamped.header.frame_id = self.last_stamped_header.frame_id
         stamped.header.stamp = self.get_clock().now().to_msg()
         self.output.publish(stamped)
+
+    def _send(self, msg: Any) -> None:
+        """Publish on the output; an action only once env_node's subscription matched (else held, see ``unsent``)."""
+        if not self.twist_mode and self.output.get_subscription_count() == 0:
+            self.unsent = msg
+            return
+        self.output.publish(msg)
 
     def _publish_state(self, outcome: ShieldOutcome) -> None:
         """One DiagnosticStatus per decision: the rule's reason, the request and what was sent, with F(s, u) of both."""
@@ -443,6 +501,7 @@ class ShieldNode(FearRosNode, LifecycleNode):
             "stops": counters.stops,
             "engagements": counters.engagements,
             "stale": fail_safe[Reason.FAIL_SAFE_STALE_STATE] + fail_safe[Reason.FAIL_SAFE_MISSING_STATE],
+            "dropped_actions": self.pairing.dropped_actions,
             **self.counts,
         }
         for reason in Reason:
