@@ -122,6 +122,21 @@ def test_stopped_next_to_an_obstacle_the_robot_can_still_escape():
     assert outcome.decision.reason is Reason.PASS and sent(outcome) == FORWARD
 
 
+def test_after_escape_after_stops_stops_a_safe_motion_beats_stopping_again_until_a_request_passes():
+    # A controller that ignores the wall keeps asking for FORWARD; STOP is the nearest safe candidate.
+    wall = {FORWARD: 0.9, SLOWER: 0.9, STOP: 0.0, LEFT: 0.2, RIGHT: 0.25, REVERSE: 0.2}
+    shield = twist_shield(escape_after_stops=2)
+    assert [sent(fresh_step(shield, wall, now_ns=i * MS)) for i in range(5)] == [STOP, STOP, LEFT, LEFT, LEFT]
+    assert sent(fresh_step(shield, {FORWARD: 0.1}, now_ns=5 * MS)) == FORWARD  # turned away: passes
+    assert sent(fresh_step(shield, wall, now_ns=6 * MS)) == STOP  # the count starts again
+    # Nothing moving is safe: stop it stays, however long.
+    boxed_in = {**wall, LEFT: 0.9, RIGHT: 0.9, REVERSE: 0.9}
+    assert {sent(fresh_step(shield, boxed_in, now_ns=(7 + i) * MS)) for i in range(4)} == {STOP}
+    # 0: always the nearest safe candidate.
+    nearest = twist_shield(escape_after_stops=0)
+    assert {sent(fresh_step(nearest, wall, now_ns=i * MS)) for i in range(5)} == {STOP}
+
+
 def test_hysteresis_ignores_noise_between_the_thresholds():
     shield = twist_shield()
     rest = {SLOWER: 0.1}  # a safe replacement is always there

@@ -45,6 +45,13 @@ class ShieldOptions:
     scale_factors: list[float] = param([0.75, 0.5, 0.25], "The request scaled by each: the slower candidates")
     rotation_speed: float = param(0.5, "Angular speed of the two rotations in place, always candidates", 0.0, 1e6)
     reverse_speed: float = param(0.1, "Speed of the straight reverse candidate; 0 leaves it out", 0.0, 1e6)
+    escape_after_stops: int = param(
+        3,
+        "After this many stops in a row, a safe moving candidate (a rotation, reverse, a slower request) is "
+        "sent instead of stopping again, even if stop is nearer the request; 0: always the nearest",
+        0,
+        10**9,
+    )
 
     def check(self) -> None:
         """The rules that span fields (ranges are checked from the ``param`` declarations)."""

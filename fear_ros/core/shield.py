@@ -88,17 +88,24 @@ class Decision:
     danger: float
 
 
-def choose_candidate(scored: ScoredCommands, safe_threshold: float) -> tuple[int, Reason]:
+def choose_candidate(
+    scored: ScoredCommands, safe_threshold: float, avoid: np.ndarray | None = None
+) -> tuple[int, Reason]:
     """The row of the nearest candidate with danger at or under ``safe_threshold``, else the least dangerous.
 
     The request (row 0) never replaces itself, but it takes part in the fallback: the shield never sends
     something more dangerous than what was asked. Ties among safe candidates: the less dangerous, then the
     earlier row; in the fallback: the nearer, then the earlier row. A non-finite danger counts as +inf:
-    never safe, last in the fallback.
+    never safe, last in the fallback. ``avoid`` (stop, when the robot has stood long enough) is chosen
+    only when no other candidate is safe.
     """
     dangers = np.where(np.isfinite(scored.dangers), scored.dangers, np.inf)
     rows = np.arange(len(dangers))
     safe = rows[(rows > 0) & (dangers <= safe_threshold)]
+    if avoid is not None:
+        moving = np.array([not np.array_equal(scored.commands[row], avoid) for row in safe], dtype=bool)
+        if moving.any():
+            safe = safe[moving]
     if safe.size:
         nearest = np.lexsort((safe, dangers[safe], scored.distances[safe]))[0]
         return int(safe[nearest]), Reason.REPLACED
@@ -107,15 +114,25 @@ def choose_candidate(scored: ScoredCommands, safe_threshold: float) -> tuple[int
 
 
 def decide(
-    scored: ScoredCommands, intervene: bool, mode: ShieldMode, safe_threshold: float, safe_command: np.ndarray
+    scored: ScoredCommands,
+    intervene: bool,
+    mode: ShieldMode,
+    safe_threshold: float,
+    safe_command: np.ndarray,
+    escape: bool = False,
 ) -> Decision:
-    """The shield's rule for one scored request. Observe mode decides as filter does: what it *would* send."""
+    """The shield's rule for one scored request. Observe mode decides as filter does: what it *would* send.
+
+    ``escape``: the robot has been stopped long enough; any safe moving candidate beats stopping again.
+    A controller that ignores obstacles keeps asking for the blocked command, and "stop" is nearer
+    to it than any rotation: without this, the robot stands until the controller happens to turn.
+    """
     if not intervene:
         return Decision(scored.commands[0], Reason.PASS, float(scored.dangers[0]))
     if mode is ShieldMode.STOP_ONLY:
         stop_rows = [i for i, command in enumerate(scored.commands) if np.array_equal(command, safe_command)]
         return Decision(safe_command, Reason.STOP, float(scored.dangers[stop_rows[0]]) if stop_rows else math.nan)
-    row, reason = choose_candidate(scored, safe_threshold)
+    row, reason = choose_candidate(scored, safe_threshold, safe_command if escape else None)
     return Decision(scored.commands[row], reason, float(scored.dangers[row]))
 
 
@@ -191,6 +208,8 @@ class Shield:
         self._engaged_ticks = 0
         self._min_hold_ns = round(options.min_hold_s * _NS_PER_S)
         self._fail_safe_cause: Reason | None = None
+        #: Stops sent (or, observing, that would be) since a request last passed.
+        self._stops_in_row = 0
 
     def step(
         self,
@@ -216,7 +235,13 @@ class Shield:
             )
         self._fail_safe_cause = None
         intervene = self._update_hysteresis(requested_danger, now_ns)
-        decision = decide(scored, intervene, self.mode, self.options.off_threshold, self.space.safe_command)
+        escape = 0 < self.options.escape_after_stops <= self._stops_in_row
+        decision = decide(scored, intervene, self.mode, self.options.off_threshold, self.space.safe_command, escape)
+        # Escaping lasts until a request passes again: back at stop after one turn, the robot would only twitch.
+        if decision.reason is Reason.PASS:
+            self._stops_in_row = 0
+        elif np.array_equal(decision.command, self.space.safe_command):
+            self._stops_in_row += 1
         self._count(decision.reason)
         sent = requested if self.mode is ShieldMode.OBSERVE else decision.command
         return ShieldOutcome(sent, decision, requested_danger, intervene)
