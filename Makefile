@@ -29,7 +29,7 @@ train: venv  ## train on CONFIG in one process, without ROS
 	$(BIN)/python -m fear_ros.train --config $(CONFIG)
 
 test: lint  ## lint, format check, import contract, then every test
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q --durations=25
 
 test-fast: lint  ## lint, then the tests not marked slow (the edit loop; CI runs `test`)
 	$(BIN)/pytest -q -m "not slow"
