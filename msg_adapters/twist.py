@@ -83,6 +83,16 @@ def from_msg(msg: Twist) -> tuple[float, float]:
     return float(linear_x), float(angular_z)
 
 
+def check_limits(command: tuple[float, float], max_linear_x: float, max_angular_z: float, factor: float) -> None:
+    """Reject (``"range"``) a command over ``factor`` times the robot's limits: garbage (a unit mix-up, a
+    corrupt message), not a command to clip and learn from as if the robot had driven at full speed."""
+    linear_x, angular_z = command
+    if abs(linear_x) > factor * max_linear_x or abs(angular_z) > factor * max_angular_z:
+        raise MessageRejected(
+            "range", f"twist ({linear_x:g}, {angular_z:g}) is over {factor:g}x the limits: not a real command"
+        )
+
+
 def from_stamped_msg(msg: TwistStamped) -> tuple[float, float]:
     """``(linear.x, angular.z)`` of a ``TwistStamped`` command; rejected as :func:`from_msg` rejects."""
     require_type(msg, TwistStamped)

@@ -713,6 +713,96 @@ def test_realtime_robot_sensors_survive_fuzzing(tmp_path):
         rclpy.try_shutdown()
 
 
+OBSERVE_CONFIG = CONFIG.with_name("robot_sim_observe.yaml")
+
+
+def twist(linear_x: float, angular_z: float) -> Twist:
+    msg = Twist()
+    msg.linear.x, msg.angular.z = linear_x, angular_z
+    return msg
+
+
+def command_messages(rng: np.random.Generator) -> list[Fuzzed]:
+    """Executed commands on the robot's cmd_vel: limits 0.5 m/s and 2 rad/s, garbage over 10x them."""
+    valid = twist(float(rng.uniform(-0.5, 0.5)), float(rng.uniform(-2.0, 2.0)))
+    return [
+        (valid, None),
+        (twist(4.9, -19.0), None),  # over the limits but under 10x: clipped in F(s, u)'s encoding, like a fast base
+        (twist(float(rng.choice([np.nan, np.inf, -np.inf])), 0.0), "nan"),
+        (twist(0.1, float(rng.choice([np.nan, np.inf]))), "nan"),
+        (twist(1e30, 0.0), "range"),
+        (twist(0.0, -21.0), "range"),
+        (Float32(data=0.25), "type"),
+    ]
+
+
+@pytest.mark.slow
+def test_observe_mode_robot_inputs_survive_fuzzing(tmp_path):
+    """fear_node learning from a robot something else drives: state parts, bumper and executed commands."""
+    from fear_ros.core.command_fear import split_inputs
+    from fear_ros.nodes.fear_node import FearNode
+
+    document = yaml.safe_load(OBSERVE_CONFIG.read_text())
+    section = document["/**/fear_node"]["ros__parameters"]
+    section.update(use_sim_time=False, stamp_source="receive", output_dir=str(tmp_path), fear_checkpoint_interval=0)
+    section.update(fear_radius=5, holdout_fraction=0.0)
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump(document))
+    rclpy.init(args=["fuzz", "--ros-args", "--params-file", str(params)])
+    try:
+        node = FearNode()
+        rng = np.random.default_rng([SEED, 7])
+        log = watch_rejections(node)
+        receive = callbacks(node)
+        assert {"/scan", "/odom", "/bumper", "/cmd_vel"} <= set(receive)
+        fields = json.loads(section["state_topics"])[1]["fields"]
+        scan_reading, odom_reading = laser.LaserScanAdapter(24), OdometryAdapter(fields)
+        valid_scans, valid_odoms, valid_commands = set(), set(), {(0.0, 0.0)}  # no command yet: the base stops
+        expected = Counter()
+        for _ in range(3000):
+            topic = str(rng.choice(["scan", "odom", "bumper", "cmd_vel"], p=[0.3, 0.3, 0.1, 0.3]))
+            if topic == "scan":
+                options = scan_messages(rng)
+            elif topic == "odom":
+                options = odom_messages(rng)
+            elif topic == "bumper":
+                options = [(Bool(data=bool(rng.random() < 0.3)), None), (Float32(data=1.0), "type")]
+            else:
+                options = command_messages(rng)
+            message, kind = options[0] if rng.random() < 0.5 else options[rng.integers(len(options))]
+            receive[f"/{topic}"](message)
+            if kind is not None:
+                expected[(topic, kind)] += 1
+            elif topic == "scan":
+                valid_scans.add(scan_reading.to_array(message).tobytes())
+            elif topic == "odom":
+                valid_odoms.add(odom_reading.to_array(message).tobytes())
+            elif topic == "cmd_vel":
+                valid_commands.add((message.linear.x, message.angular.z))
+            if rng.random() < 0.3:
+                node.observer.tick()
+        assert_counted(node, expected, log)
+        counters = node.observer.counts()
+        assert node.observer.ticks > 500 and counters["catastrophes"] > 5, counters
+        buffers = node.learner.buffers.state_dict()
+        states = np.concatenate([buffers[name]["states"].numpy() for name in ("danger", "safe")])
+        assert len(states) > 100 and len(buffers["danger"]["states"]) > 0
+        for state in states:  # F(s): every state is made of valid readings only
+            assert finite_and_shaped(state, (30,))
+            assert state[:24].tobytes() in valid_scans and state[24:].tobytes() in valid_odoms
+        pairs = node.command_learner.buffers.state_dict()
+        inputs = np.concatenate([pairs[name]["states"].numpy() for name in ("danger", "safe")])
+        assert len(inputs) > 100
+        pair_states, encoded = split_inputs(inputs, 30)
+        assert all(state.tobytes() in {s.tobytes() for s in states} for state in pair_states[:200])
+        # F(s, u): every command is one the robot was sent (encoded by the limits), never a rejected one.
+        encodings = {tuple(np.clip(np.float32(c) / np.float32([0.5, 2.0]), -1, 1).tolist()) for c in valid_commands}
+        assert {tuple(row.tolist()) for row in encoded} <= encodings
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+
+
 CAMERA = {"topic": "camera", "type": "sensor_msgs/msg/Image", "size": [6, 8], "channels": 3}
 
 

@@ -28,7 +28,7 @@ from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
-from std_msgs.msg import Float32MultiArray, Int32, String
+from std_msgs.msg import Float32MultiArray, Int32, String, UInt8MultiArray
 from std_srvs.srv import SetBool
 
 from fear_ros import topics
@@ -39,9 +39,12 @@ from fear_ros.core.shield import Reason
 from fear_ros.nodes.diagnostics import status_values
 from fear_ros.nodes.publisher_guard import UNTRUSTED
 from fear_ros.nodes.shield_node import ShieldNode, command_encoding, command_space
-from fear_ros.qos import LATCHED_QOS
+from fear_ros.qos import LATCHED_QOS, STEP_QOS
+from fear_ros.records import EnvInfo, StepEvent
 from msg_adapters import KINDS
 from msg_adapters.arrays import flat_parameters_to_msg, from_array
+from msg_adapters.env_info import env_info_to_msg
+from msg_adapters.step_record import record_to_msg
 
 OBSTACLE = "obstacle"
 STATE_TOPICS = f'[{{"topic": "{OBSTACLE}", "type": "std_msgs/Float32MultiArray", "size": 1}}]'
@@ -523,30 +526,110 @@ def test_twist_stamped_commands_keep_their_header_and_stale_stamps_are_rejected(
     assert len(ros.outputs) == 2
 
 
-def test_discrete_actions_are_shielded_on_the_action_topics(make_ros):
-    # Actions 0: 0.5 m/s, 1: 0.25 m/s, 2: turn left, 3: stop; encoded one-hot for F(s, u).
+class LockstepEnv:
+    """A stand-in env_node: env_info, then packed records of a 1-value observation."""
+
+    def __init__(self, ros: Ros) -> None:
+        self.ros = ros
+        node = ros.node("env_node")
+        self.info = node.create_publisher(String, topics.ENV_INFO, LATCHED_QOS)
+        self.records = node.create_publisher(UInt8MultiArray, topics.STEP_RECORD, STEP_QOS)
+        self.info.publish(env_info_to_msg(EnvInfo("test", (1,), "float32", 4)))
+        ros.spin_until(lambda: self.records.get_subscription_count() >= 1)  # subscribed once env_info is in
+        self.index = 0
+
+    def record(self, value: float, event: StepEvent = StepEvent.STEP) -> None:
+        self.index += 1
+        self.records.publish(record_to_msg(self.index, np.array([value], np.float32), 0.0, False, event, "float32"))
+
+
+def discrete_shield(make_ros, output_topic: str = "action_out") -> tuple[Ros, ShieldNode]:
+    """Actions 0: 0.5 m/s, 1: 0.25 m/s, 2: turn left, 3: stop (one-hot in F(s, u)); only action 0 at an
+    obstacle (state 1.0) is dangerous: h = relu(s + onehot_0 - 1.5)."""
     table = "[[0.5, 0.0], [0.25, 0.0], [0.0, 1.0], [0.0, 0.0]]"
     ros = make_ros(command_type="action", twist_table=table)
-    shield = ros.start(Int32, "action_out")
+    shield = ros.start(Int32, output_topic)
     model = CommandFearModel(1, CommandEncoding.discrete(4), [2], 1e-3, 0, torch.device("cpu"))
-    # h = relu(s + onehot_0 - 1.5): only action 0 next to the obstacle is dangerous.
     vector = np.concatenate([[1, 1, 0, 0, 0], np.zeros(5), [-1.5, 0], [40, 0], [-5]]).astype(np.float32)
     model.load_flat_parameters(vector)
     ros.publish_model(model)
     ros.spin_until(lambda: shield.model_ready)
+    return ros, shield
+
+
+def test_discrete_actions_are_judged_in_the_state_of_the_record_they_answer(make_ros):
+    ros, shield = discrete_shield(make_ros)
+    env = LockstepEnv(ros)
     actions = ros.command_publisher(msg_type=Int32, topic="action_in")
-    ros.obstacle(0.0)
+    env.record(0.0, StepEvent.RESET)
     actions.publish(Int32(data=0))
     ros.spin_until(lambda: ros.outputs)
-    assert ros.outputs[-1].data == 0
-    ros.obstacle(1.0)
+    assert ros.outputs[-1].data == 0  # far from the obstacle: passes
+    # The action arrives before the record it answers: it waits, and is judged in that record's state
+    # (at the obstacle), not in the previous one's (free), where it would have passed.
     actions.publish(Int32(data=0))
+    ros.spin_until(lambda: shield.pairing.early_action is not None)
+    assert len(ros.outputs) == 1
+    env.record(1.0)
     ros.spin_until(lambda: len(ros.outputs) == 2)
     assert ros.outputs[-1].data == 1  # the nearest safe action by the twist table: slower, same heading
+    # A record that ends the episode awaits no action: the next one answers the reset record.
+    env.record(1.0, StepEvent.TERMINATED)
+    actions.publish(Int32(data=0))
+    ros.spin_until(lambda: shield.pairing.early_action is not None)
+    env.record(0.0, StepEvent.RESET)
+    ros.spin_until(lambda: len(ros.outputs) == 3)
+    assert ros.outputs[-1].data == 0
     actions.publish(Int32(data=7))
     ros.spin_until(lambda: shield.rejections.counts[("action_in", "range")] == 1)
     ros.spin_for(0.2)
-    assert len(ros.outputs) == 2, "discrete: one action out per action in, never on a timer"
+    assert len(ros.outputs) == 3, "discrete: one action out per action in, never on a timer"
+
+
+def test_an_action_is_held_until_env_nodes_subscription_matches_then_sent_once(make_ros):
+    ros, shield = discrete_shield(make_ros, output_topic="not_the_output")  # nobody hears action_out yet
+    env = LockstepEnv(ros)
+    actions = ros.controller.create_publisher(Int32, "action_in", 10)
+    ros.spin_until(lambda: actions.get_subscription_count() >= 1)
+    env.record(0.0, StepEvent.RESET)
+    actions.publish(Int32(data=2))
+    ros.spin_until(lambda: shield.unsent is not None)  # decided, but a publish now would be lost
+    late = []
+    ros.robot.create_subscription(Int32, "action_out", late.append, 10)
+    ros.spin_until(lambda: late)
+    ros.spin_for(0.2)
+    assert [msg.data for msg in late] == [2] and shield.unsent is None
+
+
+def test_fuzzed_lockstep_records_are_rejected_counted_and_never_judged_in(make_ros):
+    ros, shield = discrete_shield(make_ros)
+    LockstepEnv(ros)
+    actions = ros.command_publisher(msg_type=Int32, topic="action_in")
+    from tests.test_fuzz_subscriptions import HEADER_BYTES, LogRecorder, resized, with_bytes
+
+    log = shield.rejections.logger = LogRecorder()
+    receive = {s.topic_name: s.callback for s in shield.subscriptions if s.topic_name != "/clock"}
+    assert set(receive) == {"/action_in", "/env_info", "/step_record", "/command_fear_model"}
+    good = record_to_msg(1, np.array([1.0], np.float32), 0.0, False, StepEvent.RESET, "float32")
+    nan = with_bytes(good, HEADER_BYTES, np.float32(math.nan).tobytes())
+    two_values = record_to_msg(1, np.array([0.0, 0.0], np.float32), 0.0, False, StepEvent.RESET, "float32")
+    cut = resized(good, bytes(good.data)[:-2])
+    bad = [(nan, "nan"), (two_values, "size"), (cut, "size"), (String(data="x"), "type")]
+    expected: Counter = Counter()
+    for msg, kind in bad * 2:
+        receive["/step_record"](msg)
+        expected[("step_record", kind)] += 1
+    receive["/env_info"](String(data="{"))
+    expected[("env_info", "layout")] += 1
+    assert dict(shield.rejections.counts) == dict(expected), shield.rejections.counts
+    assert len(log.warnings) == len(expected) and shield.pairing.awaiting is None
+    actions.publish(Int32(data=0))
+    ros.spin_until(lambda: shield.pairing.early_action is not None)
+    ros.spin_for(0.2)
+    assert not ros.outputs, "no action is judged in a rejected record's state"
+    receive["/step_record"](good)  # at the obstacle: action 0 is replaced
+    ros.spin_until(lambda: ros.outputs)
+    assert [msg.data for msg in ros.outputs] == [1]
 
 
 def test_counters_go_out_on_diagnostics(shielding):

@@ -115,7 +115,8 @@ class FearNode(FearRosNode):
         self.sources: list[RecordSubscriber] = []
         self.observer: ObserveSampler | None = None
         if self.options.learn_from == "observe":
-            self.observer = ObserveSampler(self, self.options, self.rejections, self._on_record)
+            limits = (self.config.command_max_linear_x, self.config.command_max_angular_z)
+            self.observer = ObserveSampler(self, self.options, self.rejections, self._on_record, limits)
             self._on_env_info(self.observer.env_info)
             self.observer.start()
             self.run_log.info(self.observer.describe())

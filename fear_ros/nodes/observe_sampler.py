@@ -27,10 +27,12 @@ from fear_ros.records import EnvInfo, StepRecord
 from fear_ros.rules.robot_catastrophe import CatastropheRule
 from msg_adapters import MessageRejected
 from msg_adapters.composite import CompositeState, merged_topics
-from msg_adapters.twist import from_msg, from_stamped_msg
+from msg_adapters.twist import check_limits, from_msg, from_stamped_msg
 
 #: The command a robot executes when it has none (or its last one timed out): a base stops.
 STOPPED = (0.0, 0.0)
+#: A command over this many times F(s, u)'s command limits is rejected as garbage (shield_node's default).
+MAX_COMMAND_FACTOR = 10.0
 
 
 @dataclass
@@ -55,6 +57,8 @@ class ObserveSampler:
         options: fear_node's options (the robot interface and the observe-mode settings).
         rejections: Where rejected messages are counted.
         on_record: fear_node's record handler (the same one env records go through).
+        command_limits: F(s, u)'s (command_max_linear_x, command_max_angular_z): a command over
+            :data:`MAX_COMMAND_FACTOR` times them is rejected, not learnt.
     """
 
     def __init__(
@@ -63,9 +67,11 @@ class ObserveSampler:
         options: FearNodeOptions,
         rejections: RejectionCounter,
         on_record: Callable[[str, StepRecord], None],
+        command_limits: tuple[float, float],
     ) -> None:
         self.node = node
         self.options = options
+        self.command_limits = command_limits
         self.rejections = rejections
         self.on_record = on_record
         self.max_age_ns = int(options.max_state_age_s * 1e9)
@@ -138,6 +144,7 @@ class ObserveSampler:
         def callback(msg: Any) -> None:
             try:
                 command = decode(msg)
+                check_limits(command, *self.command_limits, MAX_COMMAND_FACTOR)
             except MessageRejected as err:
                 self.rejections.reject(name, err.kind, str(err))
                 return

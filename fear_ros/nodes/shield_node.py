@@ -57,7 +57,7 @@ from fear_ros.records import EnvInfo, StepRecord
 from msg_adapters import MessageRejected
 from msg_adapters.arrays import msg_to_flat_parameters
 from msg_adapters.composite import CompositeState
-from msg_adapters.twist import from_msg
+from msg_adapters.twist import check_limits, from_msg
 
 #: Default input and output topics per command type (``input_topic`` / ``output_topic`` left empty).
 DEFAULT_TOPICS = {
@@ -377,13 +377,10 @@ class ShieldNode(FearRosNode, LifecycleNode):
             twist = msg
         if type(twist) is not Twist:
             raise MessageRejected("type", f"expected Twist, got {type(twist).__name__}")
-        linear_x, angular_z = from_msg(twist)
-        factor = self.options.max_command_factor
-        if abs(linear_x) > factor * self.options.max_linear_x or abs(angular_z) > factor * self.options.max_angular_z:
-            raise MessageRejected(
-                "range", f"twist ({linear_x:g}, {angular_z:g}) is over {factor:g}x the limits: not a real command"
-            )
-        return np.array([linear_x, angular_z])
+        command = from_msg(twist)
+        options = self.options
+        check_limits(command, options.max_linear_x, options.max_angular_z, options.max_command_factor)
+        return np.array(command)
 
     def _on_command(self, msg: Any) -> None:
         now_ns = self.get_clock().now().nanoseconds
