@@ -75,14 +75,15 @@ def test_fully_qualified_entries_match_one_namespace_and_unknown_nodes_are_unexp
     assert not unknown.identified and ENV.identified
 
 
-def test_pipeline_topics_are_each_sources_records_and_danger_and_the_fear_model():
+def test_pipeline_topics_are_each_sources_records_and_danger_scores_and_both_fear_models():
     guarded = pipeline_topics(["", "robot2"], ["env_node"], ["fear_node"])
     records = {"step_record", "observation", "reward", "catastrophe", "episode_event", "env_info"}
-    assert set(guarded) == (
-        records | {f"robot2/{name}" for name in records} | {"danger", "robot2/danger", "fear_model"}
-    )
+    fear = {"danger", "danger_stamped", "robot2/danger", "robot2/danger_stamped", "fear_model", "command_fear_model"}
+    assert set(guarded) == records | {f"robot2/{name}" for name in records} | fear
     assert guarded["robot2/step_record"] == ("env_node",)
-    assert guarded["danger"] == guarded["fear_model"] == ("fear_node",)
+    assert guarded["danger"] == guarded["fear_model"] == guarded["command_fear_model"] == ("fear_node",)
+    # Observe mode takes no records: a robot's own reward topic is not a rogue env node.
+    assert set(pipeline_topics(["", "robot2"], ["env_node"], ["fear_node"], records=False)) == fear
 
 
 # --- the guard over a hand-built graph ----------------------------------------------------------

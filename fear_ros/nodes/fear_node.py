@@ -108,13 +108,14 @@ class FearNode(FearRosNode):
             )
         self.diagnostics = DiagnosticsPublisher(self, "fear_ros/fear_node")
         self.env_info: EnvInfo | None = None
+        observing = self.options.learn_from == "observe"
         self.publisher_guard = PublisherGuard.for_pipeline(
-            self, self.options.record_sources, self.options, self.rejections
+            self, self.options.record_sources, self.options, self.rejections, records=not observing
         )
         self.run_log = RunLog(self, self._progress)
         self.sources: list[RecordSubscriber] = []
         self.observer: ObserveSampler | None = None
-        if self.options.learn_from == "observe":
+        if observing:
             limits = (self.config.command_max_linear_x, self.config.command_max_angular_z)
             self.observer = ObserveSampler(self, self.options, self.rejections, self._on_record, limits)
             self._on_env_info(self.observer.env_info)

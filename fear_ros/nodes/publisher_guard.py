@@ -76,16 +76,19 @@ def unexpected_publishers(
 
 
 def pipeline_topics(
-    sources: Iterable[str], record_publishers: Sequence[str], fear_publishers: Sequence[str]
+    sources: Iterable[str], record_publishers: Sequence[str], fear_publishers: Sequence[str], records: bool = True
 ) -> dict[str, tuple[str, ...]]:
     """The topics fear_node and agent_node guard, each with its trusted node names: every source's
-    record topics and danger score, and fear_model."""
+    record topics (unless ``records`` is false: observe mode takes none, and a robot's own ``reward``
+    topic is nobody's rogue), its danger scores, and both fear models."""
     guarded = {}
     for source in sources:
-        for name in RECORD_TOPICS:
-            guarded[topics.in_source(source, name)] = tuple(record_publishers)
-        guarded[topics.in_source(source, topics.DANGER)] = tuple(fear_publishers)
-    guarded[topics.FEAR_MODEL] = tuple(fear_publishers)
+        if records:
+            for name in RECORD_TOPICS:
+                guarded[topics.in_source(source, name)] = tuple(record_publishers)
+        for name in (topics.DANGER, topics.DANGER_STAMPED):
+            guarded[topics.in_source(source, name)] = tuple(fear_publishers)
+    guarded[topics.FEAR_MODEL] = guarded[topics.COMMAND_FEAR_MODEL] = tuple(fear_publishers)
     return guarded
 
 
@@ -132,10 +135,15 @@ class PublisherGuard:
 
     @classmethod
     def for_pipeline(
-        cls, node: Node, sources: Iterable[str], options: PublisherTrustOptions, rejections: RejectionCounter
+        cls,
+        node: Node,
+        sources: Iterable[str],
+        options: PublisherTrustOptions,
+        rejections: RejectionCounter,
+        records: bool = True,
     ) -> PublisherGuard:
         """The guard of fear_node or agent_node, from their ``trusted_*_publishers`` and ``strict_publishers``."""
-        trusted = pipeline_topics(sources, options.trusted_record_publishers, options.trusted_fear_publishers)
+        trusted = pipeline_topics(sources, options.trusted_record_publishers, options.trusted_fear_publishers, records)
         return cls(node, trusted, rejections, options.strict_publishers)
 
     def check(self) -> None:
