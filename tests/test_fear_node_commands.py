@@ -239,7 +239,7 @@ def test_the_pipeline_learns_f_su_exactly_like_the_reference_trainer(tmp_path):
     from fear_ros.run_plan import RunRequest
 
     document = yaml.safe_load((REPO / "config" / "adventure_seeker.yaml").read_text())
-    document["/**/agent_node"]["ros__parameters"].update(total_steps=1500, checkpoint_interval=0)
+    document["/**/agent_node"]["ros__parameters"].update(total_steps=1500, checkpoint_interval=0, fear_sync="exact")
     document["/**/fear_node"]["ros__parameters"]["command_fear"] = True
     config = tmp_path / "adventure_seeker.yaml"
     config.write_text(yaml.safe_dump(document))

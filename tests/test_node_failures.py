@@ -1,6 +1,6 @@
 """Node failures under ``fear-ros launch --respawn``: each node SIGKILLed once, the run still completes.
 
-fear_node dies first: the agent keeps training on its last replica (a stale sync, reported) and
+fear_node dies first: the agent keeps training on its last replica (late syncs, reported) and
 resynchronises when the respawned fear node publishes again. Then env_node dies: its successor
 starts a new episode and no transition spans the two. Then agent_node dies: its successor resumes
 from agent.pt (counters included), the env node notices the new agent and starts it a fresh episode. At the end every
@@ -96,7 +96,7 @@ def test_respawn_survives_each_node_being_killed(tmp_path, processes):
         killed_at = watcher.agent_step()
         watcher.wait_until(lambda: watcher.agent_step() > killed_at + 300, 120, "training without fear_node")
         agent = watcher.values["fear_ros/agent_node"]
-        assert int(agent["stale_syncs"]) >= 1, "the silent fear node is reported"
+        assert int(agent["late_syncs"]) >= 1, "the silent fear node is reported"
         watcher.wait_until(
             lambda: int(watcher.values["fear_ros/agent_node"]["fear_resyncs"]) >= 1, 120, "the replica to resync"
         )
@@ -131,7 +131,7 @@ def test_respawn_survives_each_node_being_killed(tmp_path, processes):
     assert summary["steps"] == TOTAL_STEPS and not summary["interrupted"]
     # The respawned agent continued the first one's counters (from agent.pt), so the summary still
     # reports the fear node's death.
-    assert summary["stale_syncs"] >= 1 and summary["fear_resyncs"] >= 1, summary
+    assert summary["late_syncs"] >= 1 and summary["fear_resyncs"] >= 1, summary
     # Nothing the fear nodes logged before their deaths is missing from the final danger buffer.
     logged = DangerLog(out / DANGER_LOG, (1,), "float32").read()
     assert logged, "catastrophes were labelled"

@@ -27,15 +27,15 @@ def small_config(tmp_path: Path, name: str, **agent_overrides) -> Path:
 
 @pytest.mark.parametrize("composed", [False, True], ids=["multi-process", "composed"])
 def test_pipeline_learns_exactly_like_the_reference_trainer(tmp_path, composed):
-    """Deterministic design: same config and seed give identical per-episode metrics."""
-    config_path = small_config(tmp_path, "adventure_seeker", total_steps=2500, checkpoint_interval=0)
+    """Deterministic design: same config and seed give identical per-episode metrics (fear_sync exact)."""
+    config_path = small_config(tmp_path, "adventure_seeker", total_steps=2500, checkpoint_interval=0, fear_sync="exact")
     reference = Trainer(load_experiment(config_path), tmp_path / "trainer").run(progress=False)
     summary = launch(RunRequest(str(config_path), str(tmp_path / "pipeline"), composed=composed), progress=False)
     assert reference["catastrophes"] >= 3, "the budget should include catastrophes to compare"
     assert (tmp_path / "pipeline" / "metrics.csv").read_text() == (tmp_path / "trainer" / "metrics.csv").read_text()
     for key in ("steps", "episodes", "catastrophes", "catastrophes_last_half", "mean_return_last_quarter"):
         assert summary[key] == reference[key], key
-    assert summary["lost_records"] == 0 and summary["stale_syncs"] == 0
+    assert summary["lost_records"] == 0 and summary["stale_syncs"] == summary["late_syncs"] == 0
     assert summary["source"] == ("composed" if composed else "multi-process")
     for name in ("summary.json", "curves.png", AGENT_CHECKPOINT, FEAR_CHECKPOINT, "params.yaml"):
         assert (tmp_path / "pipeline" / name).stat().st_size > 0

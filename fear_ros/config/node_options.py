@@ -109,9 +109,15 @@ class FearNodeOptions(PublisherTrustOptions):
 class AgentNodeOptions(PublisherTrustOptions):
     """Parameters of agent_node beyond the experiment's AgentConfig."""
 
+    fear_sync: str = param(
+        "pipelined",
+        "Lockstep: 'exact' waits at each sync step for fear_node's snapshot of that very step (the in-process "
+        "trainer's learning, bit for bit); 'pipelined' trains on the newest snapshot it has and never waits.",
+        choices=("exact", "pipelined"),
+    )
     snapshot_timeout_s: float = param(
         10.0,
-        "Lockstep: seconds to wait for the fear snapshot due at a sync step before training on the "
+        "fear_sync exact: seconds to wait for the fear snapshot due at a sync step before training on the "
         "older replica (counted as a stale sync).",
         0.0,
         3600.0,

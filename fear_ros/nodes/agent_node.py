@@ -1,10 +1,11 @@
 """agent_node: acts epsilon-greedily and trains DQN with the intrinsic-fear target.
 
 Transitions are assembled from the env's records (exactly, by publication sequence number); the
-fear penalty uses a replica of F that is refreshed from ``fear_model`` snapshots. In lockstep the
-agent waits, at each sync step, for the snapshot fear_node publishes for that very step, so the
-pipeline learns exactly as the in-process trainer does. Results (metrics.csv, summary.json,
-curves.png) and agent.pt are the trainer's files.
+fear penalty uses a replica of F that is refreshed from ``fear_model`` snapshots. With ``fear_sync:
+exact`` the agent waits, at each sync step, for the snapshot fear_node publishes for that very step,
+so the pipeline learns exactly as the in-process trainer does; ``pipelined`` (the default) trains on
+the newest snapshot it has and never waits (a snapshot more than an interval old is a late sync).
+Results (metrics.csv, summary.json, curves.png) and agent.pt are the trainer's files.
 
 With ``stepping: realtime`` the node drives a robot stack instead (``realtime_driver``); with
 ``record_sources`` one learner serves several env nodes (one shared replay, a chain per robot).
@@ -106,6 +107,8 @@ class AgentNode(FearRosNode):
         self.train_pending = False
         self.blocked_since: float | None = None
         self.stale_syncs = 0
+        #: Pipelined: sync steps at which the replica was more than one interval old (fear_node behind or gone).
+        self.late_syncs = 0
         self.fear_resyncs = 0
         #: Lockstep steps whose executed action (the record's) differed from the one proposed (a shield's doing).
         self.replaced_commands = 0
@@ -139,7 +142,7 @@ class AgentNode(FearRosNode):
             env_infos = [self.resolve_topic_name(topics.in_source(s, topics.ENV_INFO)) for s in self.streams]
             self.run_log.info(f"waiting for env_info on {env_infos}, then the records on step_record")
         # Exact equality with the trainer is defined for one env; with several, their interleaving differs.
-        self.exact_sync = len(self.streams) == 1
+        self.exact_sync = self.options.fear_sync == "exact" and len(self.streams) == 1
         self.create_timer(0.5, self._publish_diagnostics)
         self.create_timer(0.1, self._check_snapshot_timeout)
 
@@ -250,6 +253,23 @@ class AgentNode(FearRosNode):
             self.blocked_since = time.monotonic()
         return time.monotonic() - self.blocked_since < self.options.snapshot_timeout_s
 
+    def _count_late_sync(self) -> None:
+        """Not waiting: at a sync step, a replica older than one interval means fear_node is behind or gone."""
+        interval = self.common.fear_sync_interval
+        if self.exact_sync or self.config.fear_factor == 0 or not is_due(self.step, interval):
+            return
+        if self.replica_step >= self.step - interval:
+            return
+        self.late_syncs += 1
+        self.run_log.once(
+            "late_sync",
+            lambda: (
+                f"fear replica of step {self.replica_step} at step {self.step}: fear_node is more than "
+                f"{interval} steps behind or gone; training on the newest snapshot (counted as late_syncs)"
+            ),
+            warning=True,
+        )
+
     def _handle(self, stream: RecordStream, record: StepRecord) -> bool:
         """Ingest, train, act for one record; False while blocked on a snapshot (called again later)."""
         if record.index != stream.ingested_index:
@@ -267,6 +287,7 @@ class AgentNode(FearRosNode):
                 )
             self.blocked_since = None
             self.train_pending = False
+            self._count_late_sync()
             self.train()
             if self.finished:
                 return True
@@ -476,6 +497,7 @@ class AgentNode(FearRosNode):
             "duplicates": duplicates,
             "rejected": self.rejections.total,
             "stale_syncs": self.stale_syncs,
+            "late_syncs": self.late_syncs,
             "fear_resyncs": self.fear_resyncs,
             **self._realtime_counts(),
             "replaced_commands": self.replaced_commands + self._driver_count("replaced_commands"),

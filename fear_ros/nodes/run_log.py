@@ -65,12 +65,16 @@ class RunLog:
     def info(self, message: str) -> None:
         self.logger.info(message)
 
-    def once(self, key: str, message: Callable[[], str]) -> None:
-        """Log ``message()`` the first time ``key`` is passed (cheap to call on every step)."""
+    def once(self, key: str, message: Callable[[], str], warning: bool = False) -> None:
+        """Log ``message()`` (as a warning if asked) the first time ``key`` is passed (cheap on every step)."""
         if key in self.announced:
             return
         self.announced.add(key)
-        self.logger.info(message())
+        # rclpy refuses one call site logging at two severities: two calls.
+        if warning:
+            self.logger.warning(message())
+        else:
+            self.logger.info(message())
 
     def log_progress(self) -> None:
         values = self.progress()
