@@ -20,7 +20,21 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from fear_ros.core.frame_store import FrameStacks, FrameStore
+from fear_ros.core.spaces import is_image_observation
 from fear_ros.records import Transition
+
+#: The per-transition fields besides the two observations (what every replay layout stores the same way).
+_TRANSITION_FIELDS = ("actions", "rewards", "terminated", "truncated", "catastrophes")
+
+
+def shares_frames(observation_shape: tuple[int, ...], observation_dtype: str, share_frames: bool | None) -> bool:
+    """Whether a buffer keeps each frame of its stacks once: ``share_frames``, or by default for image stacks."""
+    if share_frames is None:
+        return is_image_observation(observation_shape, observation_dtype)
+    if share_frames and len(observation_shape) < 2:
+        raise ValueError(f"observations of shape {observation_shape} are not stacks of frames")
+    return share_frames
 
 
 @dataclass
@@ -40,13 +54,35 @@ class ReplayBuffer:
     """Circular buffer of transitions (s, a, r, s', terminated, truncated, catastrophe).
 
     Arrays are allocated lazily by the OS (``np.zeros``), so a large Atari capacity costs memory
-    only as it fills.
+    only as it fills. Image stacks (``share_frames``; by default uint8 ``(K, H, W)``) keep each frame
+    once (:mod:`fear_ros.core.frame_store`): about one frame per transition instead of 2K, and the
+    same sampled batches. Their frame store has room for K distinct frames per transition (each s' a
+    stack sharing nothing with its s, each s the previous s'); a stream that shares even less drops
+    its oldest transitions early instead of outgrowing it.
     """
 
-    def __init__(self, capacity: int, observation_shape: tuple[int, ...], observation_dtype: str, seed: int) -> None:
+    def __init__(
+        self,
+        capacity: int,
+        observation_shape: tuple[int, ...],
+        observation_dtype: str,
+        seed: int,
+        share_frames: bool | None = None,
+    ) -> None:
         self.capacity = capacity
-        self.observations = np.zeros((capacity, *observation_shape), dtype=observation_dtype)
-        self.next_observations = np.zeros((capacity, *observation_shape), dtype=observation_dtype)
+        self.frame_store: FrameStore | None = None
+        self.observations: np.ndarray | FrameStacks
+        self.next_observations: np.ndarray | FrameStacks
+        if shares_frames(observation_shape, observation_dtype, share_frames):
+            stack = observation_shape[0]
+            # 2K more: the new transition's frames are stored before the row it replaces is freed.
+            store = FrameStore(capacity * stack + 2 * stack, tuple(observation_shape[1:]), observation_dtype)
+            self.frame_store = store
+            self.observations = FrameStacks(capacity, observation_shape, observation_dtype, store)
+            self.next_observations = FrameStacks(capacity, observation_shape, observation_dtype, store)
+        else:
+            self.observations = np.zeros((capacity, *observation_shape), dtype=observation_dtype)
+            self.next_observations = np.zeros((capacity, *observation_shape), dtype=observation_dtype)
         self.actions = np.zeros(capacity, dtype=np.int64)
         self.rewards = np.zeros(capacity, dtype=np.float32)
         self.terminated = np.zeros(capacity, dtype=bool)
@@ -61,6 +97,8 @@ class ReplayBuffer:
 
     def add(self, transition: Transition) -> None:
         """Store one transition, overwriting the oldest when full."""
+        if self.frame_store is not None:
+            self._make_room(2 * self.observations.stack_shape[0])
         i = self.position
         self.observations[i] = transition.observation
         self.next_observations[i] = transition.next_observation
@@ -72,13 +110,29 @@ class ReplayBuffer:
         self.position = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
+    def _make_room(self, frames: int) -> None:
+        """Drop the oldest transitions until ``frames`` new frames fit (only a stream that shares few frames)."""
+        while self.frame_store.available() < frames and self.size > 0:
+            oldest = (self.position - self.size) % self.capacity
+            self.observations.release(oldest)
+            self.next_observations.release(oldest)
+            self.size -= 1
+
+    def _live_rows(self) -> np.ndarray:
+        """The rows that hold transitions, oldest first."""
+        return (self.position - self.size + np.arange(self.size)) % self.capacity
+
     def sample(self, batch_size: int, device: torch.device) -> TransitionBatch:
         """Uniform minibatch with replacement."""
         if self.size == 0:
             raise ValueError("cannot sample from an empty replay buffer")
         idx = self.rng.integers(0, self.size, size=batch_size)
+        if self.size < self.capacity:
+            # The rows end at ``position`` (they start at row 0 until the buffer first fills, where
+            # this changes nothing; they start later only after a frame store dropped old transitions).
+            idx = (self.position - self.size + idx) % self.capacity
 
-        def tensor(array: np.ndarray) -> torch.Tensor:
+        def tensor(array: np.ndarray | FrameStacks) -> torch.Tensor:
             return torch.from_numpy(array[idx]).to(device)
 
         return TransitionBatch(
@@ -93,50 +147,128 @@ class ReplayBuffer:
 
     def filled_bytes(self) -> int:
         """Bytes the stored transitions occupy (what a checkpoint of this buffer would write)."""
-        per_item = self.observations[0].nbytes * 2 + 11
-        return per_item * self.size
+        if self.frame_store is None:
+            per_item = self.observations[0].nbytes * 2 + 11
+            return per_item * self.size
+        frame_bytes = self.frame_store.frames[0].nbytes * self.frame_store.high_water
+        per_item = self.observations.slots[0].nbytes * 2 + sum(
+            getattr(self, name).itemsize for name in _TRANSITION_FIELDS
+        )
+        return frame_bytes + per_item * self.size
 
     def state_dict(self) -> dict:
-        """The filled part as tensors (loadable with ``torch.load(weights_only=True)``)."""
+        """The filled part as tensors (loadable with ``torch.load(weights_only=True)``).
+
+        Frame stacks are saved compactly: the frame store's frames (sharing memory with the buffer, as
+        ``nn.Module.state_dict`` shares parameters: save before the next :meth:`add`) and each
+        transition's frame slots, oldest transition first.
+        """
+        if self.frame_store is not None:
+            return self._frame_state_dict()
         n = self.size
-        arrays = ("observations", "next_observations", "actions", "rewards", "terminated", "truncated", "catastrophes")
+        arrays = ("observations", "next_observations", *_TRANSITION_FIELDS)
         state = {name: torch.from_numpy(getattr(self, name)[:n].copy()) for name in arrays}
         state.update(position=self.position, size=n, rng=self.rng.bit_generator.state)
         return state
 
+    def _frame_state_dict(self) -> dict:
+        rows = self._live_rows()
+        state = {name: torch.from_numpy(getattr(self, name)[rows]) for name in _TRANSITION_FIELDS}
+        state.update(
+            frames=torch.from_numpy(self.frame_store.frames[: self.frame_store.high_water]),
+            observation_frames=torch.from_numpy(self.observations.slots[rows]),
+            next_observation_frames=torch.from_numpy(self.next_observations.slots[rows]),
+            capacity=self.capacity,
+            position=self.position,
+            size=self.size,
+            rng=self.rng.bit_generator.state,
+        )
+        return state
+
     def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict` output; a frame-stack buffer also loads the stacked form (older checkpoints)."""
         n = int(state["size"])
         if n > self.capacity:
             raise ValueError(f"checkpoint replay holds {n} transitions, capacity is {self.capacity}")
-        for name in (
-            "observations",
-            "next_observations",
-            "actions",
-            "rewards",
-            "terminated",
-            "truncated",
-            "catastrophes",
-        ):
+        if "frames" in state:
+            self._load_frames(state, n)
+        else:
+            self._load_stacked(state, n)
+        self.rng.bit_generator.state = state["rng"]
+
+    def _load_stacked(self, state: dict, n: int) -> None:
+        for name in ("observations", "next_observations", *_TRANSITION_FIELDS):
             target = getattr(self, name)
             values = state[name].numpy()
             if values.shape[1:] != target.shape[1:]:
                 raise ValueError(
                     f"checkpoint replay field '{name}' has shape {values.shape[1:]}, expected {target.shape[1:]}"
                 )
+            if isinstance(target, FrameStacks):
+                continue
             target[:n] = values
+        if self.frame_store is not None:
+            # Row by row, s then s', so that each stack shares the frames of the one before.
+            observations, next_observations = state["observations"].numpy(), state["next_observations"].numpy()
+            self.observations.release_all()
+            self.next_observations.release_all()
+            for row in range(n):
+                self.observations[row] = observations[row]
+                self.next_observations[row] = next_observations[row]
         self.position, self.size = int(state["position"]), n
-        self.rng.bit_generator.state = state["rng"]
+
+    def _load_frames(self, state: dict, n: int) -> None:
+        if self.frame_store is None:
+            raise ValueError("checkpoint replay stores frame stacks; this replay stores whole observations")
+        frames = state["frames"].numpy()
+        stacks = [state[name].numpy() for name in ("observation_frames", "next_observation_frames")]
+        if frames.shape[1:] != self.frame_store.frame_shape or stacks[0].shape[1:] != self.observations.slots.shape[1:]:
+            raise ValueError(
+                f"checkpoint replay holds stacks of {stacks[0].shape[1:]} frames of shape {frames.shape[1:]}, "
+                f"expected {self.observations.stack_shape}"
+            )
+        same_rows = int(state["capacity"]) == self.capacity
+        # The same capacity keeps every transition in its row, so sampling continues exactly; another
+        # capacity puts them in rows 0..n-1.
+        self.position = int(state["position"]) if same_rows else n % self.capacity
+        self.size = n
+        rows = self._live_rows()
+        for name in _TRANSITION_FIELDS:
+            getattr(self, name)[rows] = state[name].numpy()
+        for table, slots in zip((self.observations, self.next_observations), stacks, strict=True):
+            table.occupied[:] = False
+            table.occupied[rows] = True
+            table.slots[rows] = slots
+        self.frame_store.restore(frames, stacks)
 
 
 class StateBuffer:
-    """Bounded set of states (D_D or D_S): FIFO overwrites the oldest, reservoir keeps a uniform sample."""
+    """Bounded set of states (D_D or D_S): FIFO overwrites the oldest, reservoir keeps a uniform sample.
 
-    def __init__(self, capacity: int, state_shape: tuple[int, ...], state_dtype: str, policy: str, seed: int) -> None:
+    Image stacks (``share_frames``; by default uint8 ``(K, H, W)``) keep each frame once: a window of
+    consecutive states costs about one frame per state (its store has room for K per state, the most
+    a reservoir of unrelated states can need).
+    """
+
+    def __init__(
+        self,
+        capacity: int,
+        state_shape: tuple[int, ...],
+        state_dtype: str,
+        policy: str,
+        seed: int,
+        share_frames: bool | None = None,
+    ) -> None:
         if policy not in ("fifo", "reservoir"):
             raise ValueError(f"unknown buffer policy {policy!r}; use 'fifo' or 'reservoir'")
         self.capacity = capacity
         self.policy = policy
-        self.states = np.zeros((capacity, *state_shape), dtype=state_dtype)
+        self.states: np.ndarray | FrameStacks
+        if shares_frames(state_shape, state_dtype, share_frames):
+            store = FrameStore(capacity * state_shape[0], tuple(state_shape[1:]), state_dtype)
+            self.states = FrameStacks(capacity, state_shape, state_dtype, store)
+        else:
+            self.states = np.zeros((capacity, *state_shape), dtype=state_dtype)
         self.size = 0
         self.seen = 0
         self.position = 0
@@ -168,12 +300,15 @@ class StateBuffer:
         return self.states[rng.integers(0, self.size, size=count)]
 
     def contents(self) -> np.ndarray:
-        """The stored states (a view)."""
+        """The stored states (a view; a copy for frame stacks, rebuilt from their frames)."""
         return self.states[: self.size]
 
     def state_dict(self) -> dict:
+        """The stored states as stacks (the format of fear.pt, which readers inspect), counters and RNG."""
+        states = self.contents()
         return {
-            "states": torch.from_numpy(self.states[: self.size].copy()),
+            # contents() of frame stacks is already a fresh array: copying it again would double a large save.
+            "states": torch.from_numpy(states.copy() if isinstance(self.states, np.ndarray) else states),
             "size": self.size,
             "seen": self.seen,
             "position": self.position,
@@ -187,6 +322,8 @@ class StateBuffer:
             raise ValueError(f"checkpoint states have shape {states.shape[1:]}, expected {self.states.shape[1:]}")
         # A smaller capacity keeps the newest states (never fails a restart over a config change).
         keep = min(len(states), self.capacity)
+        if isinstance(self.states, FrameStacks):
+            self.states.release_all()
         self.states[:keep] = states[len(states) - keep :]
         self.size = keep
         self.seen = int(state["seen"])
@@ -231,7 +368,7 @@ class FearBuffers:
 
     A record is one observation the environment produced (the reset observation or the result of a
     step) with the flags that came with it. Keys let many robots share the buffers while their
-    segments never mix.
+    segments never mix. ``share_frames`` is :class:`StateBuffer`'s, for all four buffers.
     """
 
     def __init__(
@@ -245,14 +382,16 @@ class FearBuffers:
         seed: int,
         holdout_fraction: float = 0.0,
         holdout_capacity: int = 2_000,
+        share_frames: bool | None = None,
     ) -> None:
         self.fear_radius = fear_radius
-        self.danger = StateBuffer(danger_capacity, state_shape, state_dtype, policy, seed)
-        self.safe = StateBuffer(safe_capacity, state_shape, state_dtype, policy, seed + 1)
+        layout = (state_shape, state_dtype)
+        self.danger = StateBuffer(danger_capacity, *layout, policy, seed, share_frames)
+        self.safe = StateBuffer(safe_capacity, *layout, policy, seed + 1, share_frames)
         # Held-out states measure the fear model's accuracy on data it never trained on.
         self.holdout_fraction = holdout_fraction
-        self.danger_holdout = StateBuffer(holdout_capacity, state_shape, state_dtype, "fifo", seed + 2)
-        self.safe_holdout = StateBuffer(holdout_capacity, state_shape, state_dtype, "fifo", seed + 3)
+        self.danger_holdout = StateBuffer(holdout_capacity, *layout, "fifo", seed + 2, share_frames)
+        self.safe_holdout = StateBuffer(holdout_capacity, *layout, "fifo", seed + 3, share_frames)
         self.holdout_rng = np.random.default_rng(seed + 4)
         self.labellers: dict[Hashable, SegmentLabeller] = {}
         self.counts = LabelCounts()
