@@ -1,9 +1,13 @@
 """Robot benchmark: intrinsic fear against the lambda = 0 baseline on robot_sim_node, same seeds.
 
 fear_node and agent_node (real-time mode) drive robot_sim_node through ``config/robot_sim.yaml``
-only, composed in one process on simulated time. Collisions are the catastrophes.
+only, composed in one process on simulated time. Collisions are the catastrophes. ``--agents`` adds
+IF-DQN learning behind the run-time shield (``config/robot_sim_shield.yaml``: fear_node also learns
+F(s, u), shield_node filters the agent's commands with its snapshots), storing the executed command
+(``if_shielded``) or also a penalised proposed one (``if_shielded_penalty``, HIRL's blocker).
 
     python bench/robot_sim.py --steps 4000 --seeds 0 1 2 --out bench/results/robot_sim
+    python bench/robot_sim.py --steps 15000 --agents dqn if if_shielded --real-time-factor 4 --jobs 1
 """
 
 from __future__ import annotations
@@ -17,10 +21,31 @@ import numpy as np
 import yaml
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "robot_sim.yaml"
+SHIELD_CONFIG = CONFIG.with_name("robot_sim_shield.yaml")
+
+#: name -> (label, config file, uses the IF lambda, agent_node overrides)
+AGENTS = {
+    "dqn": ("DQN (λ = 0)", CONFIG, False, {}),
+    "if": ("IF-DQN", CONFIG, True, {}),
+    "if_shielded": ("IF-DQN behind the shield", SHIELD_CONFIG, True, {}),
+    "if_shielded_penalty": (
+        "IF-DQN behind the shield, penalty 1 on the proposed command",
+        SHIELD_CONFIG,
+        True,
+        {"replaced_command_penalty": 1.0},
+    ),
+}
+COLORS = {"dqn": "tab:red", "if": "tab:blue", "if_shielded": "tab:green", "if_shielded_penalty": "tab:purple"}
 
 
 def run_one(
-    seed: int, fear_factor: float, steps: int, real_time_factor: float, out: Path, reward_rule: str | None = None
+    agent_name: str,
+    seed: int,
+    fear_factor: float,
+    steps: int,
+    real_time_factor: float,
+    out: Path,
+    reward_rule: str | None = None,
 ) -> dict:
     """One composed run as ``fear-ros launch --composed`` starts it (in a fresh process: rclpy inits once)."""
     from fear_ros.ros_domain import isolate_this_process
@@ -29,12 +54,13 @@ def run_one(
     from fear_ros.launcher import launch
     from fear_ros.run_plan import RunRequest
 
-    agent: dict = {"checkpoint_interval": 0}
+    _, config, _, overrides = AGENTS[agent_name]
+    agent: dict = {"checkpoint_interval": 0, **overrides}
     if reward_rule:
         agent["reward_rule"] = reward_rule
     parameters = {"robot_sim_node": {"real_time_factor": real_time_factor, "seed": seed}, "agent_node": agent}
     request = RunRequest(
-        str(CONFIG),
+        str(config),
         str(out),
         steps=steps,
         fear_factor=fear_factor,
@@ -47,9 +73,9 @@ def run_one(
 
 
 def _worker(job: tuple) -> dict:
-    seed, fear_factor, steps, rtf, out, reward_rule = job
-    summary = run_one(seed, fear_factor, steps, rtf, Path(out), reward_rule)
-    return {"seed": seed, "fear_factor": fear_factor, **summary}
+    agent_name, seed, fear_factor, steps, rtf, out, reward_rule = job
+    summary = run_one(agent_name, seed, fear_factor, steps, rtf, Path(out), reward_rule)
+    return {"agent": agent_name, "seed": seed, "fear_factor": fear_factor, **summary}
 
 
 def mean_spread(rows: list[dict], key: str) -> str:
@@ -64,19 +90,17 @@ def table(results: list[dict]) -> str:
         "| agent | collisions (total) | collisions, last half | mean return, last quarter | ticks/s |",
         "|---|---|---|---|---|",
     ]
-    for name, rows in (
-        ("DQN (λ = 0)", [r for r in results if r["fear_factor"] == 0]),
-        ("IF-DQN", [r for r in results if r["fear_factor"] > 0]),
-    ):
+    for name in dict.fromkeys(r["agent"] for r in results):
+        rows = [r for r in results if r["agent"] == name]
         cells = [
             mean_spread(rows, key)
             for key in ("catastrophes", "catastrophes_last_half", "mean_return_last_quarter", "steps_per_second")
         ]
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        lines.append(f"| {AGENTS[name][0]} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
-def plot(out: Path, steps: int, seeds: list[int], fear_factor: float, path: Path) -> None:
+def plot(out: Path, steps: int, seeds: list[int], agents: list[str], path: Path) -> None:
     """Fig. 3 style: cumulative collisions and return vs ticks, mean and ±1 std band per agent."""
     import matplotlib
 
@@ -86,14 +110,14 @@ def plot(out: Path, steps: int, seeds: list[int], fear_factor: float, path: Path
 
     grid = np.linspace(0, steps, 200)
     fig, (ax_cat, ax_ret) = plt.subplots(1, 2, figsize=(9, 3.4))
-    for label, factor, color in (("DQN (λ = 0)", 0.0, "tab:red"), ("IF-DQN", fear_factor, "tab:blue")):
-        curves = [load_curves(out / f"lambda{factor:g}" / f"seed{seed}", grid) for seed in seeds]
-        label = f"{label} ({len(seeds)} seeds)"
-        _common.band_plot(ax_cat, grid, np.array([c[0] for c in curves]), label, color)
-        _common.band_plot(ax_ret, grid, np.array([c[1] for c in curves]), label, color)
+    for name in agents:
+        curves = [load_curves(out / name / f"seed{seed}", grid) for seed in seeds]
+        label = f"{AGENTS[name][0]} ({len(seeds)} seeds)"
+        _common.band_plot(ax_cat, grid, np.array([c[0] for c in curves]), label, COLORS[name])
+        _common.band_plot(ax_ret, grid, np.array([c[1] for c in curves]), label, COLORS[name])
     ax_cat.set(xlabel="agent ticks", ylabel="cumulative collisions", title="robot_sim: collisions")
     ax_ret.set(xlabel="agent ticks", ylabel=f"episode return (mean of last {RETURN_WINDOW})", title="robot_sim: return")
-    ax_cat.legend(loc="upper left", fontsize=8)
+    ax_cat.legend(loc="upper left", fontsize=7)
     for ax in (ax_cat, ax_ret):
         ax.grid(alpha=0.3)
         ax.set_xlim(0, steps)
@@ -111,6 +135,7 @@ def main(argv: list[str] | None = None) -> int:
         "--reward-rule",
         help='override the agent\'s reward_rule JSON, e.g. \'{"kind": "forward_speed", "topic": "odom"}\'',
     )
+    parser.add_argument("--agents", nargs="+", choices=list(AGENTS), default=["dqn", "if"])
     parser.add_argument("--out", default="bench/results/robot_sim")
     parser.add_argument("--plot-only", action="store_true", help="only redraw robot_sim.png from --out's runs")
     args = parser.parse_args(argv)
@@ -118,25 +143,26 @@ def main(argv: list[str] | None = None) -> int:
     fear_factor = configured if args.fear_factor is None else args.fear_factor
     out = Path(args.out)
     if args.plot_only:
-        plot(out, args.steps, args.seeds, fear_factor, out / "robot_sim.png")
+        plot(out, args.steps, args.seeds, args.agents, out / "robot_sim.png")
         return 0
     jobs = [
         (
+            name,
             seed,
-            factor,
+            fear_factor if AGENTS[name][2] else 0.0,
             args.steps,
             args.real_time_factor,
-            str(out / f"lambda{factor:g}" / f"seed{seed}"),
+            str(out / name / f"seed{seed}"),
             args.reward_rule,
         )
         for seed in args.seeds
-        for factor in (0.0, fear_factor)
+        for name in args.agents
     ]
     with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
         results = pool.map(_worker, jobs)
     markdown = table(results)
     (out / "results.json").write_text(json.dumps({"results": results, "table": markdown}, indent=2))
-    plot(out, args.steps, args.seeds, fear_factor, out / "robot_sim.png")
+    plot(out, args.steps, args.seeds, args.agents, out / "robot_sim.png")
     print(markdown)
     return 0
 
