@@ -178,3 +178,11 @@ def test_throughput_ab_summary_takes_medians_and_per_round_ratios(monkeypatch) -
     assert summary["composed"]["median_probe_p50_ms"] == 0.6 and "median_probe_p50_ms" not in summary["multi-process"]
     table = throughput_ab.markdown({"base": summary}, "abc1234")
     assert "| base abc1234 | composed | 60 (20, 60, 100) | 0.25 |" in table
+    for run, sb3 in zip(runs["base"], (50, 100, 400), strict=True):
+        run["modes"]["sb3"] = {"steps_per_second_after_learning_starts": sb3, "processes": []}
+    with_sb3 = throughput_ab.summarise(runs, ["in-process", "sb3"])["base"]
+    assert with_sb3["in-process"]["over_sb3"] == [2.0, 2.0, 1.0] and with_sb3["in-process"]["median_over_sb3"] == 2.0
+    assert "| base abc1234 | in-process | 200 (100, 200, 400) | 1.00 | 2.00 (2.00, 2.00, 1.00) |" in (
+        throughput_ab.markdown({"base": with_sb3}, "abc1234")
+    )
+    assert throughput_ab.head_variants(["in-process", "sb3"]) == {"head": None}

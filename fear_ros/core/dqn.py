@@ -14,6 +14,7 @@ from fear_ros.config import AgentConfig, CommonConfig
 from fear_ros.core.buffers import ReplayBuffer, TransitionBatch
 from fear_ros.core.device import fused_if_supported
 from fear_ros.core.fear import FearModel
+from fear_ros.core.gradient_step import PendingUpdate, apply_updates
 from fear_ros.core.networks import build_network
 from fear_ros.core.schedules import is_due, linear_schedule, phased_fear_factor
 from fear_ros.core.seeding import derive_seed, make_rng
@@ -129,24 +130,31 @@ class DQNAgent:
             batch.rewards, no_bootstrap, batch.catastrophes, next_values, next_fear, self.config.gamma, fear_factor
         )
 
-    def train_step(self, step: int, fear_model: FearModel | None) -> float | None:
-        """After env step ``step`` (1-based): a Q update if due, then a target sync if due; returns the loss."""
-        loss_value = None
-        if self.wants_update(step):
-            batch = self.replay.sample(self.config.batch_size, self.device)
-            targets = self.compute_targets(batch, fear_model, self.fear_factor(step))
-            q_taken = self.q_network(batch.observations).gather(1, batch.actions[:, None]).squeeze(1)
-            loss = nn.functional.smooth_l1_loss(q_taken, targets)
-            self.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if self.config.max_grad_norm > 0:
-                nn.utils.clip_grad_norm_(self.q_network.parameters(), self.config.max_grad_norm)
-            self.optimizer.step()
-            self.updates += 1
-            loss_value = float(loss.detach())
+    def pending_update(self, step: int, fear_model: FearModel | None) -> PendingUpdate | None:
+        """Env step ``step``'s (1-based) Q update, if due, for :func:`apply_updates` to make (alone or with F's).
+
+        The update is counted here; the caller makes it, then calls :meth:`sync_target`.
+        """
+        if not self.wants_update(step):
+            return None
+        batch = self.replay.sample(self.config.batch_size, self.device)
+        targets = self.compute_targets(batch, fear_model, self.fear_factor(step))
+        q_taken = self.q_network(batch.observations).gather(1, batch.actions[:, None]).squeeze(1)
+        self.updates += 1
+        return PendingUpdate(nn.functional.smooth_l1_loss(q_taken, targets), self.optimizer, self.config.max_grad_norm)
+
+    def sync_target(self, step: int) -> None:
+        """Copy the Q-network into the target network if env step ``step`` is a sync step (after its update)."""
         if is_due(step, self.config.target_update_interval):
             self.target_network.load_state_dict(self.q_network.state_dict())
-        return loss_value
+
+    def train_step(self, step: int, fear_model: FearModel | None) -> float | None:
+        """After env step ``step`` (1-based): a Q update if due, then a target sync if due; returns the loss."""
+        update = self.pending_update(step, fear_model)
+        if update is not None:
+            apply_updates([update])
+        self.sync_target(step)
+        return None if update is None else float(update.loss.detach())
 
     def state_dict(self, include_replay: bool | None = None) -> dict:
         """Everything needed to continue training; the replay only when it is small enough to save quickly.

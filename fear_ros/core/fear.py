@@ -16,6 +16,7 @@ from torch import nn
 from fear_ros.config import CommonConfig, FearConfig
 from fear_ros.core.buffers import FearBuffers
 from fear_ros.core.device import fused_if_supported
+from fear_ros.core.gradient_step import PendingUpdate, apply_updates
 from fear_ros.core.networks import architecture_fingerprint, build_network
 from fear_ros.core.seeding import derive_seed, make_rng
 
@@ -40,6 +41,7 @@ class FearModel:
         self.optimizer = torch.optim.Adam(self.network.parameters(), lr=learning_rate, **fused_if_supported(device))
         self.fingerprint = architecture_fingerprint(self.network)
         self.num_parameters = sum(p.numel() for p in self.network.parameters())
+        self._label_cache: dict[tuple[int, int], torch.Tensor] = {}
 
     def _as_tensor(self, states: np.ndarray | torch.Tensor) -> torch.Tensor:
         if isinstance(states, np.ndarray):
@@ -52,15 +54,28 @@ class FearModel:
         """F(s) for a batch of states, in [0, 1], on the model's device."""
         return torch.sigmoid(self.network(self._as_tensor(states)).squeeze(-1))
 
+    def loss(self, danger_states: np.ndarray, safe_states: np.ndarray) -> torch.Tensor:
+        """The BCE loss of a balanced batch (danger labelled 1, safe 0), its gradient step not yet made."""
+        states = self._as_tensor(np.concatenate([danger_states, safe_states]))
+        labels = self._labels(len(danger_states), len(safe_states))
+        return nn.functional.binary_cross_entropy_with_logits(self.network(states).squeeze(-1), labels)
+
+    def _labels(self, danger: int, safe: int) -> torch.Tensor:
+        # Built once per batch split: every update of a run has the same one.
+        key = (danger, safe)
+        if key not in self._label_cache:
+            self._label_cache[key] = torch.cat([torch.ones(danger), torch.zeros(safe)]).to(self.device)
+        return self._label_cache[key]
+
+    def pending_update(self, danger_states: np.ndarray, safe_states: np.ndarray) -> PendingUpdate:
+        """This batch's update, for :func:`~fear_ros.core.gradient_step.apply_updates` to make with others."""
+        return PendingUpdate(self.loss(danger_states, safe_states), self.optimizer)
+
     def update(self, danger_states: np.ndarray, safe_states: np.ndarray) -> float:
         """One gradient step on a balanced batch (danger labelled 1, safe 0); returns the BCE loss."""
-        states = self._as_tensor(np.concatenate([danger_states, safe_states]))
-        labels = torch.cat([torch.ones(len(danger_states)), torch.zeros(len(safe_states))]).to(self.device)
-        loss = nn.functional.binary_cross_entropy_with_logits(self.network(states).squeeze(-1), labels)
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.optimizer.step()
-        return float(loss.detach())
+        update = self.pending_update(danger_states, safe_states)
+        apply_updates([update])
+        return float(update.loss.detach())
 
     def flat_parameters(self) -> np.ndarray:
         """All parameters as one float32 vector (what a snapshot message carries)."""
@@ -116,14 +131,24 @@ class BalancedLearner:
         self.buffers = buffers
         self.rng = rng
         self.updates = 0
-        self.last_loss: float | None = None
+        # The latest loss stays a tensor until asked for: no host round trip per update.
+        self._last_loss: torch.Tensor | None = None
+
+    @property
+    def last_loss(self) -> float | None:
+        """BCE loss of the latest update, or None before the first."""
+        return None if self._last_loss is None else float(self._last_loss)
 
     def interrupt(self, source: Hashable = 0) -> None:
         """A record went missing: ``source``'s open window can no longer be labelled."""
         self.buffers.interrupt(source)
 
-    def train_step(self, step: int) -> float | None:
-        """After env step ``step`` (1-based): one update on a balanced batch, if due and both buffers hold rows."""
+    def pending_update(self, step: int) -> PendingUpdate | None:
+        """Env step ``step``'s (1-based) update on a balanced batch, to be made by ``apply_updates``.
+
+        None when none is due: before ``fear_warmup_steps``, off ``fear_train_frequency``, or while a
+        buffer is empty. The update is counted here; the caller makes it before the next step.
+        """
         if step < self.config.fear_warmup_steps or not self.buffers.ready():
             return None
         if step % self.config.fear_train_frequency:
@@ -131,8 +156,17 @@ class BalancedLearner:
         half = self.config.fear_batch_size // 2
         danger = self.buffers.danger.sample(half, self.rng)
         safe = self.buffers.safe.sample(self.config.fear_batch_size - half, self.rng)
-        self.last_loss = self.model.update(danger, safe)
+        update = self.model.pending_update(danger, safe)
+        self._last_loss = update.loss.detach()
         self.updates += 1
+        return update
+
+    def train_step(self, step: int) -> float | None:
+        """After env step ``step`` (1-based): one update on a balanced batch, if due; returns its loss."""
+        update = self.pending_update(step)
+        if update is None:
+            return None
+        apply_updates([update])
         return self.last_loss
 
     def state_dict(self) -> dict:

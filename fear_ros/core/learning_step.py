@@ -27,6 +27,7 @@ from collections.abc import Callable, Hashable, Sequence
 from fear_ros.config import AgentConfig
 from fear_ros.core.dqn import DQNAgent
 from fear_ros.core.fear import FearModel
+from fear_ros.core.gradient_step import PendingUpdate, apply_updates
 from fear_ros.core.metrics import RunRecorder, StepTimer
 from fear_ros.core.schedules import is_due
 from fear_ros.records import Transition
@@ -81,9 +82,16 @@ class LearningStep:
         )
         return self.step
 
-    def train(self, fear_model: FearModel | None) -> None:
-        """The current step's Q update with F = ``fear_model`` (if due), then its checkpoint (if due)."""
-        self.agent.train_step(self.step, fear_model)
+    def train(self, fear_model: FearModel | None, fear_updates: Sequence[PendingUpdate] = ()) -> None:
+        """The current step's Q update with F = ``fear_model`` (if due), target sync, then checkpoint (if due).
+
+        ``fear_updates``: the fear learners' updates of this step, not yet made (in process); they are made
+        with the Q update in one backward and one optimizer call (:func:`apply_updates`: the same result as
+        making them first, as long as ``fear_model`` is not one of the models they update).
+        """
+        update = self.agent.pending_update(self.step, fear_model)
+        apply_updates([*fear_updates, update] if update is not None else fear_updates)
+        self.agent.sync_target(self.step)
         self.timer.tick(self.step)
         if is_due(self.step, self.config.checkpoint_interval):
             self.save()

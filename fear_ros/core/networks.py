@@ -37,7 +37,20 @@ class NatureCNN(nn.Module):
         return self.head(self.conv(observations.float() / 255.0))
 
 
-def build_mlp(input_size: int, hidden_sizes: Sequence[int], num_outputs: int) -> nn.Sequential:
+class MLP(nn.Sequential):
+    """``nn.Sequential`` whose forward calls each layer's ``forward`` directly.
+
+    Module hooks are skipped (none is used here): the hook dispatch of ``Module.__call__`` for five
+    small layers costs about as much as their arithmetic on a batch of 32 CartPole states.
+    """
+
+    def forward(self, inputs: torch.Tensor) -> torch.Tensor:
+        for layer in self._modules.values():
+            inputs = layer.forward(inputs)
+        return inputs
+
+
+def build_mlp(input_size: int, hidden_sizes: Sequence[int], num_outputs: int) -> MLP:
     """Fully connected ReLU network; the paper's toy problems use one hidden layer of 128 units."""
     layers: list[nn.Module] = [nn.Flatten()]
     previous = input_size
@@ -45,7 +58,7 @@ def build_mlp(input_size: int, hidden_sizes: Sequence[int], num_outputs: int) ->
         layers += [nn.Linear(previous, width), nn.ReLU()]
         previous = width
     layers.append(nn.Linear(previous, num_outputs))
-    return nn.Sequential(*layers)
+    return MLP(*layers)
 
 
 def build_network(

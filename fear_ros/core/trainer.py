@@ -36,6 +36,7 @@ from fear_ros.core.command_fear import TWIST, CommandEncoding, CommandFearLearne
 from fear_ros.core.device import configure_torch, select_device
 from fear_ros.core.dqn import DQNAgent
 from fear_ros.core.fear import FearLearner, build_fear_model
+from fear_ros.core.gradient_step import apply_updates
 from fear_ros.core.learning_step import LearningStep
 from fear_ros.core.metrics import RunRecorder
 from fear_ros.core.progress import PROGRESS_INTERVAL, TrainingProgress
@@ -90,7 +91,7 @@ class Learners:
         self.fear.record(
             transition.next_observation, transition.catastrophe, transition.terminated, transition.truncated, source
         )
-        self.fear.train_step(step)
+        fear_updates = [self.fear.pending_update(step)]
         if self.command_fear is not None:
             self.command_fear.observe(
                 transition.observation,
@@ -100,10 +101,15 @@ class Learners:
                 transition.truncated,
                 source,
             )
-            self.command_fear.train_step(step)
+            fear_updates.append(self.command_fear.pending_update(step))
+        fear_updates = [update for update in fear_updates if update is not None]
         if is_due(step, self.config.common.fear_sync_interval):
+            # The replica copies F after this step's update, and Q's targets read the copy: F first.
+            apply_updates(fear_updates)
+            fear_updates = []
             self.fear_replica.copy_from(self.fear.model)
-        self.learning.train(self.fear_replica)
+        # Otherwise F's and Q's updates are independent: one backward and one Adam call for all.
+        self.learning.train(self.fear_replica, fear_updates)
 
     def save(self) -> None:
         """Write agent.pt and fear.pt (atomically) into the output directory."""

@@ -1,0 +1,162 @@
+"""One gradient step for one or more independent losses: backward, gradient clip, optimizer step.
+
+The Q-network's update and the fear model's update (F(s), F(s, u)) are independent losses over
+disjoint parameters. :func:`apply_updates` takes every update due at an env step and makes it in one
+autograd pass and one Adam call, which is the same arithmetic as making each on its own: the gradient of
+a loss with respect to parameters it does not share with the other losses is unchanged by adding them,
+each update's gradients are clipped on their own, and Adam is elementwise per parameter.
+
+Why not ``loss.backward(); clip_grad_norm_(); optimizer.step()`` per loss: on CartPole's MLP (two
+linear layers, batch 32) torch's per-call machinery (profiler scopes, regrouping tensors by device and
+dtype, lazy-state checks, the autograd engine's start-up) cost more than the arithmetic. The fast path
+calls the very kernels ``torch.optim.Adam(fused=True)`` and ``clip_grad_norm_`` call, on the same
+tensors, so the results are bit for bit those of the plain calls (``tests/test_gradient_step.py``); any
+other optimizer (RMSprop for Atari, or an Adam configured otherwise) takes its own ``step()``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+
+
+@dataclass
+class PendingUpdate:
+    """A loss whose gradient step is still to be made.
+
+    Args:
+        loss: Scalar loss of one learner (its graph reaches only ``optimizer``'s parameters).
+        optimizer: The learner's optimizer.
+        max_grad_norm: Clip this learner's gradients to this global L2 norm first; 0 = no clip.
+    """
+
+    loss: torch.Tensor
+    optimizer: torch.optim.Optimizer
+    max_grad_norm: float = 0.0
+
+
+def apply_updates(updates: Sequence[PendingUpdate]) -> None:
+    """Make every update: one backward over all losses, each one's clip, then their optimizer steps.
+
+    The losses must depend on disjoint parameters (separate networks), as the Q-network's and the fear
+    models' do; then this equals, update by update, ``zero_grad(set_to_none=True); loss.backward();
+    clip_grad_norm_(...); step()``.
+    """
+    if not updates:
+        return
+    for update in updates:
+        _clear_gradients(update.optimizer)
+    if len(updates) == 1:
+        updates[0].loss.backward()
+    else:
+        torch.autograd.backward([update.loss for update in updates])
+    for update in updates:
+        if update.max_grad_norm > 0:
+            clip_gradients(_gradients(update.optimizer), update.max_grad_norm)
+    step_optimizers([update.optimizer for update in updates])
+
+
+def _clear_gradients(optimizer: torch.optim.Optimizer) -> None:
+    # zero_grad(set_to_none=True) without its profiler scope and foreach regrouping.
+    for group in optimizer.param_groups:
+        for p in group["params"]:
+            p.grad = None
+
+
+def _gradients(optimizer: torch.optim.Optimizer) -> list[torch.Tensor]:
+    return [p.grad for group in optimizer.param_groups for p in group["params"] if p.grad is not None]
+
+
+@torch.no_grad()
+def clip_gradients(gradients: list[torch.Tensor], max_norm: float) -> None:
+    """Scale ``gradients`` in place to a global L2 norm of at most ``max_norm``.
+
+    ``torch.nn.utils.clip_grad_norm_``'s arithmetic (the same ops in the same order, so the same bits)
+    for gradients on one device and of one dtype, without its regrouping of the tensors.
+    """
+    if not gradients:
+        return
+    norms = torch._foreach_norm(gradients, 2.0)
+    total_norm = torch.linalg.vector_norm(torch.stack(norms), 2.0)
+    clip_coef = max_norm / (total_norm + 1e-6)
+    torch._foreach_mul_(gradients, torch.clamp(clip_coef, max=1.0))
+
+
+def is_plain_fused_adam(optimizer: torch.optim.Optimizer) -> bool:
+    """Whether :func:`step_optimizers` can make ``optimizer``'s step with the fused Adam kernel itself.
+
+    That is ``torch.optim.Adam(fused=True)`` with a float learning rate and none of amsgrad, maximize,
+    capturable, differentiable or decoupled weight decay (each would change the kernel's arguments).
+    """
+    if type(optimizer) is not torch.optim.Adam:
+        return False
+    return all(
+        group["fused"]
+        and not isinstance(group["lr"], torch.Tensor)
+        and not (
+            group["amsgrad"]
+            or group["maximize"]
+            or group["capturable"]
+            or group["differentiable"]
+            or group.get("decoupled_weight_decay", False)
+        )
+        for group in optimizer.param_groups
+    )
+
+
+@torch.no_grad()
+def step_optimizers(optimizers: Sequence[torch.optim.Optimizer]) -> None:
+    """``optimizer.step()`` for each; plain fused Adams share fused-kernel calls (one per set of settings).
+
+    The kernel is elementwise, so stepping several parameter lists in one call changes no result; each
+    parameter keeps its own step count and moments in its optimizer's ``state`` (state_dict and
+    checkpoints are unchanged).
+    """
+    batches: dict[tuple, tuple[list[torch.Tensor], ...]] = {}
+    for optimizer in optimizers:
+        if not is_plain_fused_adam(optimizer):
+            optimizer.step()
+            continue
+        for group in optimizer.param_groups:
+            beta1, beta2 = group["betas"]
+            for p in group["params"]:
+                if p.grad is None:
+                    continue
+                key = (p.device, p.dtype, group["lr"], beta1, beta2, group["eps"], group["weight_decay"])
+                batch = batches.setdefault(key, ([], [], [], [], []))
+                state = optimizer.state[p]
+                if not state:
+                    _initial_adam_state(state, p)
+                for tensors, value in zip(
+                    batch, (p, p.grad, state["exp_avg"], state["exp_avg_sq"], state["step"]), strict=True
+                ):
+                    tensors.append(value)
+    for (_, _, lr, beta1, beta2, eps, weight_decay), (params, grads, exp_avgs, exp_avg_sqs, steps) in batches.items():
+        # What torch.optim.adam._fused_adam does for one device and dtype.
+        torch._foreach_add_(steps, 1)
+        torch._fused_adam_(
+            params,
+            grads,
+            exp_avgs,
+            exp_avg_sqs,
+            [],
+            steps,
+            amsgrad=False,
+            lr=lr,
+            beta1=beta1,
+            beta2=beta2,
+            weight_decay=weight_decay,
+            eps=eps,
+            maximize=False,
+            grad_scale=None,
+            found_inf=None,
+        )
+
+
+def _initial_adam_state(state: dict, parameter: torch.Tensor) -> None:
+    """Adam's lazy state for a fused group (``torch.optim.Adam._init_group``): step 0 on the device, zero moments."""
+    state["step"] = torch.zeros((), dtype=torch.float32, device=parameter.device)
+    state["exp_avg"] = torch.zeros_like(parameter, memory_format=torch.preserve_format)
+    state["exp_avg_sq"] = torch.zeros_like(parameter, memory_format=torch.preserve_format)

@@ -1,0 +1,94 @@
+"""apply_updates: one backward and one fused Adam call over independent losses, bit for bit the plain calls."""
+
+import copy
+
+import pytest
+import torch
+from torch import nn
+
+from fear_ros.core.gradient_step import PendingUpdate, apply_updates, clip_gradients, is_plain_fused_adam
+from fear_ros.core.networks import build_mlp
+
+
+def network(seed: int, outputs: int) -> nn.Module:
+    torch.manual_seed(seed)
+    return build_mlp(4, [16], outputs)
+
+
+def q_loss(net: nn.Module, inputs: torch.Tensor) -> torch.Tensor:
+    # Large targets: the gradient norm is far above the clip, so the clip changes the step.
+    return nn.functional.smooth_l1_loss(net(inputs).max(dim=1).values, torch.full((len(inputs),), 50.0))
+
+
+def fear_loss(net: nn.Module, inputs: torch.Tensor) -> torch.Tensor:
+    labels = (inputs[:, 0] > 0).float()
+    return nn.functional.binary_cross_entropy_with_logits(net(inputs).squeeze(-1), labels)
+
+
+def plain_step(loss: torch.Tensor, optimizer: torch.optim.Optimizer, max_grad_norm: float) -> None:
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    if max_grad_norm > 0:
+        nn.utils.clip_grad_norm_([p for g in optimizer.param_groups for p in g["params"]], max_grad_norm)
+    optimizer.step()
+
+
+def same(a: nn.Module, b: nn.Module) -> bool:
+    return all(torch.equal(x, y) for x, y in zip(a.parameters(), b.parameters(), strict=True))
+
+
+@pytest.mark.parametrize("fear_lr", [1e-3, 3e-3])  # one shared kernel call, and one per learning rate
+def test_joint_update_equals_separate_plain_updates_bit_for_bit(fear_lr):
+    q, fear = network(0, 2), network(1, 1)
+    q_ref, fear_ref = copy.deepcopy(q), copy.deepcopy(fear)
+    optimizers = [
+        torch.optim.Adam(q.parameters(), lr=1e-3, fused=True),
+        torch.optim.Adam(fear.parameters(), fear_lr, fused=True),
+    ]
+    references = [
+        torch.optim.Adam(q_ref.parameters(), lr=1e-3, fused=True),
+        torch.optim.Adam(fear_ref.parameters(), lr=fear_lr, fused=True),
+    ]
+    generator = torch.Generator().manual_seed(2)
+    for step in range(30):
+        inputs = torch.randn(32, 4, generator=generator)
+        updates = [PendingUpdate(q_loss(q, inputs), optimizers[0], 10.0)]
+        if step % 3:  # the fear update is sometimes not due: its step count falls behind Q's
+            updates.append(PendingUpdate(fear_loss(fear, inputs), optimizers[1]))
+            plain_step(fear_loss(fear_ref, inputs), references[1], 0.0)
+        plain_step(q_loss(q_ref, inputs), references[0], 10.0)
+        apply_updates(updates)
+    assert same(q, q_ref) and same(fear, fear_ref)
+    assert not same(q, network(0, 2))
+    for optimizer, reference in zip(optimizers, references, strict=True):
+        mine, theirs = optimizer.state_dict()["state"], reference.state_dict()["state"]
+        assert mine.keys() == theirs.keys()
+        for key, state in mine.items():
+            assert all(torch.equal(value, theirs[key][name]) for name, value in state.items())
+    assert optimizers[1].state_dict()["state"][0]["step"].item() == 20
+
+
+def test_clip_gradients_is_clip_grad_norm_bit_for_bit():
+    gradients = [torch.randn(16, 4) * 30, torch.randn(16) * 30, torch.randn(2, 16)]
+    expected = [g.clone() for g in gradients]
+    parameters = [nn.Parameter(torch.zeros_like(g)) for g in expected]
+    for parameter, gradient in zip(parameters, expected, strict=True):
+        parameter.grad = gradient
+    nn.utils.clip_grad_norm_(parameters, 10.0)
+    clip_gradients(gradients, 10.0)
+    assert all(torch.equal(a, p.grad) for a, p in zip(gradients, parameters, strict=True))
+    assert torch.linalg.vector_norm(torch.cat([g.flatten() for g in gradients])).item() == pytest.approx(10.0, rel=1e-5)
+
+
+def test_other_optimizers_take_their_own_step():
+    net = network(0, 2)
+    rmsprop = torch.optim.RMSprop(net.parameters(), lr=1e-2)
+    unfused = torch.optim.Adam(network(1, 2).parameters(), lr=1e-2, fused=False)
+    assert not is_plain_fused_adam(rmsprop) and not is_plain_fused_adam(unfused)
+    assert is_plain_fused_adam(torch.optim.Adam(net.parameters(), fused=True))
+    reference = copy.deepcopy(net)
+    reference_rmsprop = torch.optim.RMSprop(reference.parameters(), lr=1e-2)
+    inputs = torch.randn(8, 4)
+    apply_updates([PendingUpdate(q_loss(net, inputs), rmsprop, 1.0)])
+    plain_step(q_loss(reference, inputs), reference_rmsprop, 1.0)
+    assert same(net, reference) and not same(net, network(0, 2))
