@@ -2,13 +2,16 @@
 
 Every (environment, agent, seed) run is one in-process :class:`fear_ros.core.trainer.Trainer` run in
 its own worker process (``--jobs`` at a time). DQN and IF-DQN share every setting and every seed;
-the only difference is ``fear_factor`` (0 for DQN, the config's lambda for IF-DQN).
+the only difference is ``fear_factor`` (0 for DQN, the config's lambda for IF-DQN). ``--source
+composed`` / ``multi-process`` runs the same experiment through the ROS pipeline instead (what
+``fear-ros launch`` starts), with agent_node's ``--fear-sync`` (pipelined or exact).
 
 Usage::
 
     python bench/learning.py                       # default budgets (about an hour on 2 cores)
     python bench/learning.py --steps adventure_seeker=20000 cartpole=30000 --seeds 5 --jobs 2
     python bench/learning.py --quick               # smoke test: 2 seeds, 1500 steps
+    python bench/learning.py --source composed --fear-sync pipelined --agents ifdqn --steps 20000 --seeds 3
 
 Writes, under ``--out`` (default ``bench/results/learning``): each run's files in
 ``<env>/<agent>/seed<k>/`` (metrics.csv, summary.json, curves.png, checkpoints), ``results.json``,
@@ -64,6 +67,14 @@ class Args:
     figures: Path | None = _common.FIGURES_DIR
     quick: bool = False
     reuse: bool = False
+    #: "in-process" (the trainer), or the pipeline: "composed", "multi-process".
+    source: str = "in-process"
+    #: agent_node's fear_sync in the pipeline.
+    fear_sync: str = "pipelined"
+    agents: list[str] = field(default_factory=lambda: list(AGENTS))
+
+
+SOURCES = ("in-process", "composed", "multi-process")
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -86,6 +97,11 @@ def parse_args(argv: list[str] | None = None) -> Args:
     parser.add_argument("--no-figures", action="store_true", help="do not copy to --figures")
     parser.add_argument("--quick", action="store_true", help="tiny budget (smoke test)")
     parser.add_argument("--reuse", action="store_true", help="keep runs whose summary.json already has the budget")
+    parser.add_argument("--source", choices=SOURCES, default="in-process", help="the trainer, or the ROS pipeline")
+    parser.add_argument(
+        "--fear-sync", choices=("pipelined", "exact"), default="pipelined", help="agent_node's, in the pipeline"
+    )
+    parser.add_argument("--agents", nargs="+", choices=list(AGENTS), default=list(AGENTS))
     ns = parser.parse_args(argv)
     steps: dict[str, int] = {}
     for token in ns.steps:
@@ -99,7 +115,8 @@ def parse_args(argv: list[str] | None = None) -> Args:
         if not (_common.CONFIG_DIR / f"{env}.yaml").exists():
             parser.error(f"no config/{env}.yaml")
         steps.setdefault(env, QUICK_STEPS if ns.quick else DEFAULT_STEPS.get(env, 50_000))
-    return Args(ns.envs, seeds, steps, ns.jobs, ns.out, None if ns.no_figures else ns.figures, ns.quick, ns.reuse)
+    figures = None if ns.no_figures else ns.figures
+    return Args(ns.envs, seeds, steps, ns.jobs, ns.out, figures, ns.quick, ns.reuse, ns.source, ns.fear_sync, ns.agents)
 
 
 @dataclass(frozen=True)
@@ -112,6 +129,8 @@ class RunSpec:
     steps: int
     out: str
     quick: bool
+    source: str = "in-process"
+    fear_sync: str = "pipelined"
 
 
 def build_config(spec: RunSpec) -> Any:
@@ -145,14 +164,43 @@ def build_config(spec: RunSpec) -> Any:
 
 def run_one(spec: RunSpec) -> dict[str, Any]:
     """Train one agent (in a worker process) and return its summary plus wall time."""
-    from fear_ros.core.trainer import Trainer
-
     start = time.perf_counter()
-    summary = Trainer(build_config(spec), spec.out).run(progress=False)
+    if spec.source == "in-process":
+        from fear_ros.core.trainer import Trainer
+
+        summary = Trainer(build_config(spec), spec.out).run(progress=False)
+    else:
+        summary = run_pipeline(spec)
     summary["wall_s"] = time.perf_counter() - start
     # Keep the wall time with the run, so that --reuse reports it too.
     (Path(spec.out) / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def run_pipeline(spec: RunSpec) -> dict[str, Any]:
+    """The same experiment as :func:`build_config`'s through ``fear-ros launch`` (its run plan), on a domain of
+    its own (parallel jobs publish the same topic names)."""
+    from fear_ros.launcher import launch
+    from fear_ros.ros_domain import isolate_this_process
+    from fear_ros.run_plan import RunRequest
+
+    isolate_this_process()
+    agent = build_config(spec).agent
+    overrides = {
+        name: getattr(agent, name)
+        for name in ("epsilon_decay_steps", "checkpoint_interval", "learning_starts", "phase_in_steps")
+    }
+    request = RunRequest(
+        str(_common.CONFIG_DIR / f"{spec.env}.yaml"),
+        spec.out,
+        steps=spec.steps,
+        fear_factor=agent.fear_factor,
+        seed=spec.seed,
+        composed=spec.source == "composed",
+        overwrite=True,
+        parameters={"agent_node": {**overrides, "fear_sync": spec.fear_sync}},
+    )
+    return launch(request, progress=False)
 
 
 def load_curves(run_dir: Path, grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -192,6 +240,8 @@ def aggregate(summaries: list[dict[str, Any]]) -> dict[str, Any]:
 
 def evaluate_targets(env: str, agents: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """Issue 6's learning targets for ``env`` (ratios of seed means), each with its numbers and verdict."""
+    if not {"dqn", "ifdqn"} <= set(agents):
+        return {}  # --agents ran one of them: no ratio to judge
     dqn, ifdqn = agents["dqn"], agents["ifdqn"]
     dqn_total, if_total = dqn["catastrophes"]["mean"], ifdqn["catastrophes"]["mean"]
     ratio = if_total / dqn_total if dqn_total else None
@@ -290,9 +340,18 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     args.out.mkdir(parents=True, exist_ok=True)
     specs = [
-        RunSpec(env, agent, seed, args.steps[env], str(args.out / env / agent / f"seed{seed}"), args.quick)
+        RunSpec(
+            env,
+            agent,
+            seed,
+            args.steps[env],
+            str(args.out / env / agent / f"seed{seed}"),
+            args.quick,
+            args.source,
+            args.fear_sync,
+        )
         for env in args.envs
-        for agent in AGENTS
+        for agent in args.agents
         for seed in range(args.seeds)
     ]
     summaries: dict[RunSpec, dict[str, Any]] = {}
@@ -308,7 +367,9 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"learning benchmark: {len(todo)} runs to train ({len(specs) - len(todo)} reused), jobs={args.jobs}", flush=True
     )
-    with concurrent.futures.ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+    # One run per worker process: rclpy initialises once per process.
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(args.jobs, mp_context=context, max_tasks_per_child=1) as pool:
         futures = {pool.submit(run_one, spec): spec for spec in todo}
         for done, future in enumerate(concurrent.futures.as_completed(futures), 1):
             spec = futures[future]
@@ -324,7 +385,8 @@ def main(argv: list[str] | None = None) -> int:
 
     results: dict[str, Any] = {
         "benchmark": "learning",
-        "source": "in-process",
+        "source": args.source,
+        "fear_sync": args.fear_sync if args.source != "in-process" else None,
         "machine": _common.machine_info(),
         "command": "python bench/learning.py " + shlex.join(sys.argv[1:] if argv is None else argv),
         "settings": {"seeds": args.seeds, "jobs": args.jobs, "quick": args.quick, "steps": args.steps},
@@ -338,7 +400,7 @@ def main(argv: list[str] | None = None) -> int:
         grid = np.linspace(0, steps, GRID_POINTS + 1)
         agents: dict[str, dict[str, Any]] = {}
         curves: dict[str, dict[str, np.ndarray]] = {}
-        for agent in AGENTS:
+        for agent in args.agents:
             runs = [s for s in specs if s.env == env and s.agent == agent]
             agg = aggregate([summaries[s] for s in runs])
             agg["fear_factor"] = summaries[runs[0]]["fear_factor"]
