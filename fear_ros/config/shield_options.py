@@ -102,7 +102,8 @@ class ShieldNodeOptions(ShieldOptions):
     state_topics: str = param(
         "[]",
         "JSON list of state parts (msg_adapters.composite), the same list as the fear learner's (agent_node's "
-        "real-time state_topics); fear-ros launch fills it from agent_node when left empty.",
+        "real-time state_topics); fear-ros launch fills it from agent_node when left empty. For command_type "
+        "action only its size counts: an action is judged in the observation of env_node's step_record.",
     )
     stamp_source: str = param(
         "header",
