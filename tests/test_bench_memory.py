@@ -34,5 +34,7 @@ def test_memory_quick(tmp_path: Path) -> None:
     for report in results["reports"]:
         assert report["stored"] > 0 and report["rss_after"] > report["rss_before"]
     assert set(results["summary"]) == {"stacked", "shared"}
-    table = (out / "memory.md").read_text().splitlines()
-    assert table[0].startswith("| buffer | layout |") and len(table) == 2 + 4
+    memory, checkpoints = (out / "memory.md").read_text().strip().split("\n\n")
+    for table in (memory, checkpoints):
+        lines = table.splitlines()
+        assert lines[0].startswith("| buffer | layout |") and len(lines) == 2 + 4  # header, rule, 2 buffers x 2 layouts
