@@ -141,3 +141,24 @@ def test_replay_buffer_samples_stored_transitions():
     copy = ReplayBuffer(4, (2,), "float32", seed=1)
     copy.load_state_dict(replay.state_dict())
     assert torch.equal(copy.sample(8, torch.device("cpu")).rewards, replay.sample(8, torch.device("cpu")).rewards)
+
+
+def test_vector_buffers_sample_the_rows_they_sampled_before_frame_sharing():
+    """Pinned from the buffers of 166b003 (before frame stacks): same RNG use, same rows, for vectors."""
+    cpu = torch.device("cpu")
+
+    def filled(capacity: int, count: int) -> ReplayBuffer:
+        replay = ReplayBuffer(capacity, (2,), "float32", seed=3)
+        for i in range(count):
+            replay.add(
+                Transition(np.full(2, i, np.float32), i % 2, float(i), np.full(2, i + 1, np.float32), *[False] * 3)
+            )
+        return replay
+
+    assert filled(5, 8).sample(8, cpu).rewards.tolist() == [4.0, 5.0, 5.0, 6.0, 5.0, 4.0, 4.0, 7.0]
+    assert filled(16, 7).sample(8, cpu).observations[:, 0].tolist() == [5.0, 0.0, 1.0, 1.0, 1.0, 5.0, 6.0, 4.0]
+    reservoir = StateBuffer(4, (1,), "float32", "reservoir", seed=2)
+    for value in range(30):
+        reservoir.add(np.array([value], np.float32))
+    assert values(reservoir) == [6, 7, 17, 19]
+    assert reservoir.sample(5, np.random.default_rng(1))[:, 0].tolist() == [19.0, 7.0, 17.0, 17.0, 6.0]

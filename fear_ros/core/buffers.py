@@ -127,9 +127,9 @@ class ReplayBuffer:
         if self.size == 0:
             raise ValueError("cannot sample from an empty replay buffer")
         idx = self.rng.integers(0, self.size, size=batch_size)
-        if self.size < self.capacity:
-            # The rows end at ``position`` (they start at row 0 until the buffer first fills, where
-            # this changes nothing; they start later only after a frame store dropped old transitions).
+        if self.frame_store is not None and self.size < self.capacity:
+            # The rows end at ``position``: they start at row 0 until the buffer first fills (this
+            # changes nothing then), later only after old transitions made room for frames.
             idx = (self.position - self.size + idx) % self.capacity
 
         def tensor(array: np.ndarray | FrameStacks) -> torch.Tensor:
