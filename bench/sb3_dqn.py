@@ -9,7 +9,8 @@ Settings mirror ``config/cartpole.yaml`` without the fear model: MLP [128], Adam
 gradient step per env step (train_freq 1, gradient_steps 1), the same learning starts, target sync,
 replay size, epsilon schedule and gradient clip. ``steps_per_second_after_learning_starts`` counts
 env steps from the first step at which ``num_timesteps >= learning_starts`` to the end, as
-``fear_ros.core.metrics.StepTimer`` does.
+``fear_ros.core.metrics.StepTimer`` does; ``cpu_ms_per_step_after_learning_starts`` is this process's CPU
+time over the same steps.
 """
 
 from __future__ import annotations
@@ -73,12 +74,14 @@ def main(argv: list[str] | None = None) -> int:
             super().__init__()
             self.learning_step: int | None = None
             self.learning_time = 0.0
+            self.learning_cpu = 0.0
             self.episodes = 0
             self.catastrophes = 0
 
         def _on_step(self) -> bool:
             if self.learning_step is None and self.num_timesteps >= args.learning_starts:
                 self.learning_step, self.learning_time = self.num_timesteps, time.perf_counter()
+                self.learning_cpu = time.process_time()
             for done, info in zip(self.locals["dones"], self.locals["infos"], strict=True):
                 if done:
                     self.episodes += 1
@@ -109,10 +112,11 @@ def main(argv: list[str] | None = None) -> int:
     timing = Timing()
     start = time.perf_counter()
     model.learn(total_timesteps=args.steps, callback=timing, progress_bar=False)
-    end = time.perf_counter()
-    after = None
+    end, end_cpu = time.perf_counter(), time.process_time()
+    after = cpu_ms = None
     if timing.learning_step is not None and args.steps > timing.learning_step:
         after = (args.steps - timing.learning_step) / max(end - timing.learning_time, 1e-9)
+        cpu_ms = 1000 * (end_cpu - timing.learning_cpu) / (args.steps - timing.learning_step)
     summary = {
         "source": "stable-baselines3",
         "sb3_version": stable_baselines3.__version__,
@@ -122,6 +126,7 @@ def main(argv: list[str] | None = None) -> int:
         "catastrophes": timing.catastrophes,
         "steps_per_second": args.steps / (end - start),
         "steps_per_second_after_learning_starts": after,
+        "cpu_ms_per_step_after_learning_starts": cpu_ms,
         "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "settings": asdict(args),
     }

@@ -8,6 +8,8 @@ one's memory is its own.
 
 Measured per mode:
 - env steps/s after learning starts (``summary.json``'s ``steps_per_second_after_learning_starts``);
+- in-process and SB3: CPU ms of the process per env step after learning starts (``time.process_time``
+  over the same steps), which a loaded shared machine inflates far less than wall time;
 - peak RSS and CPU (seconds, and % of one core over the process's life) per process, sampled with
   psutil: the trainer, the composed process, the launcher and each ``fear_ros.nodes.<node>`` child;
 - danger-score latency (composed and multi-process): a probe node in this process subscribes to
@@ -126,13 +128,42 @@ def worker_main(mode: str, config_path: Path, run_dir: Path) -> int:
     if mode == "in-process":
         from fear_ros.core.trainer import Trainer
 
-        Trainer(load_experiment(config_path), run_dir, source="in-process").run(progress=False)
+        trainer = Trainer(load_experiment(config_path), run_dir, source="in-process")
+        timer = trainer.learners.learning.timer = CpuClock(trainer.learners.learning.timer)
+        trainer.run(progress=False)
+        (run_dir / CPU_FILE).write_text(json.dumps({CPU_KEY: timer.cpu_ms_per_step}) + "\n")
     else:
         from fear_ros.launcher import launch
         from fear_ros.run_plan import RunRequest
 
         launch(RunRequest(str(config_path), str(run_dir), composed=mode == "composed"), progress=False)
     return 0
+
+
+#: The in-process worker's CPU figure, beside summary.json (SB3 writes it into its summary).
+CPU_FILE = "cpu.json"
+CPU_KEY = "cpu_ms_per_step_after_learning_starts"
+
+
+class CpuClock:
+    """Wraps the trainer's ``StepTimer``: the same wall-clock rates, plus CPU ms per step after learning starts."""
+
+    def __init__(self, timer: Any) -> None:
+        self.timer = timer
+        self.learning_cpu: float | None = None
+        self.cpu_ms_per_step: float | None = None
+
+    def tick(self, step: int) -> None:
+        if self.learning_cpu is None and step >= self.timer.learning_starts:
+            self.learning_cpu = time.process_time()
+        self.timer.tick(step)
+
+    def rates(self, step: int) -> dict[str, float | None]:
+        """The timer's rates; called once, right after the last step (before the result files and the plot)."""
+        learning_step = self.timer.learning_step
+        if self.learning_cpu is not None and learning_step is not None and step > learning_step:
+            self.cpu_ms_per_step = 1000 * (time.process_time() - self.learning_cpu) / (step - learning_step)
+        return self.timer.rates(step)
 
 
 # ------------------------------------------------------------------------------------ process sampling
@@ -413,9 +444,12 @@ def run_mode(
                 "steps_per_second",
                 "steps_per_second_after_learning_starts",
                 "source",
+                CPU_KEY,
             )
         }
     )
+    if (run_dir / CPU_FILE).exists():
+        row.update(json.loads((run_dir / CPU_FILE).read_text()))
     if probe is not None:
         time.sleep(0.2)  # let the last samples in flight arrive
         row["latency"] = probe.result(run_dir / "latency.csv")
@@ -444,11 +478,17 @@ def evaluate_targets(rows: dict[str, dict[str, Any]]) -> dict[str, Any]:
     def ratio(a: str, b: str) -> float | None:
         return rate(a) / rate(b) if rate(a) and rate(b) else None
 
+    def cpu_ratio(a: str, b: str) -> float | None:
+        """How many times less CPU per step ``a`` takes than ``b``."""
+        cpu_a, cpu_b = (rows.get(mode, {}).get(CPU_KEY) for mode in (a, b))
+        return cpu_b / cpu_a if cpu_a and cpu_b else None
+
     def p99(mode: str, kind: str) -> float | None:
         return rows.get(mode, {}).get("latency", {}).get(f"{kind}_all", {}).get("p99_ms")
 
     checks = {
         "in_process_over_sb3": (ratio("in-process", "sb3"), ">= 1.5", lambda v: v >= 1.5),
+        "in_process_over_sb3_cpu": (cpu_ratio("in-process", "sb3"), ">= 1.5", lambda v: v >= 1.5),
         "multi_process_over_in_process": (ratio("multi-process", "in-process"), ">= 0.8", lambda v: v >= 0.8),
         "multi_process_over_in_process_stretch": (ratio("multi-process", "in-process"), ">= 1.0", lambda v: v >= 1.0),
         "composed_over_in_process": (ratio("composed", "in-process"), ">= 0.9", lambda v: v >= 0.9),
@@ -488,6 +528,7 @@ def tables(rows: dict[str, dict[str, Any]], sb3_note: str) -> str:
                 rate_text,
                 _fmt(rate / base if rate and base else None, 2),
                 _fmt(rate / sb3 if rate and sb3 else None, 2),
+                _fmt(row.get(CPU_KEY), 3),
                 row.get("catastrophes", "n/a"),
                 lat("pipeline"),
                 lat("probe"),
@@ -505,12 +546,13 @@ def tables(rows: dict[str, dict[str, Any]], sb3_note: str) -> str:
                 ]
             )
     if "sb3" not in rows:
-        main_rows.append(["sb3", f"not run: {sb3_note}", "n/a", "n/a", "n/a", "–", "–", "n/a"])
+        main_rows.append(["sb3", f"not run: {sb3_note}", "n/a", "n/a", "n/a", "n/a", "–", "–", "n/a"])
     header = [
         "mode",
         "env steps/s after learning starts",
         "× in-process",
         "× SB3",
+        "CPU ms per step after learning starts",
         "catastrophes",
         "danger latency p50 / p99 ms (pipeline)",
         "danger latency p50 / p99 ms (probe)",

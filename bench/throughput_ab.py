@@ -33,6 +33,8 @@ DEFAULT_MODES = ("in-process", "composed", "multi-process")
 PIPELINE_MODES = ("composed", "multi-process")
 #: this checkout's variants: name -> FEAR_ROS_EXECUTOR
 HEAD_VARIANTS = {"head-single": "single", "head-events": "events"}
+#: throughput.py's CPU figure (in-process and SB3 rows; absent from older checkouts).
+CPU_KEY = "cpu_ms_per_step_after_learning_starts"
 
 
 def head_variants(modes: list[str]) -> dict[str, str | None]:
@@ -76,10 +78,20 @@ def summarise(runs: dict[str, list[dict[str, Any]]], modes: Sequence[str] = DEFA
                 },
                 "load_average_before": [r.get("load_average_before", [None])[0] for r in results],
             }
+            cpu = [row.get(CPU_KEY) for row in rows]
+            if all(cpu):
+                entry[CPU_KEY] = cpu
+                entry["median_" + CPU_KEY] = statistics.median(cpu)
             if mode == "in-process" and "sb3" in modes:
-                sb3 = [r["modes"]["sb3"]["steps_per_second_after_learning_starts"] for r in results]
+                sb3_rows = [r["modes"]["sb3"] for r in results]
+                sb3 = [row["steps_per_second_after_learning_starts"] for row in sb3_rows]
                 entry["over_sb3"] = [i / s for i, s in zip(inproc, sb3, strict=True)]
                 entry["median_over_sb3"] = statistics.median(entry["over_sb3"])
+                sb3_cpu = [row.get(CPU_KEY) for row in sb3_rows]
+                if all(cpu) and all(sb3_cpu):
+                    # CPU per step, SB3's over ours: what a loaded machine distorts least.
+                    entry["over_sb3_cpu"] = [s / i for i, s in zip(cpu, sb3_cpu, strict=True)]
+                    entry["median_over_sb3_cpu"] = statistics.median(entry["over_sb3_cpu"])
             probes = [row.get("latency", {}).get("probe_all") for row in rows]
             if all(probes):
                 entry["median_probe_p50_ms"] = statistics.median(p["p50_ms"] for p in probes)
@@ -91,8 +103,10 @@ def summarise(runs: dict[str, list[dict[str, Any]]], modes: Sequence[str] = DEFA
 def markdown(summary: dict[str, Any], base: str) -> str:
     lines = [
         "| variant | mode | env steps/s after learning starts (median; rounds) | × in-process (median of rounds) "
-        "| in-process × SB3 (median; rounds) | CPU s per process (median) | danger latency p50 / p99 ms (probe) |",
-        "|---|---|---|---|---|---|---|",
+        "| in-process × SB3 (median; rounds) | CPU ms per step after learning starts (median) "
+        "| in-process × SB3 in CPU per step (median; rounds) | CPU s per process (median) "
+        "| danger latency p50 / p99 ms (probe) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for variant, modes in summary.items():
         label = f"base {base}" if variant == "base" else variant
@@ -104,10 +118,16 @@ def markdown(summary: dict[str, Any], base: str) -> str:
             over_sb3 = "–"
             if "median_over_sb3" in e:
                 over_sb3 = f"{e['median_over_sb3']:.2f} (" + ", ".join(f"{r:.2f}" for r in e["over_sb3"]) + ")"
+            over_sb3_cpu = "–"
+            if "median_over_sb3_cpu" in e:
+                rounds = ", ".join(f"{r:.2f}" for r in e["over_sb3_cpu"])
+                over_sb3_cpu = f"{e['median_over_sb3_cpu']:.2f} ({rounds})"
+            cpu_per_step = f"{e['median_' + CPU_KEY]:.3f}" if "median_" + CPU_KEY in e else "–"
             speeds = ", ".join(f"{s:.0f}" for s in e["steps_per_second"])
             lines.append(
                 f"| {label} | {mode} | {e['median_steps_per_second']:.0f} ({speeds}) "
-                f"| {e['median_ratio_to_in_process']:.2f} | {over_sb3} | {cpu} | {latency} |"
+                f"| {e['median_ratio_to_in_process']:.2f} | {over_sb3} | {cpu_per_step} | {over_sb3_cpu} "
+                f"| {cpu} | {latency} |"
             )
     return "\n".join(lines) + "\n"
 

@@ -182,7 +182,16 @@ def test_throughput_ab_summary_takes_medians_and_per_round_ratios(monkeypatch) -
         run["modes"]["sb3"] = {"steps_per_second_after_learning_starts": sb3, "processes": []}
     with_sb3 = throughput_ab.summarise(runs, ["in-process", "sb3"])["base"]
     assert with_sb3["in-process"]["over_sb3"] == [2.0, 2.0, 1.0] and with_sb3["in-process"]["median_over_sb3"] == 2.0
-    assert "| base abc1234 | in-process | 200 (100, 200, 400) | 1.00 | 2.00 (2.00, 2.00, 1.00) |" in (
+    assert "| base abc1234 | in-process | 200 (100, 200, 400) | 1.00 | 2.00 (2.00, 2.00, 1.00) | – | – |" in (
         throughput_ab.markdown({"base": with_sb3}, "abc1234")
     )
+    for run, (ours, theirs) in zip(runs["base"], ((1.0, 2.0), (0.5, 2.0), (1.0, 1.5)), strict=True):
+        run["modes"]["in-process"][throughput_ab.CPU_KEY] = ours
+        run["modes"]["sb3"][throughput_ab.CPU_KEY] = theirs
+    with_cpu = throughput_ab.summarise(runs, ["in-process", "sb3"])["base"]
+    assert (
+        with_cpu["in-process"]["over_sb3_cpu"] == [2.0, 4.0, 1.5]
+        and with_cpu["in-process"]["median_over_sb3_cpu"] == 2.0
+    )
+    assert with_cpu["sb3"]["median_" + throughput_ab.CPU_KEY] == 2.0
     assert throughput_ab.head_variants(["in-process", "sb3"]) == {"head": None}
