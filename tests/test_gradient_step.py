@@ -68,6 +68,25 @@ def test_joint_update_equals_separate_plain_updates_bit_for_bit(fear_lr):
     assert optimizers[1].state_dict()["state"][0]["step"].item() == 20
 
 
+def test_loaded_optimizer_state_is_what_the_next_step_uses():
+    """A checkpoint loaded into a stepped optimizer replaces its moments: the fast path must follow."""
+    net, reference = network(0, 2), network(0, 2)
+    optimizer = torch.optim.Adam(net.parameters(), lr=1e-2, fused=True)
+    plain = torch.optim.Adam(reference.parameters(), lr=1e-2, fused=True)
+    inputs = torch.randn(16, 4, generator=torch.Generator().manual_seed(3))
+    for _ in range(3):
+        plain_step(q_loss(reference, inputs), plain, 0.0)
+    saved_net, saved_plain = copy.deepcopy(reference.state_dict()), copy.deepcopy(plain.state_dict())
+    apply_updates([PendingUpdate(q_loss(net, inputs), optimizer)])  # a plan built on other moments
+    net.load_state_dict(saved_net)
+    optimizer.load_state_dict(saved_plain)
+    for _ in range(2):
+        apply_updates([PendingUpdate(q_loss(net, inputs), optimizer)])
+        plain_step(q_loss(reference, inputs), plain, 0.0)
+    assert same(net, reference)
+    assert optimizer.state_dict()["state"][0]["step"].item() == 5
+
+
 def test_clip_gradients_is_clip_grad_norm_bit_for_bit():
     gradients = [torch.randn(16, 4) * 30, torch.randn(16) * 30, torch.randn(2, 16)]
     expected = [g.clone() for g in gradients]

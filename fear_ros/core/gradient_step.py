@@ -106,33 +106,70 @@ def is_plain_fused_adam(optimizer: torch.optim.Optimizer) -> bool:
     )
 
 
+@dataclass
+class _FusedAdamPlan:
+    """One plain fused Adam's tensors, gathered once (per-step regrouping was a third of its cost)."""
+
+    state: dict  # the optimizer's ``state`` it was gathered from: load_state_dict replaces that dict
+    parameters: list[torch.Tensor]
+    exp_avgs: list[torch.Tensor]
+    exp_avg_sqs: list[torch.Tensor]
+    steps: list[torch.Tensor]
+    group: dict  # its one parameter group (read each step: its lr may change)
+
+    def settings(self) -> tuple:
+        """Device, dtype, lr, beta1, beta2, eps, weight decay: plans with equal settings share a kernel call."""
+        group, first = self.group, self.parameters[0]
+        return (first.device, first.dtype, group["lr"], *group["betas"], group["eps"], group["weight_decay"])
+
+
+def _fused_adam_plan(optimizer: torch.optim.Optimizer) -> _FusedAdamPlan | None:
+    """``optimizer``'s plan, (re)built when missing or stale; None when it cannot take the fast path."""
+    plan = getattr(optimizer, "_fear_ros_fused_adam_plan", None)
+    if plan is not None and plan.state is optimizer.state:
+        return plan
+    if not is_plain_fused_adam(optimizer) or len(optimizer.param_groups) != 1:
+        return None
+    group = optimizer.param_groups[0]
+    parameters = list(group["params"])
+    if len({(p.device, p.dtype) for p in parameters}) != 1:
+        return None
+    for p in parameters:
+        if not optimizer.state[p]:
+            _initial_adam_state(optimizer.state[p], p)
+    states = [optimizer.state[p] for p in parameters]
+    plan = _FusedAdamPlan(
+        optimizer.state,
+        parameters,
+        [state["exp_avg"] for state in states],
+        [state["exp_avg_sq"] for state in states],
+        [state["step"] for state in states],
+        group,
+    )
+    optimizer._fear_ros_fused_adam_plan = plan
+    return plan
+
+
 @torch.no_grad()
 def step_optimizers(optimizers: Sequence[torch.optim.Optimizer]) -> None:
     """``optimizer.step()`` for each; plain fused Adams share fused-kernel calls (one per set of settings).
 
     The kernel is elementwise, so stepping several parameter lists in one call changes no result; each
     parameter keeps its own step count and moments in its optimizer's ``state`` (state_dict and
-    checkpoints are unchanged).
+    checkpoints are unchanged). A fused Adam whose parameters do not all have gradients, or that has
+    several parameter groups, takes its own ``step()`` (it skips the ones without, as here).
     """
     batches: dict[tuple, tuple[list[torch.Tensor], ...]] = {}
     for optimizer in optimizers:
-        if not is_plain_fused_adam(optimizer):
+        plan = _fused_adam_plan(optimizer)
+        grads = None if plan is None else [p.grad for p in plan.parameters]
+        if plan is None or any(grad is None for grad in grads):
             optimizer.step()
             continue
-        for group in optimizer.param_groups:
-            beta1, beta2 = group["betas"]
-            for p in group["params"]:
-                if p.grad is None:
-                    continue
-                key = (p.device, p.dtype, group["lr"], beta1, beta2, group["eps"], group["weight_decay"])
-                batch = batches.setdefault(key, ([], [], [], [], []))
-                state = optimizer.state[p]
-                if not state:
-                    _initial_adam_state(state, p)
-                for tensors, value in zip(
-                    batch, (p, p.grad, state["exp_avg"], state["exp_avg_sq"], state["step"]), strict=True
-                ):
-                    tensors.append(value)
+        batch = batches.setdefault(plan.settings(), ([], [], [], [], []))
+        plan_tensors = (plan.parameters, grads, plan.exp_avgs, plan.exp_avg_sqs, plan.steps)
+        for tensors, values in zip(batch, plan_tensors, strict=True):
+            tensors.extend(values)
     for (_, _, lr, beta1, beta2, eps, weight_decay), (params, grads, exp_avgs, exp_avg_sqs, steps) in batches.items():
         # What torch.optim.adam._fused_adam does for one device and dtype.
         torch._foreach_add_(steps, 1)
