@@ -75,7 +75,8 @@ class ReplayBuffer:
         self.next_observations: np.ndarray | FrameStacks
         if shares_frames(observation_shape, observation_dtype, share_frames):
             stack = observation_shape[0]
-            # 2K more: the new transition's frames are stored before the row it replaces is freed.
+            # K per row for its s' (its s is the row before's s'), K for the oldest row's s, and K for a
+            # stack written before the one it replaces is freed.
             store = FrameStore(capacity * stack + 2 * stack, tuple(observation_shape[1:]), observation_dtype)
             self.frame_store = store
             self.observations = FrameStacks(capacity, observation_shape, observation_dtype, store)
