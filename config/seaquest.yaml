@@ -2,7 +2,8 @@
 # (zackchase/intrinsic-fear-dqn): RMSProp 2.5e-4, replay 400k, learning starts 20k, target 10k,
 # train every 4, epsilon 1 -> 0.1 over 1M, reward clip 1, 30 no-ops, fear batches 16 + 16,
 # fear warm-up 20k, lambda phased in over 1M. Nature-DQN CNN on 84x84x4 frames.
-# Memory: the replay stores s and s' (2 x 28 KB per transition), ~23 GB when full at 400k.
+# Memory: each frame is stored once (core/frame_store.py): ~7 KB per transition, 2.7 GiB for the full
+# 400k replay, 2 GiB for the danger and safe buffers (BENCHMARKS.md, Atari buffers).
 /**:
   ros__parameters:
     seed: 0
