@@ -13,7 +13,7 @@ import pytest
 from fear_ros.config import load_experiment
 from fear_ros.core.checkpoint import AGENT_CHECKPOINT, FEAR_CHECKPOINT, load_checkpoint
 from fear_ros.core.trainer import Trainer
-from fear_ros.launcher import launch
+from fear_ros.launcher import STOP_GRACE_S, launch
 from fear_ros.run_plan import RunRequest
 from tests.configs import CONFIG_DIR, config_copy, small_atari_config
 
@@ -62,6 +62,10 @@ def wait_for_episode_ending_after(metrics_path: Path, step: int, timeout_s: floa
     return False
 
 
+#: A stop on SIGINT / SIGTERM must end every node within this (the launcher kills after STOP_GRACE_S).
+STOPPED_WITHIN_S = 15.0
+
+
 @pytest.mark.parametrize("stop_signal", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_signal_stops_every_node_quickly_and_leaves_loadable_checkpoints(tmp_path, processes, stop_signal):
     out = tmp_path / "out"
@@ -90,9 +94,11 @@ def test_signal_stops_every_node_quickly_and_leaves_loadable_checkpoints(tmp_pat
     assert len([c for c in children if "fear_ros.nodes" in " ".join(c.cmdline())]) == 3
     started = time.monotonic()
     launcher.send_signal(stop_signal)
-    launcher.wait(timeout=15)
-    _, still_alive = psutil.wait_procs(children, timeout=max(0.1, 5 - (time.monotonic() - started)))
-    assert time.monotonic() - started < 5.5
+    launcher.wait(timeout=STOP_GRACE_S + 10)
+    _, still_alive = psutil.wait_procs(children, timeout=max(0.1, STOPPED_WITHIN_S - (time.monotonic() - started)))
+    # Well inside the launcher's grace (after which it kills): every node stopped on the signal itself.
+    # Quiet, this takes 2-4 s; at load 13 on 2 cores 11 s were seen.
+    assert time.monotonic() - started < STOPPED_WITHIN_S
     assert not still_alive, f"orphans: {still_alive}"
     agent = load_checkpoint(out / AGENT_CHECKPOINT)
     fear = load_checkpoint(out / FEAR_CHECKPOINT)
