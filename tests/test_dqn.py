@@ -116,3 +116,17 @@ def test_epsilon_greedy_explores_then_exploits():
     assert random_actions == {0, 1}
     greedy = int(agent.q_network(torch.from_numpy(obs[None])).argmax())
     assert {agent.act(obs, 1000) for _ in range(20)} == {greedy}
+
+
+def test_a_checkpoint_carries_the_replay_up_to_the_limit_a_full_atari_replay_included(monkeypatch):
+    from fear_ros.core.dqn import REPLAY_CHECKPOINT_LIMIT_BYTES
+
+    agent = filled_agent()
+    assert "replay" in agent.state_dict()
+    full_atari_replay = 2_881_200_000  # 400k transitions with each frame once (BENCHMARKS.md, Atari buffers)
+    assert full_atari_replay < REPLAY_CHECKPOINT_LIMIT_BYTES
+    monkeypatch.setattr(agent.replay, "filled_bytes", lambda: full_atari_replay)
+    assert "replay" in agent.state_dict()
+    monkeypatch.setattr(agent.replay, "filled_bytes", lambda: REPLAY_CHECKPOINT_LIMIT_BYTES + 1)
+    assert "replay" not in agent.state_dict() and "q_network" in agent.state_dict()
+    assert "replay" in agent.state_dict(include_replay=True)

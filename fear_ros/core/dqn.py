@@ -44,6 +44,11 @@ def intrinsic_fear_target(
     return torch.where(no_bootstrap, terminal, bootstrapped)
 
 
+#: The largest replay a checkpoint carries. Saving holds it twice in memory (checkpoint.py writes a whole
+#: body), so a full Atari replay peaks at 5.4 GiB, after fear.pt's save, never beside it.
+REPLAY_CHECKPOINT_LIMIT_BYTES = 4 * 2**30
+
+
 class DQNAgent:
     """Q-network, target network, replay and epsilon-greedy acting; trains with the IF target."""
 
@@ -159,11 +164,12 @@ class DQNAgent:
     def state_dict(self, include_replay: bool | None = None) -> dict:
         """Everything needed to continue training; the replay only when it is small enough to save quickly.
 
-        ``include_replay=None`` saves it up to 1 GiB (Adventure Seeker, CartPole); a full Atari replay
-        (~23 GB) is left out, so a resumed Atari run refills it.
+        ``include_replay=None`` saves it up to :data:`REPLAY_CHECKPOINT_LIMIT_BYTES`: every replay of the
+        shipped configs, a full Atari one (400k transitions, each frame once: 2.7 GiB) included. A larger
+        one is left out, so a resumed run refills it.
         """
         if include_replay is None:
-            include_replay = self.replay.filled_bytes() <= 2**30
+            include_replay = self.replay.filled_bytes() <= REPLAY_CHECKPOINT_LIMIT_BYTES
         state = {
             "q_network": self.q_network.state_dict(),
             "target_network": self.target_network.state_dict(),
