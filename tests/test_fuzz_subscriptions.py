@@ -650,6 +650,45 @@ def odom_messages(rng: np.random.Generator) -> list[Fuzzed]:
     ]
 
 
+class RobotInputs:
+    """Fuzzed scan, odometry and bumper messages, and the valid readings among them as state parts.
+
+    ``message(rng, topic)`` draws one of the topic's cases (the valid one half of the time), ``sent(topic,
+    message, kind)`` keeps the books, and ``made_of_valid_readings(state)`` says whether a 30-value state
+    (24 sector minima, 6 odometry fields) holds only readings of valid messages.
+    """
+
+    def __init__(self, state_topics: str, bumper_probability: float) -> None:
+        fields = json.loads(state_topics)[1]["fields"]
+        self.scan_reading, self.odom_reading = laser.LaserScanAdapter(24), OdometryAdapter(fields)
+        self.bumper_probability = bumper_probability
+        self.scans: set[bytes] = set()
+        self.odoms: set[bytes] = set()
+        self.expected: Counter = Counter()
+
+    def cases(self, rng: np.random.Generator, topic: str) -> list[Fuzzed]:
+        if topic == "scan":
+            return scan_messages(rng)
+        if topic == "odom":
+            return odom_messages(rng)
+        return [(Bool(data=bool(rng.random() < self.bumper_probability)), None), (Float32(data=1.0), "type")]
+
+    @staticmethod
+    def pick(rng: np.random.Generator, options: list[Fuzzed]) -> Fuzzed:
+        return options[0] if rng.random() < 0.5 else options[rng.integers(len(options))]
+
+    def sent(self, topic: str, message: Any, kind: str | None) -> None:
+        if kind is not None:
+            self.expected[(topic, kind)] += 1
+        elif topic == "scan":
+            self.scans.add(self.scan_reading.to_array(message).tobytes())
+        elif topic == "odom":
+            self.odoms.add(self.odom_reading.to_array(message).tobytes())
+
+    def made_of_valid_readings(self, state: np.ndarray) -> bool:
+        return state[:24].tobytes() in self.scans and state[24:].tobytes() in self.odoms
+
+
 @pytest.mark.slow
 def test_realtime_robot_sensors_survive_fuzzing(tmp_path):
     from fear_ros.nodes.agent_node import AgentNode
@@ -663,19 +702,12 @@ def test_realtime_robot_sensors_survive_fuzzing(tmp_path):
         receive = callbacks(node)
         assert set(receive) == {"/fear_model", "/ticks/labelled_record", "/scan", "/odom", "/bumper", "/reward"}
         section = yaml.safe_load(CONFIG.read_text())["/**/agent_node"]["ros__parameters"]
-        fields = json.loads(section["state_topics"])[1]["fields"]
-        scan_reading, odom_reading = laser.LaserScanAdapter(24), OdometryAdapter(fields)
-        valid_scans, valid_odoms = set(), set()
-        expected = Counter()
+        inputs = RobotInputs(section["state_topics"], bumper_probability=0.1)
         reward_sum = 0.0  # what the reward rule holds since the last tick
         for _ in range(1500):
             topic = str(rng.choice(["scan", "odom", "bumper", "reward"], p=[0.3, 0.3, 0.15, 0.25]))
-            if topic == "scan":
-                options = scan_messages(rng)
-            elif topic == "odom":
-                options = odom_messages(rng)
-            elif topic == "bumper":
-                options = [(Bool(data=bool(rng.random() < 0.1)), None), (Float32(data=1.0), "type")]
+            if topic != "reward":
+                options = inputs.cases(rng, topic)
             else:
                 value = float(rng.choice([rng.normal(), 0.5, FLOAT32_MAX, -FLOAT32_MAX]))
                 in_range = abs(reward_sum + value) <= FLOAT32_MAX
@@ -684,20 +716,15 @@ def test_realtime_robot_sensors_survive_fuzzing(tmp_path):
                     (Float32(data=float(rng.choice([np.nan, np.inf, -np.inf]))), "nan"),
                     (Bool(data=True), "type"),
                 ]
-            message, kind = options[0] if rng.random() < 0.5 else options[rng.integers(len(options))]
+            message, kind = inputs.pick(rng, options)
             receive[f"/{topic}"](message)
-            if kind is not None:
-                expected[(topic, kind)] += 1
-            elif topic == "scan":
-                valid_scans.add(scan_reading.to_array(message).tobytes())
-            elif topic == "odom":
-                valid_odoms.add(odom_reading.to_array(message).tobytes())
-            elif topic == "reward":
+            inputs.sent(topic, message, kind)
+            if topic == "reward" and kind is None:
                 reward_sum += message.data
             if rng.random() < 0.3:
                 driver.tick()  # a reset is done at once (no reset service): readings cleared, fresh ones awaited
                 reward_sum = 0.0
-        assert_counted(node, expected, log)
+        assert_counted(node, inputs.expected, log)
         readings = driver.robot.state._readings
         for topic, reading in readings.items():
             assert finite_and_shaped(reading.values, (24,) if topic == "scan" else (6,))
@@ -705,8 +732,7 @@ def test_realtime_robot_sensors_survive_fuzzing(tmp_path):
         n = len(replay)
         assert n == node.step > 100 and driver.stepper.counters.catastrophes > 3
         for state in [*replay.observations[:n], *replay.next_observations[:n]]:
-            assert finite_and_shaped(state, (30,))
-            assert state[:24].tobytes() in valid_scans and state[24:].tobytes() in valid_odoms
+            assert finite_and_shaped(state, (30,)) and inputs.made_of_valid_readings(state)
         assert np.isfinite(replay.rewards[:n]).all()
         node.destroy_node()
     finally:
@@ -755,41 +781,26 @@ def test_observe_mode_robot_inputs_survive_fuzzing(tmp_path):
         log = watch_rejections(node)
         receive = callbacks(node)
         assert {"/scan", "/odom", "/bumper", "/cmd_vel"} <= set(receive)
-        fields = json.loads(section["state_topics"])[1]["fields"]
-        scan_reading, odom_reading = laser.LaserScanAdapter(24), OdometryAdapter(fields)
-        valid_scans, valid_odoms, valid_commands = set(), set(), {(0.0, 0.0)}  # no command yet: the base stops
-        expected = Counter()
+        inputs = RobotInputs(section["state_topics"], bumper_probability=0.3)
+        valid_commands = {(0.0, 0.0)}  # before the first command, the base stands
         for _ in range(3000):
             topic = str(rng.choice(["scan", "odom", "bumper", "cmd_vel"], p=[0.3, 0.3, 0.1, 0.3]))
-            if topic == "scan":
-                options = scan_messages(rng)
-            elif topic == "odom":
-                options = odom_messages(rng)
-            elif topic == "bumper":
-                options = [(Bool(data=bool(rng.random() < 0.3)), None), (Float32(data=1.0), "type")]
-            else:
-                options = command_messages(rng)
-            message, kind = options[0] if rng.random() < 0.5 else options[rng.integers(len(options))]
+            options = command_messages(rng) if topic == "cmd_vel" else inputs.cases(rng, topic)
+            message, kind = inputs.pick(rng, options)
             receive[f"/{topic}"](message)
-            if kind is not None:
-                expected[(topic, kind)] += 1
-            elif topic == "scan":
-                valid_scans.add(scan_reading.to_array(message).tobytes())
-            elif topic == "odom":
-                valid_odoms.add(odom_reading.to_array(message).tobytes())
-            elif topic == "cmd_vel":
+            inputs.sent(topic, message, kind)
+            if topic == "cmd_vel" and kind is None:
                 valid_commands.add((message.linear.x, message.angular.z))
             if rng.random() < 0.3:
                 node.observer.tick()
-        assert_counted(node, expected, log)
+        assert_counted(node, inputs.expected, log)
         counters = node.observer.counts()
         assert node.observer.ticks > 500 and counters["catastrophes"] > 5, counters
         buffers = node.learner.buffers.state_dict()
         states = np.concatenate([buffers[name]["states"].numpy() for name in ("danger", "safe")])
         assert len(states) > 100 and len(buffers["danger"]["states"]) > 0
         for state in states:  # F(s): every state is made of valid readings only
-            assert finite_and_shaped(state, (30,))
-            assert state[:24].tobytes() in valid_scans and state[24:].tobytes() in valid_odoms
+            assert finite_and_shaped(state, (30,)) and inputs.made_of_valid_readings(state)
         pairs = node.command_learner.buffers.state_dict()
         inputs = np.concatenate([pairs[name]["states"].numpy() for name in ("danger", "safe")])
         assert len(inputs) > 100
