@@ -37,3 +37,11 @@ def small_atari_config(directory: Path, game: str, total_steps: int) -> Path:
     """A copy of the shipped ``game`` config on the small Atari budget, ``total_steps`` env steps long."""
     agent = {**SMALL_ATARI_BUDGET["/**/agent_node"], "total_steps": total_steps}
     return config_copy(directory, game, {**SMALL_ATARI_BUDGET, "/**/agent_node": agent})
+
+
+def ros_arguments(program: str, parameters: dict[str, object]) -> list[str]:
+    """``rclpy.init`` arguments setting each parameter with ``-p name:=value``."""
+    arguments = [program, "--ros-args"]
+    for name, value in parameters.items():
+        arguments += ["-p", f"{name}:={value}"]
+    return arguments

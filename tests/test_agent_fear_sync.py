@@ -13,6 +13,7 @@ import rclpy
 from fear_ros.records import EnvInfo, StepEvent
 from msg_adapters.env_info import env_info_to_msg
 from msg_adapters.step_record import record_to_msg
+from tests.configs import ros_arguments
 
 INFO = EnvInfo("test/Vector-v0", (4,), "float32", 2)
 SYNC_INTERVAL = 5
@@ -34,10 +35,7 @@ def agent_node(tmp_path: Path):
             "checkpoint_interval": 0,
             "output_dir": str(tmp_path),
         }
-        args = ["sync", "--ros-args"]
-        for name, value in params.items():
-            args += ["-p", f"{name}:={value}"]
-        rclpy.init(args=args)
+        rclpy.init(args=ros_arguments("sync", params))
         from fear_ros.nodes.agent_node import AgentNode
 
         node = AgentNode()

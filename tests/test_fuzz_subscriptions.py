@@ -12,6 +12,7 @@ The last test does the same over real DDS and reads the counts from the diagnost
 from __future__ import annotations
 
 import array
+import contextlib
 import json
 import math
 import time
@@ -53,6 +54,7 @@ from msg_adapters.env_info import env_info_to_msg
 from msg_adapters.observation import observation_to_msg
 from msg_adapters.odometry import OdometryAdapter, quaternion_from_yaw
 from msg_adapters.step_record import HEADER_BYTES, LABEL, LABEL_V2, record_to_msg
+from tests.configs import ros_arguments
 
 SEED = 20240607
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "robot_sim.yaml"
@@ -104,6 +106,19 @@ def fuzzed_node(ros: Callable[..., None], make_node: Callable[[], Any], *seed: i
     return node, rng, watch_rejections(node)
 
 
+@contextlib.contextmanager
+def fuzzed_from_params(params: Path, make_node: Callable[[], Any], *seed: int) -> Iterator[tuple[Any, ...]]:
+    """rclpy on a parameter file, the node ``make_node()`` builds, a generator seeded by ``[SEED, *seed]``,
+    its rejection log and its callbacks; the node destroyed and rclpy shut down afterwards."""
+    rclpy.init(args=["fuzz", "--ros-args", "--params-file", str(params)])
+    try:
+        node = make_node()
+        yield node, np.random.default_rng([SEED, *seed]), watch_rejections(node), callbacks(node)
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+
+
 def callbacks(node: Any) -> dict[str, Callable]:
     """The node's subscription callbacks by resolved topic name (rclpy's own subscriptions left out)."""
     return {s.topic_name: s.callback for s in node.subscriptions if s.topic_name not in RCLPY_TOPICS}
@@ -132,10 +147,7 @@ def ros(tmp_path: Path) -> Iterator[Callable[..., None]]:
             "safe_capacity": 2000,
             "output_dir": str(tmp_path),
         }
-        args = ["fuzz", "--ros-args"]
-        for name, value in params.items():
-            args += ["-p", f"{name}:={value}"]
-        rclpy.init(args=[*args, *extra])
+        rclpy.init(args=[*ros_arguments("fuzz", params), *extra])
 
     yield init
     rclpy.try_shutdown()
@@ -693,13 +705,8 @@ class RobotInputs:
 def test_realtime_robot_sensors_survive_fuzzing(tmp_path):
     from fear_ros.nodes.agent_node import AgentNode
 
-    rclpy.init(args=["fuzz", "--ros-args", "--params-file", str(realtime_params(tmp_path))])
-    try:
-        node = AgentNode()
-        rng = np.random.default_rng([SEED, 4])
-        log = watch_rejections(node)
+    with fuzzed_from_params(realtime_params(tmp_path), AgentNode, 4) as (node, rng, log, receive):
         driver = node.realtime
-        receive = callbacks(node)
         assert set(receive) == {"/fear_model", "/ticks/labelled_record", "/scan", "/odom", "/bumper", "/reward"}
         section = yaml.safe_load(CONFIG.read_text())["/**/agent_node"]["ros__parameters"]
         inputs = RobotInputs(section["state_topics"], bumper_probability=0.1)
@@ -734,9 +741,6 @@ def test_realtime_robot_sensors_survive_fuzzing(tmp_path):
         for state in [*replay.observations[:n], *replay.next_observations[:n]]:
             assert finite_and_shaped(state, (30,)) and inputs.made_of_valid_readings(state)
         assert np.isfinite(replay.rewards[:n]).all()
-        node.destroy_node()
-    finally:
-        rclpy.try_shutdown()
 
 
 OBSERVE_CONFIG = CONFIG.with_name("robot_sim_observe.yaml")
@@ -774,12 +778,7 @@ def test_observe_mode_robot_inputs_survive_fuzzing(tmp_path):
     section.update(fear_radius=5, holdout_fraction=0.0)
     params = tmp_path / "params.yaml"
     params.write_text(yaml.safe_dump(document))
-    rclpy.init(args=["fuzz", "--ros-args", "--params-file", str(params)])
-    try:
-        node = FearNode()
-        rng = np.random.default_rng([SEED, 7])
-        log = watch_rejections(node)
-        receive = callbacks(node)
+    with fuzzed_from_params(params, FearNode, 7) as (node, rng, log, receive):
         assert {"/scan", "/odom", "/bumper", "/cmd_vel"} <= set(receive)
         inputs = RobotInputs(section["state_topics"], bumper_probability=0.3)
         valid_commands = {(0.0, 0.0)}  # before the first command, the base stands
@@ -809,9 +808,6 @@ def test_observe_mode_robot_inputs_survive_fuzzing(tmp_path):
         # F(s, u): every command is one the robot was sent (encoded by the limits), never a rejected one.
         encodings = {tuple(np.clip(np.float32(c) / np.float32([0.5, 2.0]), -1, 1).tolist()) for c in valid_commands}
         assert {tuple(row.tolist()) for row in encoded} <= encodings
-        node.destroy_node()
-    finally:
-        rclpy.try_shutdown()
 
 
 CAMERA = {"topic": "camera", "type": "sensor_msgs/msg/Image", "size": [6, 8], "channels": 3}
@@ -852,12 +848,7 @@ def test_realtime_camera_survives_fuzzing(tmp_path):
     from fear_ros.nodes.agent_node import AgentNode
 
     params = realtime_params(tmp_path, [CAMERA])
-    rclpy.init(args=["fuzz", "--ros-args", "--params-file", str(params)])
-    try:
-        node = AgentNode()
-        rng = np.random.default_rng([SEED, 5])
-        log = watch_rejections(node)
-        receive = callbacks(node)
+    with fuzzed_from_params(params, AgentNode, 5) as (node, rng, log, receive):
         assert set(receive) == {
             "/fear_model",
             "/ticks/labelled_record",
@@ -889,9 +880,6 @@ def test_realtime_camera_survives_fuzzing(tmp_path):
         for state in [*replay.observations[:n], *replay.next_observations[:n]]:
             assert finite_and_shaped(state, (24 + 6 + 144,))
             assert state[30:].tobytes() in valid_frames, "a frame of a rejected message reached the replay"
-        node.destroy_node()
-    finally:
-        rclpy.try_shutdown()
 
 
 def test_a_tick_never_sums_rewards_beyond_float32():
@@ -940,13 +928,9 @@ def test_finite_values_beyond_float32_are_rejected_not_made_infinite(adapter):
 def test_robot_sim_cmd_vel_survives_fuzzing(tmp_path):
     from fear_ros.nodes.robot_sim_node import RobotSimNode
 
-    rclpy.init(args=["fuzz", "--ros-args", "--params-file", str(CONFIG)])
-    try:
-        node = RobotSimNode()
-        rng = np.random.default_rng([SEED, 6])
-        log = watch_rejections(node)
-        assert set(callbacks(node)) == {"/cmd_vel"}
-        receive = callbacks(node)["/cmd_vel"]
+    with fuzzed_from_params(CONFIG, RobotSimNode, 6) as (node, rng, log, callbacks_by_topic):
+        assert set(callbacks_by_topic) == {"/cmd_vel"}
+        receive = callbacks_by_topic["/cmd_vel"]
         expected = Counter()
         last_valid = (0.0, 0.0)
         for _ in range(1000):
@@ -977,9 +961,6 @@ def test_robot_sim_cmd_vel_survives_fuzzing(tmp_path):
             pose = node.world.pose
             assert all(math.isfinite(v) for v in (pose.x, pose.y, pose.yaw, node.world.linear, node.world.angular))
         assert_counted(node, expected, log)
-        node.destroy_node()
-    finally:
-        rclpy.try_shutdown()
 
 
 # --- bag_env_node: danger scores ----------------------------------------------------------------

@@ -47,10 +47,7 @@ def plot_danger(rows: Sequence[dict[str, Any]], path: str | Path, title: str = "
     axis.set_ylabel("danger F(s)")
     axis.set_title(f"{title} ({len(rows)} records, {len(starts)} episode starts in grey)")
     axis.legend(loc="upper left", fontsize=8)
-    figure.tight_layout()
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
-    return path
+    return _saved(figure, path)
 
 
 def plot_reliability(evaluation: dict[str, Any], path: str | Path) -> Path:
@@ -74,10 +71,7 @@ def plot_reliability(evaluation: dict[str, Any], path: str | Path) -> Path:
         f"held-out states: {evaluation['danger_states']} danger, {evaluation['safe_states']} safe"
         + (f", ROC AUC {auc:.3f}" if auc is not None else "")
     )
-    figure.tight_layout()
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
-    return path
+    return _saved(figure, path)
 
 
 def plot_calibration(report: dict[str, Any], path: str | Path) -> Path:
@@ -115,6 +109,11 @@ def plot_calibration(report: dict[str, Any], path: str | Path) -> Path:
         f"false alarms {report['false_alarm_rate']:.3f}",
         fontsize=10,
     )
+    return _saved(figure, path)
+
+
+def _saved(figure: Any, path: Path) -> Path:
+    """Lay ``figure`` out, write it to ``path`` and free it (pyplot keeps every open figure)."""
     figure.tight_layout()
     figure.savefig(path, dpi=110)
     plt.close(figure)
