@@ -46,7 +46,13 @@ from fear_ros.config.parameter_file import (
     with_overrides,
     write_parameter_file,
 )
-from fear_ros.config.shield_options import SHIELD_COMMAND_TYPES, SHIELD_MODES, ShieldNodeOptions, ShieldOptions
+from fear_ros.config.shield_options import (
+    MAX_COMMAND_FACTOR,
+    SHIELD_COMMAND_TYPES,
+    SHIELD_MODES,
+    ShieldNodeOptions,
+    ShieldOptions,
+)
 
 #: Old name of :func:`fear_ros.config.fields.coerce` (fear_ros.bag.records uses it).
 _coerce = coerce
@@ -80,6 +86,7 @@ __all__ = [
     "RobotSimNodeOptions",
     "SHIELD_COMMAND_TYPES",
     "SHIELD_MODES",
+    "MAX_COMMAND_FACTOR",
     "ShieldNodeOptions",
     "ShieldOptions",
     "WorldConfig",

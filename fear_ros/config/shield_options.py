@@ -13,6 +13,8 @@ from fear_ros.config.fields import ConfigError, param
 SHIELD_MODES = ("observe", "filter", "stop_only")
 #: What a shield judges: a Twist, a TwistStamped (Jazzy's Nav2 can publish them) or a discrete action (Int32).
 SHIELD_COMMAND_TYPES = ("twist", "twist_stamped", "action")
+#: A twist over this many times the robot's limits is garbage, not a command (the shield's default; observe mode's).
+MAX_COMMAND_FACTOR = 10.0
 
 
 @dataclass
@@ -93,7 +95,7 @@ class ShieldNodeOptions(ShieldOptions):
         10_000.0,
     )
     max_command_factor: float = param(
-        10.0,
+        MAX_COMMAND_FACTOR,
         "A twist with |linear_x| or |angular_z| over this many times max_linear_x / max_angular_z is rejected "
         "as garbage (counted, like a NaN one), not clipped.",
         1.0,

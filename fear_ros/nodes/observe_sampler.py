@@ -18,7 +18,7 @@ from typing import Any
 from geometry_msgs.msg import Twist, TwistStamped
 
 from fear_ros import topics
-from fear_ros.config import ConfigError, FearNodeOptions
+from fear_ros.config import MAX_COMMAND_FACTOR, ConfigError, FearNodeOptions
 from fear_ros.core.observe import ObserveStepper
 from fear_ros.nodes.diagnostics import RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode
@@ -31,8 +31,6 @@ from msg_adapters.twist import check_limits, from_msg, from_stamped_msg
 
 #: The command a robot executes when it has none (or its last one timed out): a base stops.
 STOPPED = (0.0, 0.0)
-#: A command over this many times F(s, u)'s command limits is rejected as garbage (shield_node's default).
-MAX_COMMAND_FACTOR = 10.0
 
 
 @dataclass
