@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import functools
 import json
 import os
 import signal
@@ -38,15 +39,18 @@ _PR_SET_PDEATHSIG = 1
 _LIBC = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True) if sys.platform == "linux" else None
 
 
-def _die_with_launcher() -> None:
+def _die_with_launcher(launcher_pid: int) -> None:
     """In the child, before exec: SIGTERM when the launcher dies, even by SIGKILL (a timeout, the OOM
     killer). Otherwise its nodes would go on as orphans, training and publishing into the next run's graph."""
     _LIBC.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    if os.getppid() != launcher_pid:  # it died between fork and prctl: no signal will come
+        os._exit(128 + signal.SIGTERM)
 
 
 def start_node(command: list[str]) -> subprocess.Popen:
     """One node process, in the launcher's environment, that does not outlive the launcher (on Linux)."""
-    return subprocess.Popen(command, env=os.environ.copy(), preexec_fn=_die_with_launcher if _LIBC else None)
+    guard = functools.partial(_die_with_launcher, os.getpid()) if _LIBC else None
+    return subprocess.Popen(command, env=os.environ.copy(), preexec_fn=guard)
 
 
 class Interrupted(RuntimeError):

@@ -35,7 +35,7 @@ SUBREAPER = sys.platform == "linux" and (
 
 
 def _children() -> set[int]:
-    """This process's running children (orphans adopted as subreaper among them); exited ones are reaped."""
+    """This process's running children (orphans adopted as subreaper among them; zombies left out)."""
     pids: set[int] = set()
     for task in os.listdir("/proc/self/task"):
         try:
@@ -45,15 +45,10 @@ def _children() -> set[int]:
     running = set()
     for pid in pids:
         try:
-            zombie = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0] == "Z"
+            state = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
         except OSError:
             continue
-        if zombie:
-            try:
-                os.waitpid(pid, os.WNOHANG)
-            except ChildProcessError:
-                pass  # a Popen object reaped it meanwhile
-        else:
+        if state != "Z":  # an exited child waits for its Popen to read its exit code: not ours to reap
             running.add(pid)
     return running
 
@@ -82,7 +77,12 @@ def no_leftover_processes() -> Iterator[None]:
         while time.monotonic() < deadline and leftovers & _children():
             time.sleep(0.05)
         if not leftovers & _children():
-            return
+            break
+    for pid in leftovers:  # reap what was stopped here (an adopted orphan has no Popen to do it)
+        try:
+            os.waitpid(pid, os.WNOHANG)
+        except ChildProcessError:
+            pass
 
 
 @pytest.fixture

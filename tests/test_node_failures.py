@@ -149,10 +149,14 @@ def test_a_killed_launcher_takes_its_nodes_with_it(tmp_path, processes):
     launcher = processes(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=False)
     parent = psutil.Process(launcher.pid)
     deadline = time.monotonic() + 120
-    while len(parent.children()) < 3:
+
+    def started_nodes() -> list[psutil.Process]:  # exec'd: their command line is the node's
+        return [child for child in parent.children() if "fear_ros.nodes" in " ".join(child.cmdline())]
+
+    while len(started_nodes()) < 3:
         assert launcher.poll() is None and time.monotonic() < deadline, "the launcher did not start its nodes"
         time.sleep(0.05)
-    nodes = parent.children()
+    nodes = started_nodes()
     launcher.kill()
     launcher.wait(timeout=10)
     deadline = time.monotonic() + 60
