@@ -9,6 +9,11 @@ exist in its segment), so at a catastrophe all earlier states are already in D_S
 than k_r sends all its states to D_D. At a truncation (time limit) the last k_r states are
 unlabelled and dropped: nobody knows whether they were dangerous. A segment that terminates
 without catastrophe (a goal) sends its tail to D_S: no catastrophe followed it.
+
+Why this file is over 400 lines: the replay, the two state buffers, the labeller that fills them and
+their checkpoint state are one storage layer, and each buffer holds either plain arrays (vector
+observations, unchanged) or slots into :mod:`fear_ros.core.frame_store` (Atari stacks, each frame
+once), side by side, so that sampling and checkpoints read the same for both.
 """
 
 from __future__ import annotations
