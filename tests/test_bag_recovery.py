@@ -27,6 +27,7 @@ from fear_ros.bag.storage import SEQUENCE_KEY, BagError, BagWriter, SequenceRang
 from fear_ros.bag.synthetic import rollout, write_pipeline_bag
 from fear_ros.cli import main
 from fear_ros.config import load_experiment
+from tests.configs import config_copy
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "adventure_seeker.yaml"
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -220,7 +221,10 @@ def wait_for_size(file: Path, size: int, launcher: subprocess.Popen, timeout_s: 
 @pytest.mark.timeout(420)
 def test_sigkill_of_the_recorder_mid_run_then_recover_and_learn_fear_from_the_bag(tmp_path, processes):
     bag = tmp_path / "bag"
-    command = [sys.executable, "-m", "fear_ros.cli", "launch", str(CONFIG), "--steps", "8000", "--record", str(bag)]
+    # Exact stepping: the bag is then a prefix of one seeded run, so what fear learns from it does not depend
+    # on how far fear_node lagged (pipelined, the held-out ROC AUC ranged from 0.34 to above 0.8).
+    config = config_copy(tmp_path, "adventure_seeker", {"/**/agent_node": {"fear_sync": "exact"}})
+    command = [sys.executable, "-m", "fear_ros.cli", "launch", str(config), "--steps", "8000", "--record", str(bag)]
     with (tmp_path / "launch.log").open("w") as log:
         launcher = processes(
             [*command, "--no-progress", "--out", str(tmp_path / "run")], stdout=log, stderr=subprocess.STDOUT
