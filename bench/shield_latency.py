@@ -120,13 +120,17 @@ def make_probe(requests: int, rate_hz: float):
             self.skipped = 0
             self.lost = 0
             self.pending: tuple[float, tuple[float, float]] | None = None
+            # Built once and restamped per tick: the probe must not spend its own time simulating a world.
+            self.state_messages = fixed_state(self.get_clock().now().to_msg())
             self.create_timer(0.1, self._publish_state)
             self.create_timer(1.0 / rate_hz, self._publish_request)
 
         def _publish_state(self) -> None:
-            messages = fixed_state(self.get_clock().now().to_msg())
-            self.scan_publisher.publish(messages["scan"])
-            self.odom_publisher.publish(messages["odom"])
+            stamp = self.get_clock().now().to_msg()
+            for msg in self.state_messages.values():
+                msg.header.stamp = stamp
+            self.scan_publisher.publish(self.state_messages["scan"])
+            self.odom_publisher.publish(self.state_messages["odom"])
 
         def _publish_request(self) -> None:
             # One request in flight at a time, so each reply is its request's: a late reply is never
