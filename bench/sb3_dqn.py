@@ -1,4 +1,4 @@
-"""The throughput peer: Stable-Baselines3's DQN on CartPole-v0, timed the way fear_ros times itself.
+"""The throughput peer: Stable-Baselines3's DQN on CartPole-v0 or an Atari game, timed the way fear_ros times itself.
 
 Standalone on purpose (imports only gymnasium, torch and stable_baselines3, never fear_ros), so it can
 run in a separate benchmark virtual environment (``bench/requirements.txt``)::
@@ -11,6 +11,12 @@ replay size, epsilon schedule and gradient clip. ``steps_per_second_after_learni
 env steps from the first step at which ``num_timesteps >= learning_starts`` to the end, as
 ``fear_ros.core.metrics.StepTimer`` does; ``cpu_ms_per_step_after_learning_starts`` is this process's CPU
 time over the same steps.
+
+``--preprocessing atari`` (``bench/atari_throughput.py``) builds the chain of ``fear_ros/envs/atari.py`` from
+gymnasium's own wrappers (ALE with ``frameskip=1`` -> ``AtariPreprocessing``: no-op starts, frame skip 4
+with max-pooling, 84x84 grey -> ``FrameStackObservation(4)``), so SB3's ``CnnPolicy`` sees the same uint8
+``(4, 84, 84)`` stacks as fear_ros's Nature CNN (SB3's NatureCNN with no extra layers: the same net);
+``--train-freq 4 --optimizer rmsprop`` then match ``config/seaquest.yaml``.
 """
 
 from __future__ import annotations
@@ -42,14 +48,28 @@ class Args:
     epsilon_decay_steps: int = 5000
     max_grad_norm: float = 10.0
     torch_threads: int = 1
+    #: "none": ``gym.make(env_id)`` as is; "atari": fear_ros's Atari chain (see the module docstring).
+    preprocessing: str = "none"
+    noop_max: int = 30
+    repeat_action_probability: float = 0.25
+    #: Env steps between gradient steps (one gradient step each time).
+    train_freq: int = 1
+    #: "adam" (SB3's default) or "rmsprop" with fear_ros's Atari settings (alpha 0.95, eps 0.01).
+    optimizer: str = "adam"
     out: str = "sb3_summary.json"
+
+
+#: The fields that take one of a few words.
+CHOICES = {"preprocessing": ("none", "atari"), "optimizer": ("adam", "rmsprop")}
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
     """Every :class:`Args` field as a ``--flag`` with the same default."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     for name, default in asdict(Args()).items():
-        parser.add_argument("--" + name.replace("_", "-"), type=type(default), default=default)
+        parser.add_argument(
+            "--" + name.replace("_", "-"), type=type(default), default=default, choices=CHOICES.get(name)
+        )
     return Args(**vars(parser.parse_args(argv)))
 
 
@@ -88,23 +108,36 @@ def main(argv: list[str] | None = None) -> int:
                     self.catastrophes += int(not info.get("TimeLimit.truncated", False))
             return True
 
-    env = gym.make(args.env_id)
+    if args.preprocessing == "atari":
+        import ale_py
+        from gymnasium.wrappers import AtariPreprocessing, FrameStackObservation
+
+        gym.register_envs(ale_py)
+        env = gym.make(args.env_id, frameskip=1, repeat_action_probability=args.repeat_action_probability)
+        env = FrameStackObservation(AtariPreprocessing(env, noop_max=args.noop_max, frame_skip=4, screen_size=84), 4)
+        # SB3's CnnPolicy default for DQN: NatureCNN (its 512-unit layer included) straight into the Q head.
+        policy, policy_kwargs = "CnnPolicy", {}
+    else:
+        env = gym.make(args.env_id)
+        policy, policy_kwargs = "MlpPolicy", {"net_arch": [args.hidden]}
+    if args.optimizer == "rmsprop":
+        policy_kwargs.update(optimizer_class=torch.optim.RMSprop, optimizer_kwargs={"alpha": 0.95, "eps": 0.01})
     model = DQN(
-        "MlpPolicy",
+        policy,
         env,
         learning_rate=args.learning_rate,
         buffer_size=args.replay_capacity,
         learning_starts=args.learning_starts,
         batch_size=args.batch_size,
         gamma=args.gamma,
-        train_freq=1,
+        train_freq=args.train_freq,
         gradient_steps=1,
         target_update_interval=args.target_update_interval,
         exploration_fraction=min(1.0, args.epsilon_decay_steps / args.steps),
         exploration_initial_eps=1.0,
         exploration_final_eps=args.epsilon_end,
         max_grad_norm=args.max_grad_norm,
-        policy_kwargs={"net_arch": [args.hidden]},
+        policy_kwargs=policy_kwargs,
         seed=args.seed,
         device="cpu",
         verbose=0,
