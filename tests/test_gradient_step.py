@@ -2,11 +2,18 @@
 
 import copy
 
+import numpy as np
 import pytest
 import torch
 from torch import nn
 
-from fear_ros.core.gradient_step import PendingUpdate, apply_updates, clip_gradients, is_plain_fused_adam
+from fear_ros.core.gradient_step import (
+    PendingUpdate,
+    apply_updates,
+    clip_coefficient,
+    clip_gradients,
+    is_plain_fused_adam,
+)
 from fear_ros.core.networks import build_mlp
 
 
@@ -111,3 +118,50 @@ def test_other_optimizers_take_their_own_step():
     apply_updates([PendingUpdate(q_loss(net, inputs), rmsprop, 1.0)])
     plain_step(q_loss(reference, inputs), reference_rmsprop, 1.0)
     assert same(net, reference) and not same(net, network(0, 2))
+
+
+def test_clip_coefficient_on_the_host_is_torch_float32_arithmetic_bit_for_bit():
+    # Norms over many magnitudes, the clip boundary itself and its float32 neighbours, zero, inf and NaN.
+    generator = np.random.default_rng(0)
+    boundary = np.float32(10.0) - np.float32(1e-6)
+    norms = np.concatenate(
+        [
+            np.float32(10.0) ** generator.uniform(-8, 8, 20_000).astype(np.float32),
+            np.nextafter(boundary, np.float32(np.inf)) * np.ones(1, np.float32),
+            np.array([boundary, np.nextafter(boundary, np.float32(0)), 0.0, np.inf, np.nan], np.float32),
+        ]
+    )
+    for max_norm in (10.0, 0.5, 1e3):
+        expected = (max_norm / (torch.from_numpy(norms) + 1e-6)).numpy()
+        host = np.array([clip_coefficient(float(norm), max_norm) for norm in norms], np.float32)
+        assert host.tobytes() == expected.tobytes()
+
+
+@pytest.mark.parametrize("scale", [1e-3, 30.0, float("nan")])  # no clip (the multiply skipped), a clip, NaN
+def test_clip_gradients_matches_clip_grad_norm_below_and_above_the_norm(scale):
+    gradients = [torch.randn(16, 4) * scale, torch.randn(16) * scale]
+    parameters = [nn.Parameter(torch.zeros_like(g)) for g in gradients]
+    for parameter, gradient in zip(parameters, gradients, strict=True):
+        parameter.grad = gradient.clone()
+    nn.utils.clip_grad_norm_(parameters, 10.0)
+    clip_gradients(gradients, 10.0)
+    assert all(a.numpy().tobytes() == p.grad.numpy().tobytes() for a, p in zip(gradients, parameters, strict=True))
+
+
+def test_the_unit_gradient_given_to_backward_is_never_written():
+    # A loss that is a parameter itself hands d loss straight to the parameter's gradient, which the clip
+    # then scales in place: the unit the next update starts from must still be 1.
+    weights = [nn.Parameter(torch.tensor(2.0)) for _ in range(2)]
+    optimizers = [torch.optim.Adam([w], lr=0.1, fused=True) for w in weights]
+    for _ in range(3):
+        apply_updates([PendingUpdate(weights[0], optimizers[0], 0.5)])
+        plain_step(weights[1], optimizers[1], 0.5)
+        assert torch.equal(weights[0].grad, weights[1].grad) and torch.equal(weights[0], weights[1])
+    assert weights[0].grad.item() == pytest.approx(0.5)
+
+
+def test_a_loss_that_is_not_a_scalar_is_refused():
+    net = network(0, 2)
+    optimizer = torch.optim.Adam(net.parameters(), lr=1e-3, fused=True)
+    with pytest.raises(ValueError, match="scalar"):
+        apply_updates([PendingUpdate(net(torch.randn(8, 4)).sum(dim=1), optimizer)])

@@ -19,7 +19,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
 import torch
+from torch.autograd.graph import _engine_run_backward
 
 
 @dataclass
@@ -48,14 +50,37 @@ def apply_updates(updates: Sequence[PendingUpdate]) -> None:
         return
     for update in updates:
         _clear_gradients(update.optimizer)
-    if len(updates) == 1:
-        updates[0].loss.backward()
-    else:
-        torch.autograd.backward([update.loss for update in updates])
+    losses = tuple(update.loss for update in updates)
+    # torch.autograd.backward's argument checks and ones_like per loss took a quarter of the whole
+    # backward (~40 of ~180 µs on CartPole); the engine gets the same unit gradients from a cache.
+    _engine_run_backward(
+        losses,
+        tuple(_unit_gradient(loss) for loss in losses),
+        False,
+        False,
+        (),
+        allow_unreachable=True,
+        accumulate_grad=True,
+    )
     for update in updates:
         if update.max_grad_norm > 0:
             clip_gradients(_gradients(update.optimizer), update.max_grad_norm)
     step_optimizers([update.optimizer for update in updates])
+
+
+#: d loss / d loss = 1 per (device, dtype): what ``loss.backward()`` builds with ``ones_like`` for a scalar loss.
+#: The engine only reads it (each loss's backward function makes new tensors; a parameter's gradient is never
+#: this tensor, since accumulation copies a gradient the caller still holds).
+_UNIT_GRADIENTS: dict[tuple[torch.device, torch.dtype], torch.Tensor] = {}
+
+
+def _unit_gradient(loss: torch.Tensor) -> torch.Tensor:
+    if loss.dim() != 0:
+        raise ValueError(f"a pending update's loss must be a scalar, got shape {tuple(loss.shape)}")
+    key = (loss.device, loss.dtype)
+    if key not in _UNIT_GRADIENTS:
+        _UNIT_GRADIENTS[key] = torch.ones((), dtype=loss.dtype, device=loss.device)
+    return _UNIT_GRADIENTS[key]
 
 
 def _clear_gradients(optimizer: torch.optim.Optimizer) -> None:
@@ -73,15 +98,35 @@ def _gradients(optimizer: torch.optim.Optimizer) -> list[torch.Tensor]:
 def clip_gradients(gradients: list[torch.Tensor], max_norm: float) -> None:
     """Scale ``gradients`` in place to a global L2 norm of at most ``max_norm``.
 
-    ``torch.nn.utils.clip_grad_norm_``'s arithmetic (the same ops in the same order, so the same bits)
-    for gradients on one device and of one dtype, without its regrouping of the tensors.
+    ``torch.nn.utils.clip_grad_norm_``'s arithmetic (the same norms, coefficient and multiply, so the
+    same bits) for gradients on one device and of one dtype, without its regrouping of the tensors. On
+    the CPU in float32 the coefficient is computed on the host and the multiply is skipped where the
+    clamped coefficient is 1 (most updates).
     """
     if not gradients:
         return
     norms = torch._foreach_norm(gradients, 2.0)
     total_norm = torch.linalg.vector_norm(torch.stack(norms), 2.0)
-    clip_coef = max_norm / (total_norm + 1e-6)
-    torch._foreach_mul_(gradients, torch.clamp(clip_coef, max=1.0))
+    if total_norm.device.type != "cpu" or total_norm.dtype != torch.float32:
+        # No host read on an accelerator: it would wait for the device every update.
+        clip_coef = max_norm / (total_norm + 1e-6)
+        torch._foreach_mul_(gradients, torch.clamp(clip_coef, max=1.0))
+        return
+    clip_coef = clip_coefficient(total_norm.item(), max_norm)
+    # A gradient times a clamped coefficient of 1 is that gradient: the multiply only matters below 1
+    # (and for NaN, which it spreads as clip_grad_norm_ does).
+    if not clip_coef >= 1.0:
+        torch._foreach_mul_(gradients, torch.tensor(clip_coef, dtype=torch.float32))
+
+
+def clip_coefficient(total_norm: float, max_norm: float) -> np.float32:
+    """``max_norm / (total_norm + 1e-6)`` as ``clip_grad_norm_`` computes it on a float32 CPU tensor, on the host.
+
+    torch rounds each step to float32: ``total_norm + 1e-6``, its reciprocal, then the product with
+    ``max_norm`` (``Tensor.__rtruediv__`` is ``reciprocal() * other``); numpy float32 scalars round alike.
+    """
+    shifted = np.float32(total_norm) + np.float32(1e-6)
+    return np.float32(1.0) / shifted * np.float32(max_norm)
 
 
 def is_plain_fused_adam(optimizer: torch.optim.Optimizer) -> bool:
