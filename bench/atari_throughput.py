@@ -17,7 +17,9 @@ Per run: frames/s after learning starts (env steps after learning starts x 4 fra
 and CPU ms per env step after learning starts (the process's ``time.process_time`` over the same steps).
 
 Modes: ``if-dqn`` (the config as shipped), ``if-dqn-fear-every-step`` (``fear_train_frequency`` 1: four
-fear updates per Q update, fear_ros's default before the Atari configs said otherwise) and ``sb3``
+fear updates per Q update, fear_ros's default before the Atari configs said otherwise), ``dqn`` (fear_ros
+with the fear model off: lambda = 0, so no F(s'), and the warm-up past the run, so no fear update; the
+states are still labelled: what fear_ros costs for SB3's arithmetic) and ``sb3``
 (``bench/sb3_dqn.py --preprocessing atari``, run in ``--sb3-python``: default ``/tmp/benchvenv/bin/python``).
 
 Usage::
@@ -49,8 +51,8 @@ _common.use_checkout()
 
 CONFIG = _common.CONFIG_DIR / "seaquest.yaml"
 FRAME_SKIP = 4
-#: fear_ros modes: their ``fear_train_frequency`` (None: the config's).
-FEAR_ROS_MODES: dict[str, int | None] = {"if-dqn": None, "if-dqn-fear-every-step": 1}
+#: fear_ros modes: their ``fear_train_frequency`` (None: the config's; 0: the fear model off, see below).
+FEAR_ROS_MODES: dict[str, int | None] = {"if-dqn": None, "if-dqn-fear-every-step": 1, "dqn": 0}
 MODES = (*FEAR_ROS_MODES, "sb3")
 RATE_KEY = "steps_per_second_after_learning_starts"
 
@@ -110,8 +112,12 @@ def bench_config(args: Args | argparse.Namespace, mode: str, run_dir: Path) -> A
         "danger_capacity": total,
         "safe_capacity": total,
     }
-    if FEAR_ROS_MODES.get(mode) is not None:
-        fear_changes["fear_train_frequency"] = FEAR_ROS_MODES[mode]
+    frequency = FEAR_ROS_MODES.get(mode)
+    if frequency == 0:
+        fear_changes["fear_warmup_steps"] = total + 1
+        agent = dataclasses.replace(agent, fear_factor=0.0)
+    elif frequency is not None:
+        fear_changes["fear_train_frequency"] = frequency
     config = dataclasses.replace(
         config,
         agent=agent,
