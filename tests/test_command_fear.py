@@ -153,6 +153,49 @@ def test_score_candidates_is_score_with_the_state_repeated():
         model.score_candidates(np.zeros(4), commands)
 
 
+def numpy_and_torch_scores(model: CommandFearModel, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return model.score_inputs(rows), model.torch_score_inputs(rows)
+
+
+def test_the_numpy_scorer_equals_torch_and_follows_every_way_the_weights_change():
+    # Two hidden layers, as a config may have; rows of the input width.
+    model = CommandFearModel(30, CommandEncoding.twist(0.5, 2.0), [128, 16], 1e-3, seed=3, device=CPU)
+    rows = np.random.default_rng(0).normal(size=(8, model.input_size)).astype(np.float32)
+    scores, reference = numpy_and_torch_scores(model, rows)
+    assert model._numpy_forward is not None  # the hot path is numpy, not the fallback
+    assert scores.dtype == np.float32 and np.abs(scores - reference).max() <= 1e-6
+    changes = {
+        # a snapshot: vector_to_parameters gives every parameter new memory
+        "snapshot": lambda: model.load_flat_parameters(
+            CommandFearModel(30, model.encoding, [128, 16], 1e-3, seed=4, device=CPU).flat_parameters()
+        ),
+        # a checkpoint: load_state_dict copies into the parameters' memory
+        "checkpoint": lambda: model.load_state_dict(
+            CommandFearModel(30, model.encoding, [128, 16], 1e-3, seed=5, device=CPU).state_dict()
+        ),
+        # training: the optimiser steps in place
+        "update": lambda: model.update(rows[:4] * 3.0, rows[4:]),
+        # a hand-set weight
+        "in place": lambda: model.network[-1].bias.data.add_(1.0),
+    }
+    for name, change in changes.items():
+        before = model.score_inputs(rows)
+        change()
+        scores, reference = numpy_and_torch_scores(model, rows)
+        assert not np.allclose(scores, before, atol=1e-4), name  # the change moved the scores ...
+        assert np.abs(scores - reference).max() <= 1e-6, name  # ... and numpy sees what torch sees
+
+
+def test_the_numpy_scorer_scores_a_broken_model_nan_as_torch_does():
+    model = CommandFearModel(1, CommandEncoding.twist(0.5, 1.0), [2], 1e-3, seed=0, device=CPU)
+    # The hidden unit overflows to inf for forward commands, and its output weight 0 makes 0 * inf = NaN.
+    model.load_flat_parameters(np.array([0, 3e38, 0, 0, 0, 0, 3e38, 0, 0, 0, 0], np.float32))
+    commands = np.array([[0.5, 0.0], [0.0, 0.0]])
+    scores = model.score_candidates(np.zeros(1), commands)
+    reference = model.torch_score_inputs(model.inputs(np.zeros((2, 1)), commands))
+    assert np.isnan(scores[0]) and np.isnan(reference[0]) and scores[1] == reference[1] == 0.5
+
+
 def test_fingerprint_covers_the_encoding_and_snapshots_round_trip():
     a = CommandFearModel(3, CommandEncoding.twist(0.5, 2.0), [8], 1e-3, seed=0, device=CPU)
     b = CommandFearModel(3, CommandEncoding.twist(0.5, 2.0), [8], 1e-3, seed=9, device=CPU)
