@@ -68,6 +68,22 @@ def test_twist_distance_is_euclidean_after_dividing_by_the_limits():
     np.testing.assert_allclose(space.distances(np.array(FORWARD), commands), expected)
 
 
+def test_scored_rows_are_the_request_its_candidates_and_their_distances_bit_for_bit():
+    space = twist_commands(replace(OPTIONS, scale_factors=[0.75, 0.5, 0.25]))
+    rng = np.random.default_rng(0)
+    # Random requests, and those whose candidates repeat: stopped, a rotation or the reverse asked for.
+    requests = [*rng.uniform(-1.0, 1.0, size=(50, 2)), (0.0, 0.0), LEFT, RIGHT, REVERSE, (-0.0, 0.5)]
+    for request in map(np.array, requests):
+        commands, distances = space.scored_rows(request)
+        candidates = space.candidates(request)
+        assert np.array_equal(commands, np.concatenate([request[np.newaxis], candidates]))
+        assert np.array_equal(distances, np.linalg.norm((commands - request) / space.limits, axis=1))
+        assert len({tuple(row) for row in commands.tolist()}) == len(commands)  # no repeats
+    discrete = DiscreteActions.from_twist_table([[0.5, 0.0], [0.0, 1.0], [0.0, 0.0]])
+    commands, distances = discrete.scored_rows(np.int64(1))
+    assert commands.tolist() == [1, 0, 2] and np.array_equal(distances, discrete.distances(np.int64(1), commands))
+
+
 def test_at_or_under_the_threshold_the_command_passes_unchanged():
     shield = twist_shield()
     for danger in (0.1, 0.5):  # 0.5 is the on threshold itself: "at or under" passes

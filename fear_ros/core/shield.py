@@ -27,7 +27,7 @@ import numpy as np
 
 # ShieldOptions lives with every other option dataclass in fear_ros.config; the shield's users import it from here too.
 from fear_ros.config import ShieldOptions, validate
-from fear_ros.core.shield_commands import CommandSpace, TwistCommands
+from fear_ros.core.shield_commands import CommandSpace, TwistCommands, same_command
 
 #: F(s, u) for a batch: ``score(state, commands)`` returns one danger in [0, 1] per row of ``commands``.
 Scorer = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -99,18 +99,19 @@ def choose_candidate(
     never safe, last in the fallback. ``avoid`` (stop, when the robot has stood long enough) is chosen
     only when no other candidate is safe.
     """
-    dangers = np.where(np.isfinite(scored.dangers), scored.dangers, np.inf)
-    rows = np.arange(len(dangers))
-    safe = rows[(rows > 0) & (dangers <= safe_threshold)]
+    # Plain Python over the few rows: after an idle gap each numpy call costs tens of microseconds.
+    dangers = [danger if math.isfinite(danger) else math.inf for danger in scored.dangers.tolist()]
+    distances = scored.distances.tolist()
+    safe = [row for row in range(1, len(dangers)) if dangers[row] <= safe_threshold]
     if avoid is not None:
-        moving = np.array([not np.array_equal(scored.commands[row], avoid) for row in safe], dtype=bool)
-        if moving.any():
-            safe = safe[moving]
-    if safe.size:
-        nearest = np.lexsort((safe, dangers[safe], scored.distances[safe]))[0]
-        return int(safe[nearest]), Reason.REPLACED
-    least = np.lexsort((rows, scored.distances, dangers))[0]
-    return int(least), Reason.FALLBACK_LEAST_DANGEROUS
+        avoided, commands = avoid.tolist(), scored.commands.tolist()
+        moving = [row for row in safe if commands[row] != avoided]
+        if moving:
+            safe = moving
+    if safe:
+        return min(safe, key=lambda row: (distances[row], dangers[row], row)), Reason.REPLACED
+    least = min(range(len(dangers)), key=lambda row: (dangers[row], distances[row], row))
+    return least, Reason.FALLBACK_LEAST_DANGEROUS
 
 
 def decide(
@@ -130,7 +131,7 @@ def decide(
     if not intervene:
         return Decision(scored.commands[0], Reason.PASS, float(scored.dangers[0]))
     if mode is ShieldMode.STOP_ONLY:
-        stop_rows = [i for i, command in enumerate(scored.commands) if np.array_equal(command, safe_command)]
+        stop_rows = [i for i, command in enumerate(scored.commands) if same_command(command, safe_command)]
         return Decision(safe_command, Reason.STOP, float(scored.dangers[stop_rows[0]]) if stop_rows else math.nan)
     row, reason = choose_candidate(scored, safe_threshold, safe_command if escape else None)
     return Decision(scored.commands[row], reason, float(scored.dangers[row]))
@@ -240,7 +241,7 @@ class Shield:
         # Escaping lasts until a request passes again: back at stop after one turn, the robot would only twitch.
         if decision.reason is Reason.PASS:
             self._stops_in_row = 0
-        elif np.array_equal(decision.command, self.space.safe_command):
+        elif same_command(decision.command, self.space.safe_command):
             self._stops_in_row += 1
         self._count(decision.reason)
         sent = requested if self.mode is ShieldMode.OBSERVE else decision.command
@@ -291,11 +292,11 @@ class Shield:
 
     def _score(self, state: np.ndarray, requested: np.ndarray, score: Scorer) -> ScoredCommands:
         """One batch call: the request first, then its candidates."""
-        commands = np.concatenate([requested[np.newaxis], self.space.candidates(requested)])
+        commands, distances = self.space.scored_rows(requested)
         dangers = np.asarray(score(state, commands), np.float64)
         if dangers.shape != (len(commands),):
             raise ValueError(f"score returned shape {dangers.shape} for {len(commands)} commands")
-        return ScoredCommands(commands, dangers, self.space.distances(requested, commands))
+        return ScoredCommands(commands, dangers, distances)
 
     def _update_hysteresis(self, danger: float, now_ns: int) -> bool:
         options = self.options

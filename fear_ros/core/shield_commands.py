@@ -1,13 +1,15 @@
 """The commands a shield chooses among: planar twists or discrete actions, their candidates and distances.
 
 A twist is a float array ``[linear_x, angular_z]`` (m/s, rad/s); a discrete action an ``np.int64``
-index into the action set. Both spaces offer the same four things :class:`fear_ros.core.shield.Shield`
-needs: ``safe_command``, ``as_command``, ``candidates(requested)`` (always holding an escape motion:
-rotations in place, reverse) and ``distances(requested, commands)``.
+index into the action set. Both spaces offer what :class:`fear_ros.core.shield.Shield` needs:
+``safe_command``, ``as_command``, ``candidates(requested)`` (always holding an escape motion: rotations
+in place, reverse), ``distances(requested, commands)``, and ``scored_rows(requested)``, the request and
+its candidates with their distances in one call (the hot path).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from numbers import Integral
 
@@ -39,11 +41,18 @@ class TwistCommands:
         self.rotation_speed = float(rotation_speed)
         self.reverse_speed = float(reverse_speed)
         self.safe_command = np.zeros(2)
+        # The candidates that do not depend on the request, as Python floats: the shield's hot path builds
+        # its few rows in plain Python, where each numpy call after an idle gap costs tens of microseconds.
+        escapes = [(0.0, self.rotation_speed), (0.0, -self.rotation_speed)]
+        if self.reverse_speed > 0.0:
+            escapes.append((-self.reverse_speed, 0.0))
+        self._fixed_rows = (*escapes, (0.0, 0.0))
+        self._limits = (float(max_linear_x), float(max_angular_z))
 
     def as_command(self, command: object) -> np.ndarray:
         """``command`` as a float array of shape (2,); ``ValueError`` unless two finite numbers."""
         arr = np.asarray(command, dtype=np.float64)
-        if arr.shape != (2,) or not np.all(np.isfinite(arr)):
+        if arr.shape != (2,) or not all(map(math.isfinite, arr.tolist())):
             raise ValueError(f"a twist command is two finite numbers [linear_x, angular_z], got {command!r}")
         return arr
 
@@ -53,19 +62,33 @@ class TwistCommands:
         The order breaks exact ties (motions before stop). A row equal to the request or to an earlier row
         is dropped, so a stopped robot's candidates are the rotations and the reverse.
         """
-        rows = [requested * factor for factor in self.scale_factors]
-        rows += [np.array([0.0, self.rotation_speed]), np.array([0.0, -self.rotation_speed])]
-        if self.reverse_speed > 0.0:
-            rows.append(np.array([-self.reverse_speed, 0.0]))
-        rows.append(self.safe_command)
-        kept: list[np.ndarray] = []
-        for row in rows:
-            if not any(np.array_equal(row, seen) for seen in [requested, *kept]):
-                kept.append(row)
-        return np.array(kept).reshape(-1, 2)
+        return np.array(self._rows(requested)[1:], np.float64).reshape(-1, 2)
 
     def distances(self, requested: np.ndarray, commands: np.ndarray) -> np.ndarray:
         return np.linalg.norm((commands - requested) / self.limits, axis=1)
+
+    def scored_rows(self, requested: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The request (row 0) and its :meth:`candidates`, and each row's :meth:`distances` to the request.
+
+        The same numbers as those two methods, bit for bit (``norm`` sums the two squares in this order).
+        """
+        rows = self._rows(requested)
+        (linear_x, angular_z), (limit_x, limit_z) = rows[0], self._limits
+        steps = [((x - linear_x) / limit_x, (z - angular_z) / limit_z) for x, z in rows]
+        distances = [math.sqrt(step_x * step_x + step_z * step_z) for step_x, step_z in steps]
+        return np.array(rows, np.float64), np.array(distances, np.float64)
+
+    def _rows(self, requested: np.ndarray) -> list[tuple[float, float]]:
+        """The request, then its candidates without repeats, as Python float pairs."""
+        linear_x, angular_z = np.asarray(requested, np.float64).tolist()
+        rows = [(linear_x, angular_z)]
+        # Float equality, as np.array_equal's (0.0 == -0.0); the request is finite, so no NaN to mind.
+        seen = set(rows)
+        for row in [(linear_x * factor, angular_z * factor) for factor in self.scale_factors] + list(self._fixed_rows):
+            if row not in seen:
+                seen.add(row)
+                rows.append(row)
+        return rows
 
 
 class DiscreteActions:
@@ -116,6 +139,11 @@ class DiscreteActions:
         """Every action but the request, in index order (lower indices win exact ties)."""
         return np.array([a for a in range(self.num_actions) if a != requested], np.int64)
 
+    def scored_rows(self, requested: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The request (row 0) and its :meth:`candidates`, and each row's :meth:`distances` to the request."""
+        commands = np.concatenate([np.reshape(requested, 1), self.candidates(requested)])
+        return commands, self.distances(requested, commands)
+
     def distances(self, requested: np.ndarray, commands: np.ndarray) -> np.ndarray:
         if self._normalised is None:
             return (commands != requested).astype(np.float64)
@@ -128,5 +156,11 @@ class DiscreteActions:
         return tuple(i for i, (linear_x, angular_z) in enumerate(self.twists) if is_escape_motion(linear_x, angular_z))
 
 
-#: What the shield needs of a kind of command: ``safe_command``, ``as_command``, ``candidates``, ``distances``.
+def same_command(first: np.ndarray | np.integer, second: np.ndarray | np.integer) -> bool:
+    """Two commands of one space are equal (as ``np.array_equal``; one C call instead of several)."""
+    return first.tolist() == second.tolist()
+
+
+#: What the shield needs of a kind of command: ``safe_command``, ``as_command``, ``candidates``,
+#: ``distances``, and ``scored_rows`` (request and candidates with their distances in one call).
 CommandSpace = TwistCommands | DiscreteActions
