@@ -272,6 +272,26 @@ def test_a_safe_command_passes_unchanged_and_a_dangerous_one_becomes_the_nearest
     assert (counters.passes, counters.replaced, counters.interventions) == (1, 1, 1)
 
 
+def test_each_decisions_state_is_sent_after_its_command_with_the_values_of_that_decision(shielding):
+    """shield_state goes out a moment after the command (a composed subscriber of the command is not held
+    up by it): one per decision, in order, as it was when decided, and none is lost to a deactivation."""
+    ros, shield = shielding, shielding.shield
+    ros.obstacle(1.0)
+    # Two decisions with no spin between them: their states wait, the commands do not.
+    shield._on_command(twist(*FAST))
+    shield._on_command(twist(0.375, 0.0))
+    assert len(shield.pending_states) == 2
+    shield.model_step = 7  # what changes after a decision must not show in its state
+    shield.trigger_deactivate()
+    ros.spin_until(lambda: len(ros.states) >= 2)
+    ros.spin_for(0.1)
+    assert [state["requested"] for state in ros.states] == ["0.5000 0.0000", "0.3750 0.0000"]
+    assert [state["model_step"] for state in ros.states] == ["100", "100"]
+    assert [state["reason"] for state in ros.states] == ["replaced", "replaced"]
+    assert [state["sent"] for state in ros.states] == ["0.2500 0.0000", "0.2812 0.0000"]  # HALF; 0.375 x 0.75
+    assert not shield.pending_states
+
+
 def test_observe_mode_passes_everything_and_reports_what_filter_would_send(make_shielding):
     ros = make_shielding(mode="observe")
     cmd = ros.cmd

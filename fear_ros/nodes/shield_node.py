@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Twist, TwistStamped
+from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, LifecyclePublisher, LifecycleState, TransitionCallbackReturn
 from rclpy.publisher import Publisher
 from rclpy.qos_overriding_options import QoSOverridingOptions
@@ -45,6 +46,7 @@ from fear_ros.core.checkpoint import COMMAND_FEAR_KEY, FEAR_FORMAT, CheckpointEr
 from fear_ros.core.command_fear import CommandFearModel, build_command_fear_model
 from fear_ros.core.lockstep_pairing import LockstepPairing
 from fear_ros.core.shield import Reason, Shield, ShieldMode, ShieldOutcome
+from fear_ros.core.shield_commands import same_command
 from fear_ros.nodes import graph
 from fear_ros.nodes.diagnostics import DiagnosticsPublisher, RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode, run_nodes
@@ -71,6 +73,11 @@ TWIST_IN_QOS = keep_last(10, BEST_EFFORT, VOLATILE)
 TWIST_OUT_QOS = keep_last(10, RELIABLE, VOLATILE)
 #: Diagnostics period (counters on /diagnostics).
 DIAGNOSTICS_PERIOD_S = 1.0
+#: A decision's shield_state goes out this long after it, from a one-shot timer on the steady clock. In
+#: one process (composed) the command's subscriber runs in the same executor thread, only once the
+#: command callback has returned: building and sending the state message in it (0.2 ms) delayed every
+#: command's delivery by as much. The state's content is the decision's, whenever it is sent.
+STATE_DELAY_S = 0.0005
 _NS_PER_S = 1_000_000_000
 
 
@@ -132,6 +139,9 @@ class ShieldNode(FearRosNode, LifecycleNode):
         #: An action decided before the output matched env_node's subscription: sent once it has (else lost,
         #: and lockstep would wait for it forever).
         self.unsent: Int32 | None = None
+        #: Decisions whose shield_state is not sent yet (see STATE_DELAY_S): outcome, mode, request, model step.
+        self.pending_states: list[tuple[ShieldOutcome, ShieldMode, np.ndarray | None, int]] = []
+        self.state_timer: Timer | None = None
         self.counts = dict.fromkeys(
             (
                 "snapshots_loaded",
@@ -176,7 +186,11 @@ class ShieldNode(FearRosNode, LifecycleNode):
             message_type, self.output_topic, out_qos, qos_overriding_options=overriding
         )
         self.state_publisher = self.create_lifecycle_publisher(DiagnosticStatus, options.state_topic, 10)
-        self.entities = [self.output, self.state_publisher]
+        self.state_timer = self.create_timer(
+            STATE_DELAY_S, self._publish_pending_states, clock=Clock(clock_type=ClockType.STEADY_TIME)
+        )
+        self.state_timer.cancel()  # armed by each decision
+        self.entities = [self.output, self.state_publisher, self.state_timer]
         self.entities.append(
             self.create_subscription(
                 message_type, self.input_topic, self._on_command, in_qos, qos_overriding_options=overriding
@@ -261,6 +275,7 @@ class ShieldNode(FearRosNode, LifecycleNode):
 
     def close(self) -> None:
         """On the way out (Ctrl-C, end of run): a last zero twist, so the base does not hold the last command."""
+        self._publish_pending_states()
         if self.active and self.twist_mode and self.mode is not ShieldMode.OBSERVE and self.enabled:
             self._publish_command(self.space.safe_command, None)
 
@@ -441,13 +456,13 @@ class ShieldNode(FearRosNode, LifecycleNode):
         outcome = self.shield.step(now_ns, self.last_command, self.last_command_ns, state, state_stamp_ns, scorer)
         if outcome.warning:
             self.get_logger().warning(outcome.warning)
-        unchanged = msg is not None and np.array_equal(outcome.command, self.last_command)
+        unchanged = msg is not None and same_command(outcome.command, self.last_command)
         self._publish_command(outcome.command, msg if unchanged else None)
         self._publish_state(outcome)
 
     def _publish_command(self, command: np.ndarray, original: Any | None) -> None:
         """``original`` as it came when the shield passes it, else a new message of the same type."""
-        if np.array_equal(command, self.space.safe_command):
+        if same_command(command, self.space.safe_command):
             self.counts["safe_commands_sent"] += 1
         if original is not None:
             self._send(original)
@@ -474,10 +489,20 @@ class ShieldNode(FearRosNode, LifecycleNode):
         self.output.publish(msg)
 
     def _publish_state(self, outcome: ShieldOutcome) -> None:
-        """One DiagnosticStatus per decision: the rule's reason, the request and what was sent, with F(s, u) of both."""
-        self.state_publisher.publish(
-            shield_state_status(outcome, self.mode, self.last_command, self.model_step, self.get_fully_qualified_name())
-        )
+        """Queue the decision's shield_state, sent STATE_DELAY_S later (after the command has been delivered)."""
+        self.pending_states.append((outcome, self.mode, self.last_command, self.model_step))
+        if len(self.pending_states) == 1:
+            self.state_timer.reset()
+
+    def _publish_pending_states(self) -> None:
+        """One DiagnosticStatus per queued decision, in order: the rule's reason, the request and what was sent,
+        with F(s, u) of both, as they were at that decision."""
+        if self.state_timer is not None:
+            self.state_timer.cancel()
+        pending, self.pending_states = self.pending_states, []
+        name = self.get_fully_qualified_name()
+        for outcome, mode, requested, model_step in pending:
+            self.state_publisher.publish(shield_state_status(outcome, mode, requested, model_step, name))
 
     # --- diagnostics -----------------------------------------------------------------------------
 
