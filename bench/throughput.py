@@ -4,7 +4,8 @@ All four train CartPole-v0 with the same settings (``config/cartpole.yaml``: MLP
 Q update per env step, the same learning starts); the three fear_ros modes train the fear model every
 step too (IF on), SB3 has no fear model. Each mode runs in its own child process, one after another
 (``--repeats`` rounds, round-robin, the median reported), so no two compete for the 2 cores and each
-one's memory is its own.
+one's memory is its own. The pipeline modes run with agent_node's ``fear_sync`` (``--fear-sync``:
+``pipelined``, the default, and/or ``exact``, whose rows are labelled ``<mode> (exact)``).
 
 Measured per mode:
 - env steps/s after learning starts (``summary.json``'s ``steps_per_second_after_learning_starts``);
@@ -22,6 +23,7 @@ Usage::
 
     python bench/throughput.py                  # 5000 steps per mode
     python bench/throughput.py --steps 20000 --repeats 3
+    python bench/throughput.py --fear-sync pipelined exact   # both lockstep modes, side by side
     python bench/throughput.py --quick          # smoke test (600 steps, learning starts 200)
 
 SB3 is run in this interpreter if it imports stable_baselines3, else in ``--sb3-python`` (default
@@ -55,6 +57,8 @@ _common.use_checkout()
 MODES = ("in-process", "composed", "multi-process", "sb3")
 #: Modes whose danger-score latency the probe measures.
 PROBED_MODES = ("composed", "multi-process")
+#: agent_node's fear_sync values; a pipeline mode run with ``exact`` is labelled ``<mode> (exact)``.
+FEAR_SYNCS = ("pipelined", "exact")
 DEFAULT_SB3_PYTHON = "/tmp/benchvenv/bin/python"
 SB3_SCRIPT = Path(__file__).resolve().parent / "sb3_dqn.py"
 NODE_NAMES = ("env_node", "fear_node", "agent_node")
@@ -68,6 +72,7 @@ class Args:
     steps: int = 5000
     learning_starts: int | None = None
     modes: list[str] = field(default_factory=lambda: list(MODES))
+    fear_syncs: list[str] = field(default_factory=lambda: ["pipelined"])
     repeats: int = 1
     sb3_python: str | None = None
     out: Path = _common.RESULTS_DIR / "throughput"
@@ -86,6 +91,13 @@ def parse_args(argv: list[str] | None = None) -> Args | argparse.Namespace:
         "--learning-starts", type=int, help="override learning_starts (default: the config's; 200 with --quick)"
     )
     parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
+    parser.add_argument(
+        "--fear-sync",
+        nargs="+",
+        choices=FEAR_SYNCS,
+        default=["pipelined"],
+        help="agent_node's fear_sync for composed and multi-process (both: each pipeline mode run with each)",
+    )
     parser.add_argument("--repeats", type=int, default=1, help="rounds over the modes; the median is reported")
     parser.add_argument(
         "--sb3-python",
@@ -99,6 +111,7 @@ def parse_args(argv: list[str] | None = None) -> Args | argparse.Namespace:
     parser.add_argument("--timeout-s", type=float, default=Args.timeout_s, help="limit per mode run")
     parser.add_argument("--worker", choices=MODES[:3], help=argparse.SUPPRESS)
     parser.add_argument("--run-dir", type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--worker-fear-sync", choices=FEAR_SYNCS, default="pipelined", help=argparse.SUPPRESS)
     ns = parser.parse_args(argv)
     if ns.worker:
         return ns
@@ -109,6 +122,7 @@ def parse_args(argv: list[str] | None = None) -> Args | argparse.Namespace:
         steps,
         learning_starts,
         ns.modes,
+        ns.fear_sync,
         max(1, ns.repeats),
         ns.sb3_python,
         ns.out,
@@ -121,7 +135,7 @@ def parse_args(argv: list[str] | None = None) -> Args | argparse.Namespace:
 # --------------------------------------------------------------------------------------------- worker
 
 
-def worker_main(mode: str, config_path: Path, run_dir: Path) -> int:
+def worker_main(mode: str, config_path: Path, run_dir: Path, fear_sync: str = "pipelined") -> int:
     """Run one fear_ros mode to completion in this (child) process; results land in ``run_dir``."""
     from fear_ros.config import load_experiment
 
@@ -136,7 +150,13 @@ def worker_main(mode: str, config_path: Path, run_dir: Path) -> int:
         from fear_ros.launcher import launch
         from fear_ros.run_plan import RunRequest
 
-        launch(RunRequest(str(config_path), str(run_dir), composed=mode == "composed"), progress=False)
+        request = RunRequest(
+            str(config_path),
+            str(run_dir),
+            composed=mode == "composed",
+            parameters={"agent_node": {"fear_sync": fear_sync}},
+        )
+        launch(request, progress=False)
     return 0
 
 
@@ -356,6 +376,7 @@ def sb3_interpreter(requested: str | None) -> tuple[str | None, str]:
 
 def run_mode(
     mode: str,
+    fear_sync: str,
     args: Args,
     config_path: Path,
     config: Any,
@@ -412,6 +433,8 @@ def run_mode(
             str(config_path),
             "--run-dir",
             str(run_dir),
+            "--worker-fear-sync",
+            fear_sync,
         ]
     if probe is not None:
         probe.reset()
@@ -428,7 +451,13 @@ def run_mode(
     wall = time.perf_counter() - start
     processes = sampler.stop()
     log.close()
-    row: dict[str, Any] = {"mode": mode, "exit_code": code, "wall_s": wall, "processes": processes}
+    row: dict[str, Any] = {
+        "mode": mode,
+        "fear_sync": None if mode in ("in-process", "sb3") else fear_sync,
+        "exit_code": code,
+        "wall_s": wall,
+        "processes": processes,
+    }
     summary_path = run_dir / "summary.json"
     if code != 0 or not summary_path.exists():
         row["error"] = f"exit code {code}; see {run_dir / 'log.txt'}"
@@ -454,6 +483,18 @@ def run_mode(
         time.sleep(0.2)  # let the last samples in flight arrive
         row["latency"] = probe.result(run_dir / "latency.csv")
     return row
+
+
+def run_labels(modes: list[str], fear_syncs: list[str]) -> dict[str, tuple[str, str]]:
+    """Row label -> (mode, fear_sync): each pipeline mode once per fear_sync, ``<mode> (exact)`` for exact.
+
+    The unlabelled pipeline rows are pipelined (the default), which the targets are judged on.
+    """
+    runs: dict[str, tuple[str, str]] = {}
+    for mode in modes:
+        for fear_sync in fear_syncs if mode in PROBED_MODES else ["pipelined"]:
+            runs[mode if fear_sync == "pipelined" else f"{mode} ({fear_sync})"] = (mode, fear_sync)
+    return runs
 
 
 def median_row(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -565,7 +606,7 @@ def tables(rows: dict[str, dict[str, Any]], sb3_note: str) -> str:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     if isinstance(args, argparse.Namespace):
-        return worker_main(args.worker, args.config, args.run_dir)
+        return worker_main(args.worker, args.config, args.run_dir, args.worker_fear_sync)
     from fear_ros.config import experiment_to_dict, load_experiment, validate, write_parameter_file
     from fear_ros.envs.factory import describe_env, make_env
     from fear_ros.ros_domain import isolate_this_process
@@ -599,18 +640,27 @@ def main(argv: list[str] | None = None) -> int:
     # one here, before both (the children inherit it; the workers' own default, 73, is only a default).
     isolate_this_process()
     probe = LatencyProbe(observation_type) if any(m in PROBED_MODES for m in modes) else None
+    runs = run_labels(modes, args.fear_syncs)
     load_before = os.getloadavg()
-    all_rows: dict[str, list[dict[str, Any]]] = {m: [] for m in modes}
+    all_rows: dict[str, list[dict[str, Any]]] = {label: [] for label in runs}
     try:
         for repeat in range(args.repeats):
-            for mode in modes:
-                run_dir = args.out / (mode if args.repeats == 1 else f"{mode}-r{repeat}")
+            for label, (mode, fear_sync) in runs.items():
+                folder = label.replace(" (", "-").rstrip(")")
+                run_dir = args.out / (folder if args.repeats == 1 else f"{folder}-r{repeat}")
                 row = run_mode(
-                    mode, args, config_path, config, run_dir, sb3_python, probe if mode in PROBED_MODES else None
+                    mode,
+                    fear_sync,
+                    args,
+                    config_path,
+                    config,
+                    run_dir,
+                    sb3_python,
+                    probe if mode in PROBED_MODES else None,
                 )
-                all_rows[mode].append(row)
+                all_rows[label].append(row)
                 print(
-                    f"{mode} (round {repeat + 1}): {_fmt(row.get('steps_per_second_after_learning_starts'))} "
+                    f"{label} (round {repeat + 1}): {_fmt(row.get('steps_per_second_after_learning_starts'))} "
                     f"steps/s after learning starts, {row['wall_s']:.1f} s"
                     + (f", {row['error']}" if "error" in row else ""),
                     flush=True,
@@ -631,6 +681,7 @@ def main(argv: list[str] | None = None) -> int:
         "fear_factor": config.agent.fear_factor,
         "hidden_sizes": config.common.hidden_sizes,
         "batch_size": config.agent.batch_size,
+        "fear_syncs": args.fear_syncs,
         "repeats": args.repeats,
         "sb3": {"python": sb3_python, "note": sb3_note},
         "load_average_before": load_before,

@@ -23,7 +23,7 @@ SYNC_INTERVAL = 5
 def agent_node(tmp_path: Path):
     """``agent_node(fear_sync)``: an AgentNode with fear on, a sync every 5 steps, and no fear node at all."""
 
-    def make(fear_sync: str):
+    def make(fear_sync: str, total_steps: int = 1000):
         params = {
             "fear_sync": fear_sync,
             "fear_sync_interval": SYNC_INTERVAL,
@@ -31,7 +31,7 @@ def agent_node(tmp_path: Path):
             "fear_factor": 1.0,
             "learning_starts": 1,
             "batch_size": 2,
-            "total_steps": 1000,
+            "total_steps": total_steps,
             "checkpoint_interval": 0,
             "output_dir": str(tmp_path),
         }
@@ -73,4 +73,46 @@ def test_pipelined_never_waits_and_counts_a_replica_over_one_interval_old_as_lat
     assert node.step == 11 and node.stale_syncs == 0, "every record was learnt at once, no snapshot awaited"
     # The replica is still the one built at start (step 0): at step 5 it is one interval old (on time), at 10 late.
     assert node.late_syncs == 1
+    node.destroy_node()
+
+
+def spy_on_acting_and_training(node) -> list[tuple[str, int]]:
+    """Record ('act', step) / ('train', step) in call order (the step the agent has ingested up to)."""
+    calls: list[tuple[str, int]] = []
+    act, train = node.agent.act, node.learning.train
+
+    def spied_act(*args, **kwargs):
+        calls.append(("act", node.step))
+        return act(*args, **kwargs)
+
+    def spied_train(*args, **kwargs):
+        calls.append(("train", node.step))
+        return train(*args, **kwargs)
+
+    node.agent.act, node.learning.train = spied_act, spied_train
+    return calls
+
+
+@pytest.mark.parametrize(
+    ("fear_sync", "first", "second"),
+    [("exact", "train", "act"), ("pipelined", "act", "train")],
+)
+def test_exact_acts_after_the_steps_update_pipelined_before_it(agent_node, fear_sync, first, second):
+    """Exact is the trainer's order (the action comes from the updated network); pipelined publishes the
+    action first, so env_node steps while the Q update runs."""
+    node, deliver = agent_node(fear_sync)
+    calls = spy_on_acting_and_training(node)
+    feed(node, deliver, 4)
+    learnt = [call for call in calls if call[1] >= 1]  # record 1 is the reset: acted on, nothing to learn
+    assert learnt == [(first, 1), (second, 1), (first, 2), (second, 2), (first, 3), (second, 3)]
+    node.destroy_node()
+
+
+def test_pipelined_sends_no_action_for_the_runs_last_record(agent_node):
+    """The record that completes total_steps is learnt but not acted on: env_node gets no extra step."""
+    node, deliver = agent_node("pipelined", total_steps=3)
+    calls = spy_on_acting_and_training(node)
+    feed(node, deliver, 4)
+    assert node.finished and node.step == 3
+    assert calls[-1] == ("train", 3) and ("act", 3) not in calls
     node.destroy_node()

@@ -195,3 +195,21 @@ def test_throughput_ab_summary_takes_medians_and_per_round_ratios(monkeypatch) -
     )
     assert with_cpu["sb3"]["median_" + throughput_ab.CPU_KEY] == 2.0
     assert throughput_ab.head_variants(["in-process", "sb3"]) == {"head": None}
+
+
+def test_throughput_runs_each_pipeline_mode_once_per_fear_sync(monkeypatch) -> None:
+    """``--fear-sync pipelined exact``: in-process and SB3 once, the pipeline modes twice; exact rows labelled."""
+    import importlib
+
+    monkeypatch.syspath_prepend(str(BENCH))
+    throughput = importlib.import_module("throughput")
+    runs = throughput.run_labels(["in-process", "composed", "multi-process", "sb3"], ["pipelined", "exact"])
+    assert runs == {
+        "in-process": ("in-process", "pipelined"),
+        "composed": ("composed", "pipelined"),
+        "composed (exact)": ("composed", "exact"),
+        "multi-process": ("multi-process", "pipelined"),
+        "multi-process (exact)": ("multi-process", "exact"),
+        "sb3": ("sb3", "pipelined"),
+    }
+    assert list(throughput.run_labels(["multi-process"], ["exact"])) == ["multi-process (exact)"]

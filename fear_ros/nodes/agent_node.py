@@ -271,34 +271,50 @@ class AgentNode(FearRosNode):
         )
 
     def _handle(self, stream: RecordStream, record: StepRecord) -> bool:
-        """Ingest, train, act for one record; False while blocked on a snapshot (called again later)."""
+        """Ingest, train and act for one record; False while blocked (snapshot, route: called again later).
+
+        Exact: train, then act with the updated network (the trainer's order). Pipelined: act first, then
+        train, so env_node steps while this step's Q update runs; the action comes from the network before
+        that update (one update behind, as an asynchronous actor's), and the run's last record gets none.
+        """
+        act_first = self.options.fear_sync == "pipelined"
         if record.index != stream.ingested_index:
             self._ingest(stream, record)
-        if self.train_pending:
-            if self._waiting_for_snapshot():
+        if not act_first:
+            if not self._train_pending_step():
                 return False
-            if self.blocked_since is not None and self.replica_step < self.step:
-                # fear_node is gone or far behind: keep training on the last replica, stop waiting for it.
-                self.stale_syncs += 1
-                self.exact_sync = False
-                self.get_logger().warning(
-                    f"no fear snapshot for step {self.step} in time: training on step {self.replica_step}'s "
-                    "replica from now on (resynchronised when fear_node publishes again)"
-                )
-            self.blocked_since = None
-            self.train_pending = False
-            self._count_late_sync()
-            self.train()
             if self.finished:
                 return True
         if record.event.ends_episode:
             stream.previous, stream.previous_action = record, None
+        elif not (act_first and self.learning.finished):
+            if not self._route_ready(stream):
+                return False  # retried by the 0.1 s timer
+            action = self.agent.act(record.observation, self.step)
+            stream.action_publisher.publish(action_to_msg(action, self.agent.num_actions, Int32))
+            stream.previous, stream.previous_action = record, action
+        if act_first:
+            self._train_pending_step()
+        return True
+
+    def _train_pending_step(self) -> bool:
+        """The Q update of the step just ingested, if not made yet; False while waiting for its snapshot."""
+        if not self.train_pending:
             return True
-        if not self._route_ready(stream):
-            return False  # retried by the 0.1 s timer
-        action = self.agent.act(record.observation, self.step)
-        stream.action_publisher.publish(action_to_msg(action, self.agent.num_actions, Int32))
-        stream.previous, stream.previous_action = record, action
+        if self._waiting_for_snapshot():
+            return False
+        if self.blocked_since is not None and self.replica_step < self.step:
+            # fear_node is gone or far behind: keep training on the last replica, stop waiting for it.
+            self.stale_syncs += 1
+            self.exact_sync = False
+            self.get_logger().warning(
+                f"no fear snapshot for step {self.step} in time: training on step {self.replica_step}'s "
+                "replica from now on (resynchronised when fear_node publishes again)"
+            )
+        self.blocked_since = None
+        self.train_pending = False
+        self._count_late_sync()
+        self.train()
         return True
 
     def _route_ready(self, stream: RecordStream) -> bool:
