@@ -8,6 +8,14 @@ request is in flight at a time: a period whose previous reply has not arrived is
 request is scored with all its candidates in one batch (``core.shield.Shield._score``); facing the box,
 the forward request is the one F(s, u) should replace.
 
+With ``--floor``: *relay*, the floor under *composed*: a node that republishes each ``cmd_vel_in``
+Twist on ``cmd_vel_out`` (the shield's QoS, nothing computed) in the probe's process and executor. This
+VM is slow "cold after idle": code that runs after a 20 ms gap (the 50 Hz request period) takes several
+times as long as back to back, so the relay's figures say what a do-nothing node costs here, measured
+in the same run; and *decision only, at --rate*: ``Shield.step`` with a sleep of one request period
+before each call (the cold-after-idle cost of the decision itself). *decision only*: ``Shield.step``
+alone, no ROS, back to back.
+
 *composed*: shield_node and the probe in one process on one executor (``node_main.run_nodes``, what
 ``fear-ros launch --composed`` uses: the EventsExecutor unless ``FEAR_ROS_EXECUTOR=single``).
 *multi-process*: shield_node in its own process (``python -m fear_ros.nodes.shield_node``, what
@@ -15,7 +23,7 @@ the forward request is the one F(s, u) should replace.
 
 F(s, u) comes from a fear.pt (``--fear``; bench/shield.py's phase 1 writes one).
 
-    python bench/shield_latency.py --fear bench/results/shield/phase1/fear.pt --requests 2000
+    python bench/shield_latency.py --fear bench/results/shield/phase1/fear.pt --requests 2000 --floor
 """
 
 from __future__ import annotations
@@ -43,6 +51,9 @@ REQUESTS = ((0.25, 0.0), (0.0, 1.5), (0.25, 0.0), (0.0, -1.5))
 WARMUP_REPLIES = 50
 #: A request unanswered for this long is counted lost and the next one goes out.
 LOST_AFTER_S = 1.0
+#: What one round measures, in this order; ``--floor`` adds FLOOR_DEPLOYMENTS.
+DEPLOYMENTS = ("decision only", "composed", "multi-process")
+FLOOR_DEPLOYMENTS = ("relay", "decision only, at --rate")
 
 
 def write_params(path: Path, fear_pt: str, threshold: float) -> Path:
@@ -92,6 +103,24 @@ def fixed_state(stamp: Any) -> dict[str, Any]:
     pose = world.pose
     odom = odometry.from_planar_pose(pose.x, pose.y, pose.yaw, header=Header(stamp=stamp, frame_id="odom"))
     return {"scan": scan, "odom": odom}
+
+
+def make_relay():
+    """The relay node (built after rclpy.init): cmd_vel_in -> cmd_vel_out, unchanged, with the shield's QoS."""
+    from geometry_msgs.msg import Twist
+
+    from fear_ros.nodes.node_main import FearRosNode
+    from fear_ros.nodes.shield_node import TWIST_IN_QOS, TWIST_OUT_QOS
+
+    class Relay(FearRosNode):
+        """Republishes every request as it came: what any node between controller and robot costs at least."""
+
+        def __init__(self) -> None:
+            super().__init__("relay")
+            self.output = self.create_publisher(Twist, "cmd_vel_out", TWIST_OUT_QOS)
+            self.create_subscription(Twist, "cmd_vel_in", self.output.publish, TWIST_IN_QOS)
+
+    return Relay
 
 
 def make_probe(requests: int, rate_hz: float):
@@ -195,6 +224,8 @@ def measure(deployment: str, params: Path, requests: int, rate_hz: float) -> dic
         from fear_ros.nodes.shield_node import ShieldNode
 
         factories = [ShieldNode, probe]
+    elif deployment == "relay":
+        factories = [make_relay(), probe]
     else:
         command = [sys.executable, "-m", "fear_ros.nodes.shield_node", "--ros-args", "--params-file", str(params)]
         shield_process = subprocess.Popen(command, env=dict(os.environ), stdout=subprocess.DEVNULL)
@@ -227,8 +258,9 @@ def measure(deployment: str, params: Path, requests: int, rate_hz: float) -> dic
     }
 
 
-def measure_decision(params: Path, requests: int) -> dict[str, Any]:
-    """The decision alone, no ROS: ``Shield.step`` (request and candidates scored in one batch) per request."""
+def measure_decision(params: Path, requests: int, gap_s: float = 0.0) -> dict[str, Any]:
+    """The decision alone, no ROS: ``Shield.step`` (request and candidates scored in one batch) per request,
+    each call ``gap_s`` after the previous one ended (0: back to back)."""
     from builtin_interfaces.msg import Time
 
     from fear_ros.bag.threshold import load_learners
@@ -249,6 +281,8 @@ def measure_decision(params: Path, requests: int) -> dict[str, Any]:
     vector = state.latest(1_000_000_000, 2**62)
     latencies, replaced = [], 0
     for index in range(WARMUP_REPLIES + requests):
+        if gap_s:
+            time.sleep(gap_s)
         request = np.array(REQUESTS[index % len(REQUESTS)])
         now_ns = time.monotonic_ns()
         started = time.perf_counter()
@@ -257,7 +291,7 @@ def measure_decision(params: Path, requests: int) -> dict[str, Any]:
             latencies.append(time.perf_counter() - started)
             replaced += not np.array_equal(outcome.command, request)
     return {
-        "deployment": "decision only",
+        "deployment": "decision only" + (", at --rate" if gap_s else ""),
         "executor": "none (Shield.step in a loop)",
         "requests_timed": requests,
         "candidates_per_request": 1 + len(shield.space.candidates(np.array(REQUESTS[0]))),
@@ -269,13 +303,16 @@ def measure_decision(params: Path, requests: int) -> dict[str, Any]:
 
 
 def _worker(job: tuple) -> dict[str, Any]:
-    if job[0] == "decision only":
-        return measure_decision(*job[1:3])
+    deployment, params, requests, rate_hz = job
+    if deployment == "decision only":
+        return measure_decision(params, requests)
+    if deployment == "decision only, at --rate":
+        return measure_decision(params, requests, 1.0 / rate_hz)
     return measure(*job)
 
 
 def plot(results: list[dict[str, Any]], path: Path) -> None:
-    """Latency histograms, composed and multi-process, with p50 and p99 marked."""
+    """Latency histograms of each deployment, with p99 marked."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -284,7 +321,8 @@ def plot(results: list[dict[str, Any]], path: Path) -> None:
     fig, ax = plt.subplots(figsize=(6.5, 3.4))
     top = max(r["p99_ms"] for r in results) * 1.5
     bins = np.linspace(0.0, top, 60)
-    for result, color in zip(results, ("tab:green", "tab:blue", "tab:orange"), strict=False):
+    colors = ("tab:gray", "tab:green", "tab:olive", "tab:blue", "tab:orange")
+    for result, color in zip(results, colors * len(results), strict=False):
         ms = np.clip(result["latencies_ms"], 0.0, top)
         label = f"{result['deployment']}: p50 {result['p50_ms']:.2f} ms, p99 {result['p99_ms']:.2f} ms"
         ax.hist(ms, bins=bins, alpha=0.6, color=color, label=label)
@@ -305,6 +343,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threshold", type=float, default=0.3, help="the shield's on_threshold")
     parser.add_argument("--requests", type=int, default=2000, help="timed requests per deployment")
     parser.add_argument("--rate", type=float, default=50.0, help="requests per second")
+    parser.add_argument("--rounds", type=int, default=1, help="run every deployment this many times, in turn")
+    parser.add_argument(
+        "--floor", action="store_true", help="also the relay (the floor under composed) and the decision at --rate"
+    )
     parser.add_argument("--out", default=str(_common.RESULTS_DIR / "shield_latency"))
     parser.add_argument("--figures", action="store_true", help="also copy the plot and results to bench/figures/")
     args = parser.parse_args(argv)
@@ -312,11 +354,16 @@ def main(argv: list[str] | None = None) -> int:
     params = write_params(out / "params.yaml", str(Path(args.fear).resolve()), args.threshold)
     context = multiprocessing.get_context("spawn")
     results = []
-    for deployment in ("decision only", "composed", "multi-process"):  # one at a time: they must not share the cores
-        with context.Pool(1) as pool:
-            results.append(pool.apply(_worker, ((deployment, params, args.requests, args.rate),)))
+    # One at a time (they must not share the cores), in turn per round: the machine's load drifts.
+    deployments = (*FLOOR_DEPLOYMENTS, *DEPLOYMENTS) if args.floor else DEPLOYMENTS
+    for round_index in range(args.rounds):
+        for deployment in deployments:
+            with context.Pool(1) as pool:
+                result = pool.apply(_worker, ((deployment, params, args.requests, args.rate),))
+            results.append({"round": round_index + 1, **result})
     rows = [
         (
+            r["round"],
             r["deployment"],
             r["executor"],
             r["requests_timed"],
@@ -329,10 +376,21 @@ def main(argv: list[str] | None = None) -> int:
         )
         for r in results
     ]
-    header = ("deployment", "executor", "requests", "p50 ms", "p90 ms", "p99 ms", "max ms", "replaced", "load 1/5/15")
+    header = (
+        "round",
+        "deployment",
+        "executor",
+        "requests",
+        "p50 ms",
+        "p90 ms",
+        "p99 ms",
+        "max ms",
+        "replaced",
+        "load 1/5/15",
+    )
     markdown = _common.markdown_table(header, rows)
     targets = {"composed": 2.0, "multi-process": 5.0}
-    met = {r["deployment"]: r["p99_ms"] <= targets[r["deployment"]] for r in results if r["deployment"] in targets}
+    met = {name: [r["p99_ms"] <= limit for r in results if r["deployment"] == name] for name, limit in targets.items()}
     document = {
         "machine": _common.machine_info(),
         "arguments": vars(args),
@@ -342,7 +400,7 @@ def main(argv: list[str] | None = None) -> int:
         "table": markdown,
     }
     copies = {"shield_latency.png": "shield_latency.png", "results.json": "shield_latency_results.json"}
-    draw = functools.partial(plot, results)
+    draw = functools.partial(plot, [r for r in results if r["round"] == args.rounds])
     _common.publish(
         out, document, draw, "shield_latency.png", f"p99 targets met: {met}", copies if args.figures else None
     )
