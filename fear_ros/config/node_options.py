@@ -112,7 +112,8 @@ class AgentNodeOptions(PublisherTrustOptions):
     fear_sync: str = param(
         "pipelined",
         "Lockstep: 'exact' waits at each sync step for fear_node's snapshot of that very step (the in-process "
-        "trainer's learning, bit for bit); 'pipelined' trains on the newest snapshot it has and never waits.",
+        "trainer's learning, bit for bit); 'pipelined' trains on the newest snapshot it has and never waits, "
+        "and acts before each step's Q update so the env steps while it runs.",
         choices=("exact", "pipelined"),
     )
     snapshot_timeout_s: float = param(
