@@ -159,7 +159,8 @@ class _FusedAdamPlan:
     parameters: list[torch.Tensor]
     exp_avgs: list[torch.Tensor]
     exp_avg_sqs: list[torch.Tensor]
-    steps: list[torch.Tensor]
+    steps: list[torch.Tensor]  # each parameter's step count: the elements of ``step_counts``
+    step_counts: torch.Tensor  # all of them in one tensor: one add per step instead of a foreach add (2 vs 11 µs)
     group: dict  # its one parameter group (read each step: its lr may change)
 
     def settings(self) -> tuple:
@@ -183,12 +184,17 @@ def _fused_adam_plan(optimizer: torch.optim.Optimizer) -> _FusedAdamPlan | None:
         if not optimizer.state[p]:
             _initial_adam_state(optimizer.state[p], p)
     states = [optimizer.state[p] for p in parameters]
+    step_counts = torch.stack([state["step"] for state in states])
+    for index, state in enumerate(states):
+        # The same counts, now views of one tensor; state_dict and checkpoints read them as before.
+        state["step"] = step_counts[index]
     plan = _FusedAdamPlan(
         optimizer.state,
         parameters,
         [state["exp_avg"] for state in states],
         [state["exp_avg_sq"] for state in states],
         [state["step"] for state in states],
+        step_counts,
         group,
     )
     optimizer._fear_ros_fused_adam_plan = plan
@@ -211,13 +217,16 @@ def step_optimizers(optimizers: Sequence[torch.optim.Optimizer]) -> None:
         if plan is None or any(grad is None for grad in grads):
             optimizer.step()
             continue
-        batch = batches.setdefault(plan.settings(), ([], [], [], [], []))
-        plan_tensors = (plan.parameters, grads, plan.exp_avgs, plan.exp_avg_sqs, plan.steps)
+        batch = batches.setdefault(plan.settings(), ([], [], [], [], [], []))
+        plan_tensors = (plan.parameters, grads, plan.exp_avgs, plan.exp_avg_sqs, plan.steps, [plan.step_counts])
         for tensors, values in zip(batch, plan_tensors, strict=True):
             tensors.extend(values)
-    for (_, _, lr, beta1, beta2, eps, weight_decay), (params, grads, exp_avgs, exp_avg_sqs, steps) in batches.items():
-        # What torch.optim.adam._fused_adam does for one device and dtype.
-        torch._foreach_add_(steps, 1)
+    for settings, (params, grads, exp_avgs, exp_avg_sqs, steps, step_counts) in batches.items():
+        _, _, lr, beta1, beta2, eps, weight_decay = settings
+        # What torch.optim.adam._fused_adam does for one device and dtype (its foreach add of 1 to each
+        # step count, here one add per optimizer).
+        for counts in step_counts:
+            counts.add_(1)
         torch._fused_adam_(
             params,
             grads,
