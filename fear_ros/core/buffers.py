@@ -138,8 +138,11 @@ class ReplayBuffer:
             # changes nothing then), later only after old transitions made room for frames.
             idx = (self.position - self.size + idx) % self.capacity
 
+        on_cpu = device.type == "cpu"
+
         def tensor(array: np.ndarray | FrameStacks) -> torch.Tensor:
-            return torch.from_numpy(array[idx]).to(device)
+            values = torch.from_numpy(array[idx])
+            return values if on_cpu else values.to(device)
 
         return TransitionBatch(
             observations=tensor(self.observations),

@@ -125,7 +125,7 @@ class DQNAgent:
             else:
                 next_values = self.target_network(batch.next_observations).max(dim=1).values
             if fear_model is not None and fear_factor > 0:
-                next_fear = fear_model.score(batch.next_observations)
+                next_fear = fear_model.fear_of(batch.next_observations)
             else:
                 next_fear = torch.zeros_like(next_values)
         no_bootstrap = batch.terminated

@@ -52,7 +52,14 @@ class FearModel:
     @torch.no_grad()
     def score(self, states: np.ndarray | torch.Tensor) -> torch.Tensor:
         """F(s) for a batch of states, in [0, 1], on the model's device."""
-        return torch.sigmoid(self.network(self._as_tensor(states)).squeeze(-1))
+        return self.fear_of(self._as_tensor(states))
+
+    def fear_of(self, states: torch.Tensor) -> torch.Tensor:
+        """F(s) for a batch already on the model's device; records a graph unless the caller is in no_grad.
+
+        For callers already in ``torch.no_grad()`` (the Q targets): :meth:`score` without entering it again.
+        """
+        return torch.sigmoid(self.network(states).squeeze(-1))
 
     def loss(self, danger_states: np.ndarray, safe_states: np.ndarray) -> torch.Tensor:
         """The BCE loss of a balanced batch (danger labelled 1, safe 0), its gradient step not yet made."""
