@@ -1,6 +1,7 @@
 """apply_updates: one backward and one fused Adam call over independent losses, bit for bit the plain calls."""
 
 import copy
+import io
 
 import numpy as np
 import pytest
@@ -92,6 +93,31 @@ def test_loaded_optimizer_state_is_what_the_next_step_uses():
         plain_step(q_loss(reference, inputs), plain, 0.0)
     assert same(net, reference)
     assert optimizer.state_dict()["state"][0]["step"].item() == 5
+
+
+def test_step_counts_of_the_fast_path_save_load_and_count_under_torch_step():
+    """The fast path keeps each parameter's step count as an element of one tensor: a checkpoint of it
+    (torch.save, weights-only load) continues exactly, and torch's own step() counts the same tensors."""
+    net, reference = network(0, 2), network(0, 2)
+    optimizer = torch.optim.Adam(net.parameters(), lr=1e-2, fused=True)
+    plain = torch.optim.Adam(reference.parameters(), lr=1e-2, fused=True)
+    inputs = torch.randn(16, 4, generator=torch.Generator().manual_seed(4))
+    for _ in range(2):
+        apply_updates([PendingUpdate(q_loss(net, inputs), optimizer)])
+        plain_step(q_loss(reference, inputs), plain, 0.0)
+    saved = io.BytesIO()
+    torch.save(optimizer.state_dict(), saved)
+    saved.seek(0)
+    restored_net = copy.deepcopy(net)
+    restored = torch.optim.Adam(restored_net.parameters(), lr=1e-2, fused=True)
+    restored.load_state_dict(torch.load(saved, weights_only=True))
+    for _ in range(2):
+        apply_updates([PendingUpdate(q_loss(restored_net, inputs), restored)])
+        plain_step(q_loss(reference, inputs), plain, 0.0)
+    assert same(restored_net, reference)
+    net[-1].bias.requires_grad_(False)  # no gradient: torch's step() skips it, the others count on
+    apply_updates([PendingUpdate(q_loss(net, inputs), optimizer)])
+    assert [state["step"].item() for state in optimizer.state_dict()["state"].values()] == [3.0, 3.0, 3.0, 2.0]
 
 
 def test_clip_gradients_is_clip_grad_norm_bit_for_bit():
