@@ -36,6 +36,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import shlex
 import statistics
 import subprocess
 import sys
@@ -262,12 +263,35 @@ def main(argv: list[str] | None = None) -> int:
             results[mode].append(row)
             print(json.dumps(row), flush=True)
     table = report(results)
+    verdict = target_verdict(results)
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "atari_throughput.md").write_text(table + "\n")
-    document = {"machine": _common.machine_info(), "settings": dataclasses.asdict(args), "runs": results}
+    (args.out / "atari_throughput.md").write_text(table + "\n\n" + verdict + "\n")
+    document = {
+        "command": "python bench/atari_throughput.py " + shlex.join(sys.argv[1:] if argv is None else argv),
+        "machine": _common.machine_info(),
+        "settings": dataclasses.asdict(args),
+        "runs": results,
+        "target": verdict,
+    }
     (args.out / "results.json").write_text(json.dumps(document, indent=2, default=str) + "\n")
     print(table)
+    print(verdict)
     return 0
+
+
+def target_verdict(results: dict[str, list[dict[str, Any]]]) -> str:
+    """Issue 14's Atari line: IF-DQN frames/s >= SB3 DQN's, with the fear model on (and the same in CPU per step)."""
+    if "if-dqn" not in results or "sb3" not in results:
+        return "target (IF-DQN frames/s >= SB3's): not evaluated, a mode is missing"
+    fps = [median_of(results[mode], "frames_per_second") for mode in ("if-dqn", "sb3")]
+    cpu = [median_of(results[mode], "cpu_ms_per_step") for mode in ("sb3", "if-dqn")]
+    if None in fps or None in cpu:
+        return "target (IF-DQN frames/s >= SB3's): not evaluated, a run failed"
+    fps_ratio, cpu_ratio = fps[0] / fps[1], cpu[0] / cpu[1]
+    return (
+        f"target IF-DQN frames/s >= SB3's: {fps_ratio:.2f}x ({'met' if fps_ratio >= 1 else 'missed'}); "
+        f"in CPU per env step {cpu_ratio:.2f}x ({'met' if cpu_ratio >= 1 else 'missed'})"
+    )
 
 
 if __name__ == "__main__":
