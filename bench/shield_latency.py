@@ -9,7 +9,8 @@ request is scored with all its candidates in one batch (``core.shield.Shield._sc
 the forward request is the one F(s, u) should replace.
 
 With ``--floor``: *relay*, the floor under *composed*: a node that republishes each ``cmd_vel_in``
-Twist on ``cmd_vel_out`` (the shield's QoS, nothing computed) in the probe's process and executor. This
+Twist on ``cmd_vel_out`` (the shield's QoS, nothing computed) in the probe's process and executor (and
+*relay, multi-process*: in its own process, the floor under *multi-process*). This
 VM is slow "cold after idle": code that runs after a 20 ms gap (the 50 Hz request period) takes several
 times as long as back to back, so the relay's figures say what a do-nothing node costs here, measured
 in the same run; and *decision only, at --rate*: ``Shield.step`` with a sleep of one request period
@@ -53,7 +54,9 @@ WARMUP_REPLIES = 50
 LOST_AFTER_S = 1.0
 #: What one round measures, in this order; ``--floor`` adds FLOOR_DEPLOYMENTS.
 DEPLOYMENTS = ("decision only", "composed", "multi-process")
-FLOOR_DEPLOYMENTS = ("relay", "decision only, at --rate")
+FLOOR_DEPLOYMENTS = ("relay", "relay, multi-process", "decision only, at --rate")
+#: The first argument that makes this script the relay node of "relay, multi-process" (its own process).
+SERVE_RELAY = "--serve-relay"
 
 
 def write_params(path: Path, fear_pt: str, threshold: float) -> Path:
@@ -227,7 +230,8 @@ def measure(deployment: str, params: Path, requests: int, rate_hz: float) -> dic
     elif deployment == "relay":
         factories = [make_relay(), probe]
     else:
-        command = [sys.executable, "-m", "fear_ros.nodes.shield_node", "--ros-args", "--params-file", str(params)]
+        node = ["-m", "fear_ros.nodes.shield_node"] if deployment == "multi-process" else [__file__, SERVE_RELAY]
+        command = [sys.executable, *node, "--ros-args", "--params-file", str(params)]
         shield_process = subprocess.Popen(command, env=dict(os.environ), stdout=subprocess.DEVNULL)
         factories = [probe]
     started = time.monotonic()
@@ -337,6 +341,12 @@ def plot(results: list[dict[str, Any]], path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     import multiprocessing
+
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == [SERVE_RELAY]:
+        from fear_ros.nodes.node_main import run_nodes
+
+        return run_nodes([make_relay()], ["relay", *argv[1:]])
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--fear", default=str(_common.RESULTS_DIR / "shield" / "phase1" / "fear.pt"))
