@@ -63,6 +63,14 @@ def _section(document: dict, name: str) -> dict:
     return document.setdefault(key, {}).setdefault("ros__parameters", {})
 
 
+def _setting(text: str) -> tuple[str, Any]:
+    """``NAME=YAML`` -> (name, value); the names are checked where every parameter is, by the run plan."""
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise SystemExit(f"--shield takes NAME=VALUE, got {text!r}")
+    return name.strip(), yaml.safe_load(value)
+
+
 def write_config(
     path: Path,
     seed: int,
@@ -374,6 +382,13 @@ def main(argv: list[str] | None = None) -> int:
         "--real-time-factor", type=float, default=20.0, help="robot_sim_node's (0 starves the other nodes' timers)"
     )
     parser.add_argument("--frozen", action="store_true", help="phase 2 shield keeps phase 1's model (no snapshots)")
+    parser.add_argument(
+        "--shield",
+        action="append",
+        default=[],
+        metavar="NAME=YAML",
+        help="a phase-2 shield_node parameter over the defaults, e.g. 'scale_factors=[0.9, 0.75, 0.5]' (repeatable)",
+    )
     parser.add_argument("--phase1", help="reuse this phase-1 folder (its fear.pt) instead of learning again")
     parser.add_argument("--phase1-only", action="store_true", help="stop after phase 1 (its folder: OUT/phase1)")
     parser.add_argument("--jobs", type=int, default=2)
@@ -411,9 +426,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"phase 1: {phase1['robot_steps']} ticks, {phase1['collisions']} collisions; shield {thresholds}")
 
     jobs = []
+    settings = {**SHIELD_SETTINGS, **dict(_setting(text) for text in args.shield)}
     for seed in args.seeds:
         for name, mode in (("off", "observe"), ("on", "filter")):
-            shield = {**SHIELD_SETTINGS, **thresholds, "mode": mode, "initial_fear_checkpoint": str(fear_pt)}
+            shield = {**settings, **thresholds, "mode": mode, "initial_fear_checkpoint": str(fear_pt)}
             if args.frozen:
                 shield["command_fear_model_topic"] = "command_fear_model_unused"
             config = write_config(
@@ -435,7 +451,7 @@ def main(argv: list[str] | None = None) -> int:
             for key in ("model", "threshold", "recall", "false_alarm_rate", "danger", "safe", "base_rate", "error")
         }
         | {"target_recall": args.recall, "ece_raw": report.get("raw", {}).get("expected_calibration_error")},
-        "shield": {**SHIELD_SETTINGS, **thresholds, "frozen": args.frozen},
+        "shield": {**settings, **thresholds, "frozen": args.frozen},
         "summary": summary,
         "results": results,
         "table": markdown,
