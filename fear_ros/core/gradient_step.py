@@ -8,9 +8,10 @@ each update's gradients are clipped on their own, and Adam is elementwise per pa
 
 Why not ``loss.backward(); clip_grad_norm_(); optimizer.step()`` per loss: on CartPole's MLP (two
 linear layers, batch 32) torch's per-call machinery (profiler scopes, regrouping tensors by device and
-dtype, lazy-state checks, the autograd engine's start-up) cost more than the arithmetic. The fast path
-calls the very kernels ``torch.optim.Adam(fused=True)`` and ``clip_grad_norm_`` call, on the same
-tensors, so the results are bit for bit those of the plain calls (``tests/test_gradient_step.py``); any
+dtype, lazy-state checks, ``backward()``'s argument checks) cost more than the arithmetic. The fast path
+gives the autograd engine the same unit gradients and calls the very kernels ``torch.optim.Adam(fused=True)``
+and ``clip_grad_norm_`` call, on the same tensors (the clip's float32 CPU coefficient is rounded alike on the
+host), so the results are bit for bit those of the plain calls (``tests/test_gradient_step.py``); any
 other optimizer (RMSprop for Atari, or an Adam configured otherwise) takes its own ``step()``.
 """
 
