@@ -53,6 +53,7 @@ def _spin_until(executor: Any, condition: Any, timeout_s: float) -> None:
 def serve(qos_name: str, echo: bool, seconds: float) -> int:
     """A subscriber process (echoing on REPLY_TOPIC when ``echo``) that lives ``seconds``."""
     import rclpy
+    from rclpy.executors import ExternalShutdownException
     from rclpy.experimental import EventsExecutor
     from std_msgs.msg import Int32
 
@@ -77,6 +78,8 @@ def serve(qos_name: str, echo: bool, seconds: float) -> int:
     try:
         while time.monotonic() < end and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass  # the probe's terminate(): rclpy's SIGTERM handler shuts the context down
     finally:
         rclpy.try_shutdown()
     return 0

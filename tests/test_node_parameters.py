@@ -30,6 +30,34 @@ def test_out_of_range_value_is_rejected_with_its_range(ros_args):
         AgentNode()
 
 
+@pytest.mark.parametrize(
+    ("ros_args", "expected"),
+    [([], []), (["-p", "steer_rates:=[0.5, 1.0]"], [0.5, 1.0])],
+    indirect=["ros_args"],
+)
+def test_an_empty_list_default_is_declared_with_its_annotated_item_type(ros_args, expected):
+    """``steer_rates: list[float] = []``: rclpy alone would guess a byte array and refuse a float list."""
+    from rclpy.node import Node
+
+    from fear_ros.config import ShieldNodeOptions
+    from fear_ros.nodes.parameters import declare_config
+
+    node = Node("shield_node")
+    assert declare_config(node, ShieldNodeOptions).steer_rates == expected
+    node.destroy_node()
+
+
+@pytest.mark.parametrize("ros_args", [["-p", "steer_rates:=['left']"]], indirect=True)
+def test_an_empty_list_default_still_refuses_the_wrong_item_type(ros_args):
+    from rclpy.node import Node
+
+    from fear_ros.config import ShieldNodeOptions
+    from fear_ros.nodes.parameters import declare_config
+
+    with pytest.raises(ConfigError, match="'steer_rates' must be of type list"):
+        declare_config(Node("shield_node"), ShieldNodeOptions)
+
+
 @pytest.mark.parametrize("ros_args", [["-p", "buffer_policy:=lifo"]], indirect=True)
 def test_unknown_choice_is_rejected(ros_args):
     from fear_ros.nodes.fear_node import FearNode

@@ -84,6 +84,20 @@ def test_scored_rows_are_the_request_its_candidates_and_their_distances_bit_for_
     assert commands.tolist() == [1, 0, 2] and np.array_equal(distances, discrete.distances(np.int64(1), commands))
 
 
+def test_steer_rates_add_the_request_turning_more_and_less_at_its_own_speed():
+    """Steered candidates come first, keep the request's speed and clip the turn rate to max_angular_z."""
+    space = twist_commands(replace(OPTIONS, steer_rates=[0.5, 1.0]))
+    steered = [(0.4, 0.7), (0.4, -0.3), (0.4, 1.0), (0.4, -0.8)]  # 0.2 + 1.0 clipped to the 1.0 rad/s limit
+    candidates = space.candidates(np.array(FORWARD))
+    np.testing.assert_allclose(candidates, [*steered, SLOWER, LEFT, RIGHT, REVERSE, STOP], atol=1e-12)
+    # With the slowed request unsafe, steering away at full speed is nearer than turning in place or stopping.
+    dangers = {FORWARD: 0.9, SLOWER: 0.9, (0.4, 0.7): 0.9, (0.4, -0.3): 0.1, (0.4, 1.0): 0.0, (0.4, -0.8): 0.0}
+    shield = Shield(replace(OPTIONS, steer_rates=[0.5, 1.0]), space)
+    outcome = fresh_step(shield, dangers)
+    assert outcome.decision.reason is Reason.REPLACED
+    np.testing.assert_allclose(sent(outcome), (0.4, -0.3), atol=1e-12)
+
+
 def test_at_or_under_the_threshold_the_command_passes_unchanged():
     shield = twist_shield()
     for danger in (0.1, 0.5):  # 0.5 is the on threshold itself: "at or under" passes
@@ -297,6 +311,7 @@ def test_the_fallback_never_sends_something_more_dangerous_than_the_request():
         ({"scale_factors": [0.5, 1.0]}, "scale_factors must each be in \\(0, 1\\)"),
         ({"mode": "block"}, "'mode' = 'block' is not one of"),
         ({"rotation_speed": 0.0}, "'rotation_speed' must be positive"),
+        ({"steer_rates": [0.5, 0.0]}, "steer_rates must each be positive"),
         ({"on_threshold": 1.5}, "'on_threshold' = 1.5 is outside"),
     ],
 )

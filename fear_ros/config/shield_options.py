@@ -45,6 +45,11 @@ class ShieldOptions:
         1.0, "The robot's turn-rate limit (rad/s): divides angular_z in distances and in F(s, u)'s encoding", 0.0, 1e6
     )
     scale_factors: list[float] = param([0.75, 0.5, 0.25], "The request scaled by each: the slower candidates")
+    steer_rates: list[float] = param(
+        [],
+        "The request at its own speed with its turn rate raised and lowered by each (rad/s, clipped to "
+        "max_angular_z): steering away without slowing down; [] leaves them out",
+    )
     rotation_speed: float = param(0.5, "Angular speed of the two rotations in place, always candidates", 0.0, 1e6)
     reverse_speed: float = param(0.1, "Speed of the straight reverse candidate; 0 leaves it out", 0.0, 1e6)
     escape_after_stops: int = param(
@@ -64,6 +69,8 @@ class ShieldOptions:
                 raise ConfigError(f"parameter '{name}' must be positive, got {getattr(self, name)}")
         if not all(isinstance(f, float | int) and 0.0 < f < 1.0 for f in self.scale_factors):
             raise ConfigError(f"scale_factors must each be in (0, 1), got {self.scale_factors}")
+        if not all(isinstance(r, float | int) and r > 0.0 for r in self.steer_rates):
+            raise ConfigError(f"steer_rates must each be positive, got {self.steer_rates}")
 
 
 @dataclass

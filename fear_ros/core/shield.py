@@ -60,13 +60,14 @@ class Reason(Enum):
 
 
 def twist_commands(options: ShieldOptions) -> TwistCommands:
-    """The twist command space the options describe (limits, scale factors, escape speeds)."""
+    """The twist command space the options describe (limits, scale factors, steer rates, escape speeds)."""
     return TwistCommands(
         options.max_linear_x,
         options.max_angular_z,
         options.scale_factors,
         options.rotation_speed,
         options.reverse_speed,
+        options.steer_rates,
     )
 
 

@@ -35,9 +35,11 @@ class TwistCommands:
         scale_factors: Sequence[float],
         rotation_speed: float,
         reverse_speed: float,
+        steer_rates: Sequence[float] = (),
     ) -> None:
         self.limits = np.array([max_linear_x, max_angular_z], np.float64)
         self.scale_factors = tuple(float(f) for f in scale_factors)
+        self.steer_rates = tuple(float(r) for r in steer_rates)
         self.rotation_speed = float(rotation_speed)
         self.reverse_speed = float(reverse_speed)
         self.safe_command = np.zeros(2)
@@ -57,7 +59,8 @@ class TwistCommands:
         return arr
 
     def candidates(self, requested: np.ndarray) -> np.ndarray:
-        """The request slowed by each scale factor, the rotations in place (+, -), reverse, stop, in that order.
+        """The request steered (its turn rate + and - each steer rate, same speed), slowed by each scale factor,
+        the rotations in place (+, -), reverse, stop, in that order.
 
         The order breaks exact ties (motions before stop). A row equal to the request or to an earlier row
         is dropped, so a stopped robot's candidates are the rotations and the reverse.
@@ -84,7 +87,14 @@ class TwistCommands:
         rows = [(linear_x, angular_z)]
         # Float equality, as np.array_equal's (0.0 == -0.0); the request is finite, so no NaN to mind.
         seen = set(rows)
-        for row in [(linear_x * factor, angular_z * factor) for factor in self.scale_factors] + list(self._fixed_rows):
+        limit_z = self._limits[1]
+        steered = [
+            (linear_x, min(limit_z, max(-limit_z, angular_z + sign * rate)))
+            for rate in self.steer_rates
+            for sign in (1.0, -1.0)
+        ]
+        slowed = [(linear_x * factor, angular_z * factor) for factor in self.scale_factors]
+        for row in steered + slowed + list(self._fixed_rows):
             if row not in seen:
                 seen.add(row)
                 rows.append(row)

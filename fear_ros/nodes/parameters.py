@@ -8,14 +8,27 @@ from collections.abc import Iterable
 from typing import Any, TypeVar
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+    ParameterUninitializedException,
+)
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 from fear_ros.config import CommonConfig, ConfigError, validate
 
 ConfigT = TypeVar("ConfigT")
 
 _INT64_MAX = 2**63 - 1
+#: An empty list default says nothing of its items' type (rclpy would guess a byte array): the field's
+#: annotation does.
+_EMPTY_LIST_TYPES = {
+    "list[float]": Parameter.Type.DOUBLE_ARRAY,
+    "list[int]": Parameter.Type.INTEGER_ARRAY,
+    "list[str]": Parameter.Type.STRING_ARRAY,
+    "list[bool]": Parameter.Type.BOOL_ARRAY,
+}
 
 #: Names every node accepts without declaring them: the shared ``/**`` section of a parameter file
 #: carries CommonConfig to every node, including those that do not use it (robot_sim_node, recorder).
@@ -50,8 +63,9 @@ def declare_config(node: Node, cls: type[ConfigT]) -> ConfigT:
     values = {}
     for field in dataclasses.fields(cls):
         default = getattr(defaults, field.name)
+        declared = _EMPTY_LIST_TYPES[str(field.type)] if default == [] else default
         try:
-            node.declare_parameter(field.name, default, descriptor_for(field, default))
+            node.declare_parameter(field.name, declared, descriptor_for(field, default))
         except InvalidParameterValueException as err:
             meta = field.metadata
             raise ConfigError(
@@ -59,7 +73,10 @@ def declare_config(node: Node, cls: type[ConfigT]) -> ConfigT:
             ) from None
         except InvalidParameterTypeException as err:
             raise ConfigError(f"parameter '{field.name}' must be of type {type(default).__name__} ({err})") from None
-        value = node.get_parameter(field.name).value
+        try:
+            value = node.get_parameter(field.name).value
+        except ParameterUninitializedException:  # an empty list default, declared by type only, not given
+            value = default
         values[field.name] = list(value) if isinstance(default, list) else value
     config = cls(**values)
     validate(config)
