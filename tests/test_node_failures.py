@@ -33,7 +33,7 @@ from fear_ros.qos import DIAGNOSTICS_QOS
 pytestmark = pytest.mark.slow  # make test-fast skips this module
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "adventure_seeker.yaml"
-TOTAL_STEPS = 5000
+TOTAL_STEPS = 7000
 CHECKPOINT_INTERVAL = 500
 
 
@@ -107,8 +107,11 @@ def test_respawn_survives_each_node_being_killed(tmp_path, processes):
         watcher.wait_until(lambda: watcher.agent_step() > killed_at + 300, 120, "training on a respawned env node")
 
         # The agent is killed only once an agent.pt holds the resync (checkpoints every CHECKPOINT_INTERVAL
-        # steps): counters after the last checkpoint die with a SIGKILLed agent, by design.
-        kill_after = min(max(3200, resynced_at + 2 * CHECKPOINT_INTERVAL), TOTAL_STEPS - 100)
+        # steps): counters after the last checkpoint die with a SIGKILLed agent, by design. And well before
+        # the end: diagnostics come every 0.5 s, which at ~400 steps/s is 200 steps, so a run that finishes
+        # within 100 steps of the kill step may never be seen past it.
+        next_checkpoint = (resynced_at // CHECKPOINT_INTERVAL + 1) * CHECKPOINT_INTERVAL
+        kill_after = min(max(3200, next_checkpoint + 100), TOTAL_STEPS - 1000)
         watcher.wait_until(lambda: watcher.agent_step() > kill_after, 120, f"the agent to pass step {kill_after}")
         node_process(tree, "agent_node").send_signal(signal.SIGKILL)
         watcher.wait_until(

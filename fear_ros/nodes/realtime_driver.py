@@ -82,6 +82,8 @@ class RealtimeDriver:
         #: Executed commands behind a shield: replaced (known and not the one sent), off the table, not heard.
         self.command_counts = {"replaced_commands": 0, "unmatched_commands": 0, "unheard_commands": 0}
         self.retry_timer = None
+        #: Behind a shield: True once it hears this agent's commands and publishes what it sends (see _routed).
+        self.shield_routed = not options.executed_command_topic
 
     def start(self, learning: LearningStep, fear_model: FearModel) -> None:
         """Subscribe to the robot and tick at the control rate, learning through ``learning`` with F ``fear_model``."""
@@ -158,6 +160,8 @@ class RealtimeDriver:
         if self.robot.catastrophe.take():
             self.stepper.latch_catastrophe()
         state = self.robot.state.latest(node.get_clock().now().nanoseconds, self.max_age_ns)
+        if state is not None and not self._routed():
+            state = None  # as before the first reading: a command now would be lost, and go unheard
         outcome = self.stepper.tick(state, self.robot.reward.take())
         executed, executed_action, replaced = self._executed_command()
         self._publish_record(outcome, node.get_clock().now().nanoseconds, executed)
@@ -189,6 +193,27 @@ class RealtimeDriver:
             self.warned_stale = True
         if outcome.action is TickAction.RESET:
             self._request_reset()
+
+    def _routed(self) -> bool:
+        """Behind a shield, act only once it is up: subscribed to the commands, publishing the executed ones.
+
+        Started beside it, the agent can be ticking before the shield is: those first commands were lost and
+        counted as unheard. Checked until it holds once.
+        """
+        if not self.shield_routed:
+            executed_topic = self.options.executed_command_topic
+            self.shield_routed = (
+                self.command_publisher.get_subscription_count() > 0 and self.node.count_publishers(executed_topic) > 0
+            )
+            if not self.shield_routed:
+                self.run_log.once(
+                    "shield_route",
+                    lambda: (
+                        f"waiting for the shield: a subscriber on {self.command_publisher.topic_name} and a "
+                        f"publisher on {self.node.resolve_topic_name(executed_topic)}"
+                    ),
+                )
+        return self.shield_routed
 
     def _first_action(self) -> str:
         return f"sensor data fresh: first action at tick {self.stepper.counters.ticks}"
