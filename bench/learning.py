@@ -41,9 +41,12 @@ import numpy as np
 _common.use_checkout()
 
 #: Agents compared: name -> fear factor (None = the config's lambda).
-AGENTS: dict[str, float | None] = {"dqn": 0.0, "ifdqn": None}
-AGENT_LABELS = {"dqn": "DQN (λ = 0)", "ifdqn": "IF-DQN"}
-AGENT_COLORS = {"dqn": "tab:red", "ifdqn": "tab:blue"}
+AGENTS: dict[str, float | None] = {"dqn": 0.0, "ifdqn": None, "ifdqn_shielded": None}
+AGENT_LABELS = {"dqn": "DQN (λ = 0)", "ifdqn": "IF-DQN", "ifdqn_shielded": "IF-DQN behind the shield"}
+AGENT_COLORS = {"dqn": "tab:red", "ifdqn": "tab:blue", "ifdqn_shielded": "tab:green"}
+#: Agents behind the discrete run-time shield: ``config/<env>_shield.yaml`` (shield_node on the action
+#: topic, fear_node also learning F(s, u)), through the ROS pipeline only (the shield is a node).
+SHIELDED_AGENTS = ("ifdqn_shielded",)
 #: Default step budgets per environment: the whole default run (2 envs x 2 agents x 5 seeds) is
 #: about 3M env steps, ~40 min at ~1,300 steps/s on 2 cores (see BENCHMARKS.md).
 DEFAULT_STEPS = {"adventure_seeker": 100_000, "cartpole": 200_000}
@@ -71,7 +74,7 @@ class Args:
     source: str = "in-process"
     #: agent_node's fear_sync in the pipeline.
     fear_sync: str = "pipelined"
-    agents: list[str] = field(default_factory=lambda: list(AGENTS))
+    agents: list[str] = field(default_factory=lambda: ["dqn", "ifdqn"])
 
 
 SOURCES = ("in-process", "composed", "multi-process")
@@ -101,7 +104,13 @@ def parse_args(argv: list[str] | None = None) -> Args:
     parser.add_argument(
         "--fear-sync", choices=("pipelined", "exact"), default="pipelined", help="agent_node's, in the pipeline"
     )
-    parser.add_argument("--agents", nargs="+", choices=list(AGENTS), default=list(AGENTS))
+    parser.add_argument(
+        "--agents",
+        nargs="+",
+        choices=list(AGENTS),
+        default=Args().agents,
+        help="ifdqn_shielded: IF-DQN behind the discrete shield (config/<env>_shield.yaml; a pipeline --source)",
+    )
     ns = parser.parse_args(argv)
     steps: dict[str, int] = {}
     for token in ns.steps:
@@ -111,9 +120,14 @@ def parse_args(argv: list[str] | None = None) -> Args:
     seeds = ns.seeds if ns.seeds is not None else (QUICK_SEEDS if ns.quick else 5)
     if seeds < 1 or ns.jobs < 1:
         parser.error("--seeds and --jobs must be at least 1")
+    shielded = [name for name in ns.agents if name in SHIELDED_AGENTS]
+    if shielded and ns.source == "in-process":
+        parser.error(f"{', '.join(shielded)} runs through the ROS pipeline: add --source composed or multi-process")
     for env in ns.envs:
-        if not (_common.CONFIG_DIR / f"{env}.yaml").exists():
-            parser.error(f"no config/{env}.yaml")
+        names = [env, *([f"{env}_shield"] if shielded else [])]
+        for name in names:
+            if not (_common.CONFIG_DIR / f"{name}.yaml").exists():
+                parser.error(f"no config/{name}.yaml")
         steps.setdefault(env, QUICK_STEPS if ns.quick else DEFAULT_STEPS.get(env, 50_000))
     figures = None if ns.no_figures else ns.figures
     return Args(ns.envs, seeds, steps, ns.jobs, ns.out, figures, ns.quick, ns.reuse, ns.source, ns.fear_sync, ns.agents)
@@ -177,6 +191,12 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
     return summary
 
 
+def pipeline_config(spec: RunSpec) -> Path:
+    """The config file a pipeline run launches: the env's, or its ``_shield`` variant for a shielded agent."""
+    name = f"{spec.env}_shield" if spec.agent in SHIELDED_AGENTS else spec.env
+    return _common.CONFIG_DIR / f"{name}.yaml"
+
+
 def run_pipeline(spec: RunSpec) -> dict[str, Any]:
     """The same experiment as :func:`build_config`'s through ``fear-ros launch`` (its run plan), on a domain of
     its own (parallel jobs publish the same topic names)."""
@@ -191,7 +211,7 @@ def run_pipeline(spec: RunSpec) -> dict[str, Any]:
         for name in ("epsilon_decay_steps", "checkpoint_interval", "learning_starts", "phase_in_steps")
     }
     request = RunRequest(
-        str(_common.CONFIG_DIR / f"{spec.env}.yaml"),
+        str(pipeline_config(spec)),
         spec.out,
         steps=spec.steps,
         fear_factor=agent.fear_factor,

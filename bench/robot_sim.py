@@ -5,9 +5,15 @@ only, composed in one process on simulated time. Collisions are the catastrophes
 IF-DQN learning behind the run-time shield (``config/robot_sim_shield.yaml``: fear_node also learns
 F(s, u), shield_node filters the agent's commands with its snapshots), storing the executed command
 (``if_shielded``) or also a penalised proposed one (``if_shielded_penalty``, HIRL's blocker).
+``if_shielded_pretrained`` is the deployment bench/shield.py measures: the shield starts from a fear.pt
+learnt beforehand from another controller's driving (``--shield-fear``, e.g. bench/shield.py's phase 1,
+with ``--shield-threshold`` from ``fear-ros shield-threshold``) and keeps it (frozen), while the agent's
+own fear_node learns F(s) from scratch as IF-DQN alone does.
 
     python bench/robot_sim.py --steps 4000 --seeds 0 1 2 --out bench/results/robot_sim
     python bench/robot_sim.py --steps 15000 --agents dqn if if_shielded --real-time-factor 4 --jobs 1
+    python bench/robot_sim.py --steps 15000 --agents if_shielded_pretrained --real-time-factor 4 --jobs 1 \
+        --shield-fear bench/results/shield/phase1/fear.pt --shield-threshold 0.443
 """
 
 from __future__ import annotations
@@ -34,8 +40,27 @@ AGENTS = {
         True,
         {"replaced_command_penalty": 1.0},
     ),
+    "if_shielded_pretrained": ("IF-DQN behind a shield trained beforehand (frozen)", SHIELD_CONFIG, True, {}),
 }
-COLORS = {"dqn": "tab:red", "if": "tab:blue", "if_shielded": "tab:green", "if_shielded_penalty": "tab:purple"}
+#: Agents whose shield starts from ``--shield-fear`` and takes no snapshots.
+PRETRAINED_SHIELD = ("if_shielded_pretrained",)
+COLORS = {
+    "dqn": "tab:red",
+    "if": "tab:blue",
+    "if_shielded": "tab:green",
+    "if_shielded_penalty": "tab:purple",
+    "if_shielded_pretrained": "tab:olive",
+}
+
+
+def pretrained_shield(fear_pt: str, on_threshold: float, off_ratio: float = 0.8) -> dict:
+    """shield_node parameters for a shield that starts from ``fear_pt`` and keeps it (frozen)."""
+    return {
+        "initial_fear_checkpoint": fear_pt,
+        "command_fear_model_topic": "command_fear_model_unused",  # no snapshots: the model stays as loaded
+        "on_threshold": on_threshold,
+        "off_threshold": off_ratio * on_threshold,
+    }
 
 
 def run_one(
@@ -46,6 +71,7 @@ def run_one(
     real_time_factor: float,
     out: Path,
     reward_rule: str | None = None,
+    shield: dict | None = None,
 ) -> dict:
     """One composed run as ``fear-ros launch --composed`` starts it (in a fresh process: rclpy inits once)."""
     from fear_ros.ros_domain import isolate_this_process
@@ -59,6 +85,8 @@ def run_one(
     if reward_rule:
         agent["reward_rule"] = reward_rule
     parameters = {"robot_sim_node": {"real_time_factor": real_time_factor, "seed": seed}, "agent_node": agent}
+    if shield:
+        parameters["shield_node"] = shield
     request = RunRequest(
         str(config),
         str(out),
@@ -73,8 +101,8 @@ def run_one(
 
 
 def _worker(job: tuple) -> dict:
-    agent_name, seed, fear_factor, steps, rtf, out, reward_rule = job
-    summary = run_one(agent_name, seed, fear_factor, steps, rtf, Path(out), reward_rule)
+    agent_name, seed, fear_factor, steps, rtf, out, reward_rule, shield = job
+    summary = run_one(agent_name, seed, fear_factor, steps, rtf, Path(out), reward_rule, shield)
     return {"agent": agent_name, "seed": seed, "fear_factor": fear_factor, **summary}
 
 
@@ -136,12 +164,19 @@ def main(argv: list[str] | None = None) -> int:
         help='override the agent\'s reward_rule JSON, e.g. \'{"kind": "forward_speed", "topic": "odom"}\'',
     )
     parser.add_argument("--agents", nargs="+", choices=list(AGENTS), default=["dqn", "if"])
+    parser.add_argument("--shield-fear", help="fear.pt the pretrained shield starts from (if_shielded_pretrained)")
+    parser.add_argument("--shield-threshold", type=float, help="the pretrained shield's on_threshold (off: 0.8x)")
     parser.add_argument("--out", default="bench/results/robot_sim")
     parser.add_argument("--plot-only", action="store_true", help="only redraw robot_sim.png from --out's runs")
     args = parser.parse_args(argv)
     configured = yaml.safe_load(CONFIG.read_text())["/**/agent_node"]["ros__parameters"]["fear_factor"]
     fear_factor = configured if args.fear_factor is None else args.fear_factor
     out = Path(args.out)
+    shield = None
+    if any(name in PRETRAINED_SHIELD for name in args.agents):
+        if not args.shield_fear or args.shield_threshold is None:
+            parser.error("if_shielded_pretrained needs --shield-fear and --shield-threshold")
+        shield = pretrained_shield(str(Path(args.shield_fear).resolve()), args.shield_threshold)
     if args.plot_only:
         plot(out, args.steps, args.seeds, args.agents, out / "robot_sim.png")
         return 0
@@ -154,6 +189,7 @@ def main(argv: list[str] | None = None) -> int:
             args.real_time_factor,
             str(out / name / f"seed{seed}"),
             args.reward_rule,
+            shield if name in PRETRAINED_SHIELD else None,
         )
         for seed in args.seeds
         for name in args.agents

@@ -7,6 +7,7 @@ BENCHMARKS.md. ROS runs use this session's private domain (tests/conftest.py set
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -213,3 +214,36 @@ def test_throughput_runs_each_pipeline_mode_once_per_fear_sync(monkeypatch) -> N
         "sb3": ("sb3", "pipelined"),
     }
     assert list(throughput.run_labels(["multi-process"], ["exact"])) == ["multi-process (exact)"]
+
+
+def test_learning_shielded_agent_runs_its_shield_config_through_the_pipeline(monkeypatch, capsys) -> None:
+    """``ifdqn_shielded`` launches ``config/<env>_shield.yaml`` and is refused without a pipeline source."""
+    import importlib
+
+    monkeypatch.syspath_prepend(str(BENCH))
+    learning = importlib.import_module("learning")
+    args = learning.parse_args(["--agents", "ifdqn_shielded", "ifdqn", "--source", "composed", "--envs", "cartpole"])
+    assert args.agents == ["ifdqn_shielded", "ifdqn"] and args.steps == {"cartpole": 200_000}
+    shielded = learning.RunSpec("cartpole", "ifdqn_shielded", 0, 10, "/tmp/x", False, "composed")
+    plain = dataclasses.replace(shielded, agent="ifdqn")
+    assert learning.pipeline_config(shielded).name == "cartpole_shield.yaml"
+    assert learning.pipeline_config(plain).name == "cartpole.yaml"
+    assert learning.parse_args([]).agents == ["dqn", "ifdqn"]  # the shield is not part of the default comparison
+    with pytest.raises(SystemExit):
+        learning.parse_args(["--agents", "ifdqn_shielded"])  # in-process: the shield is a ROS node
+    assert "--source composed or multi-process" in capsys.readouterr().err
+
+
+def test_robot_sim_pretrained_shield_is_frozen_on_its_fear_pt(monkeypatch, capsys) -> None:
+    """The pretrained shield starts from the given fear.pt, takes no snapshots, and needs both options."""
+    import importlib
+
+    monkeypatch.syspath_prepend(str(BENCH))
+    robot_sim = importlib.import_module("robot_sim")
+    shield = robot_sim.pretrained_shield("/runs/phase1/fear.pt", 0.5)
+    assert shield["initial_fear_checkpoint"] == "/runs/phase1/fear.pt"
+    assert shield["command_fear_model_topic"] != "command_fear_model"  # fear_node's snapshots never reach it
+    assert shield["on_threshold"] == 0.5 and shield["off_threshold"] == pytest.approx(0.4)
+    with pytest.raises(SystemExit):
+        robot_sim.main(["--agents", "if_shielded_pretrained", "--shield-fear", "/runs/phase1/fear.pt"])
+    assert "--shield-threshold" in capsys.readouterr().err
