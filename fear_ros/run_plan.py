@@ -374,6 +374,8 @@ def _run_parameters(
         agent_node=dataclasses.replace(experiment.agent_node, source=source, resume=request.resume),
         env_node=dataclasses.replace(experiment.env_node),
     )
+    if experiment.agent_node.fear_sync == "exact":
+        experiment.fear_node.fear_sync = "exact"  # the agent's exact snapshots need the trainer's order here too
     other_nodes = {name: dict(values) for name, values in parameters.other_nodes.items()}
     if request.step_log:
         experiment.env_node.step_log_path = str(output_dir / "env_steps.jsonl")

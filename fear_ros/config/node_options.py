@@ -77,6 +77,14 @@ class FearNodeOptions(PublisherTrustOptions):
         choices=("records", "observe"),
     )
     observe_ticks: int = param(0, "Observe mode: stop after this many control ticks (0 = until stopped).", 0, 10**12)
+    fear_sync: str = param(
+        "pipelined",
+        "'exact': train each record's fear update before taking the next record (the in-process trainer's order, "
+        "what agent_node's fear_sync exact needs; fear-ros launch sets it when agent_node's is exact); "
+        "'pipelined': score and label each record as it arrives and train the steps owed in between, so a danger "
+        "score never waits behind training (at most 1000 steps owed: older ones are skipped, counted).",
+        choices=("exact", "pipelined"),
+    )
     control_rate_hz: float = param(10.0, "Observe mode: ticks per second of ROS time.", 0.01, 10_000.0)
     max_state_age_s: float = param(
         0.5, "Observe mode: a state part older than this is stale; stale ticks are never labelled.", 0.0, 3600.0

@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 from geometry_msgs.msg import Vector3Stamped
+from rclpy.clock import Clock, ClockType
 from std_msgs.msg import Float32, Float32MultiArray, UInt64
 
 from fear_ros import topics
@@ -64,6 +65,9 @@ LABELLED_PERIOD_S = 0.05
 DRAIN_QUIET_S = 0.5
 #: F(s, u)'s durable log of danger pairs, next to F(s)'s danger_log.bin.
 COMMAND_DANGER_LOG = "command_danger_log.bin"
+#: fear_sync pipelined: the most training steps fear_node owes. Past it the oldest owed steps are skipped
+#: (counted as skipped_fear_updates): a fear model trained on time beats one that trains ever further behind.
+MAX_TRAINING_DEBT = 1000
 
 
 class FearNode(FearRosNode):
@@ -83,6 +87,17 @@ class FearNode(FearRosNode):
         self.command_pairing: CommandRecordPairing | None = None
         self.command_danger_log: DangerLog | None = None
         self.steps = 0
+        #: The steps whose fear update has run: ``steps`` in exact mode; pipelined, up to MAX_TRAINING_DEBT behind.
+        self.trained_steps = 0
+        self.skipped_updates = 0
+        # Pipelined: a zero-period timer trains one owed step per call, so records queued meanwhile are
+        # labelled and scored first (the executor takes events in order); cancelled while nothing is owed.
+        self.training_timer = None
+        if self.options.fear_sync == "pipelined":
+            self.training_timer = self.create_timer(
+                0.0, self._train_owed_step, clock=Clock(clock_type=ClockType.STEADY_TIME)
+            )
+            self.training_timer.cancel()
         # The agent waits, when it stops, until the last record it acted on is labelled here.
         self.labelled: dict[str, int] = {}
         self.labelled_published: dict[str, int] = {}
@@ -185,7 +200,7 @@ class FearNode(FearRosNode):
         if self.resume_payload is not None:
             payload, self.resume_payload = self.resume_payload, None
             self._apply(run_dir / FEAR_CHECKPOINT, payload)
-            self.steps = int(payload["step"])
+            self.steps = self.trained_steps = int(payload["step"])
             included = int(payload.get("danger_log_entries", 0))
             command_included = int(payload.get(COMMAND_FEAR_KEY, {}).get("danger_log_entries", 0))
         self.danger_log = DangerLog(run_dir / DANGER_LOG, info.observation_shape, info.observation_dtype)
@@ -238,15 +253,47 @@ class FearNode(FearRosNode):
         if record.event == StepEvent.RESET:
             return
         self.steps += 1
-        learner.train_step(self.steps)
-        if self.command_learner is not None:
-            self.command_learner.train_step(self.steps)
-        if learner.updates:
-            self.run_log.once("learning", self._learning_started)
-        if is_due(self.steps, self.common.fear_sync_interval):
-            self._publish_snapshot()
+        if self.training_timer is None:
+            self._train_step()  # exact: this record's update before the next record, as the trainer does
+        else:
+            self._owe_training_step()
         if is_due(self.steps, self.options.fear_checkpoint_interval):
             self.save()
+
+    def _train_step(self) -> None:
+        """The next owed step's fear update (and F(s, u)'s); its snapshot when that step is a sync step."""
+        self.trained_steps += 1
+        step = self.trained_steps
+        self.learner.train_step(step)
+        if self.command_learner is not None:
+            self.command_learner.train_step(step)
+        if self.learner.updates:
+            self.run_log.once("learning", self._learning_started)
+        if is_due(step, self.common.fear_sync_interval):
+            self._publish_snapshot()
+
+    def _owe_training_step(self) -> None:
+        """Pipelined: one more step to train; the timer pays it once the queued records are handled."""
+        owed = self.steps - self.trained_steps
+        if owed > MAX_TRAINING_DEBT:
+            self.skipped_updates += owed - MAX_TRAINING_DEBT
+            self.trained_steps = self.steps - MAX_TRAINING_DEBT
+            self.run_log.once(
+                "training_debt",
+                lambda: (
+                    f"fear training is {MAX_TRAINING_DEBT} steps behind the records at step {self.steps}: "
+                    "skipping the oldest owed updates (counted as skipped_fear_updates)"
+                ),
+                warning=True,
+            )
+        if owed == 1:
+            self.training_timer.reset()
+
+    def _train_owed_step(self) -> None:
+        if self.trained_steps < self.steps:
+            self._train_step()
+        if self.trained_steps >= self.steps:
+            self.training_timer.cancel()
 
     def _publish_danger(self, source: str, record: StepRecord) -> None:
         """F(s) of the record, plain and stamped (the record's own time, else when it arrived here)."""
@@ -269,17 +316,18 @@ class FearNode(FearRosNode):
 
     def _publish_snapshot(self) -> None:
         model = self.learner.model
-        self.snapshot_publisher.publish(flat_parameters_to_msg(model.flat_parameters(), self.steps, model.fingerprint))
+        step = self.trained_steps  # the model as trained up to that step's update
+        self.snapshot_publisher.publish(flat_parameters_to_msg(model.flat_parameters(), step, model.fingerprint))
         if self.command_learner is not None:
             command_model = self.command_learner.model
             self.command_snapshot_publisher.publish(
-                flat_parameters_to_msg(command_model.flat_parameters(), self.steps, command_model.fingerprint)
+                flat_parameters_to_msg(command_model.flat_parameters(), step, command_model.fingerprint)
             )
 
     def _learning_started(self) -> str:
         buffers = self.learner.buffers
         return (
-            f"learning started: fear update {self.learner.updates} at step {self.steps} "
+            f"learning started: fear update {self.learner.updates} at step {self.trained_steps} "
             f"(D_D {len(buffers.danger)}, D_S {len(buffers.safe)})"
         )
 
@@ -309,6 +357,8 @@ class FearNode(FearRosNode):
         learner = self.learner
         values = {
             "steps": self.steps,
+            "trained_steps": self.trained_steps,
+            "skipped_fear_updates": self.skipped_updates,
             "lost_records": sum(source.assembler.stats.lost for source in self.sources),
             "duplicates": sum(source.assembler.stats.duplicates for source in self.sources),
             "rejected": self.rejections.total,
@@ -369,6 +419,9 @@ class FearNode(FearRosNode):
             files.append(run_dir / COMMAND_DANGER_LOG)
             also = f", F(s, u) D_D {len(self.command_learner.buffers.danger)}"
         ticks = f" after {self.observer.ticks} observed ticks" if self.observer else ""
+        behind = self.steps - self.trained_steps
+        if behind or self.skipped_updates:
+            also += f"; fear updates {behind} steps behind at the end, {self.skipped_updates} skipped"
         self.run_log.results(
             f"stopped at step {self.steps}{ticks} with D_D {len(self.learner.buffers.danger)}{also}", files
         )

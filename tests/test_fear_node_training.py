@@ -1,0 +1,130 @@
+"""fear_node's training schedule: 'exact' trains each record's update before the next record; 'pipelined'
+labels and scores every record as it arrives and trains the owed steps in between (at most
+MAX_TRAINING_DEBT owed, older ones skipped and counted), its snapshots carrying the step trained up to."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+
+from fear_ros.records import EnvInfo, StepEvent
+from msg_adapters.env_info import env_info_to_msg
+from msg_adapters.step_record import record_to_msg
+from tests.configs import ros_arguments
+
+INFO = EnvInfo("test/Vector-v0", (4,), "float32", 2)
+SYNC_INTERVAL = 5
+
+
+@pytest.fixture
+def fear_node(tmp_path: Path):
+    """``fear_node(fear_sync)``: a FearNode on a 4-float env (fear radius 2, batch 2), fed by hand."""
+
+    def make(fear_sync: str):
+        params = {
+            "fear_sync": fear_sync,
+            "fear_sync_interval": SYNC_INTERVAL,
+            "fear_radius": 2,
+            "fear_batch_size": 2,
+            "fear_warmup_steps": 0,
+            "fear_checkpoint_interval": 0,
+            "output_dir": str(tmp_path),
+        }
+        rclpy.init(args=ros_arguments("fear_training", params))
+        from fear_ros.nodes.fear_node import FearNode
+
+        node = FearNode()
+        receive = {s.topic_name: s.callback for s in node.subscriptions}
+        receive["/env_info"](env_info_to_msg(INFO))
+        receive = {s.topic_name: s.callback for s in node.subscriptions}
+        snapshots: list[int] = []
+        publish = node.snapshot_publisher.publish
+        node.snapshot_publisher.publish = lambda msg: (snapshots.append(snapshot_step(msg)), publish(msg))
+        dangers: list[float] = []
+        for publisher in node.danger_publishers.values():
+            plain = publisher.publish
+            publisher.publish = lambda msg, plain=plain: (dangers.append(msg.data), plain(msg))
+        return node, receive["/step_record"], snapshots, dangers
+
+    yield make
+    rclpy.try_shutdown()
+
+
+def snapshot_step(msg) -> int:
+    """The step a fear_model snapshot says its parameters were taken at."""
+    return int(msg.layout.dim[0].label.split("step=")[1].split()[0])
+
+
+def feed(deliver, records: int, start: int = 1) -> None:
+    """Records 1.. of episodes of 4 steps, the last step of each a catastrophe (so D_D and D_S both fill)."""
+    for index in range(start, start + records):
+        position = (index - 1) % 5
+        event = StepEvent.RESET if position == 0 else (StepEvent.TERMINATED if position == 4 else StepEvent.STEP)
+        observation = np.full(4, index % 7, np.float32)
+        deliver(record_to_msg(index, observation, 1.0, position == 4, event, "float32"))
+
+
+def spin_until(node, condition, timeout_s: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, "condition not reached"
+        rclpy.spin_once(node, timeout_sec=0.05)
+
+
+def test_exact_trains_each_record_before_the_next(fear_node):
+    node, deliver, snapshots, dangers = fear_node("exact")
+    feed(deliver, 40)
+    assert node.steps == 32  # 40 records, 8 of them episode starts (no step)
+    assert node.trained_steps == node.steps and node.learner.updates > 0
+    assert snapshots == [5, 10, 15, 20, 25, 30]  # every sync step, as its record arrived
+    assert len(dangers) == 40
+    node.destroy_node()
+
+
+def test_pipelined_scores_every_record_at_once_and_trains_the_owed_steps_in_between(fear_node):
+    node, deliver, snapshots, dangers = fear_node("pipelined")
+    feed(deliver, 40)
+    # No executor turn yet: every record is labelled and scored, no update has run.
+    assert len(dangers) == 40 and node.steps == 32 and node.trained_steps == 0 and node.learner.updates == 0
+    assert len(node.learner.buffers.danger) > 0
+    spin_until(node, lambda: node.trained_steps == node.steps)
+    assert node.learner.updates > 0 and node.skipped_updates == 0
+    assert snapshots == [5, 10, 15, 20, 25, 30]  # each carries the step its model was trained up to
+    assert not node.training_timer.is_ready() and node.training_timer.is_canceled()  # idle: nothing owed
+    feed(deliver, 5, start=41)
+    spin_until(node, lambda: node.trained_steps == node.steps)
+    assert node.steps == 36 and snapshots[-1] == 35
+    node.destroy_node()
+
+
+def test_pipelined_owes_at_most_max_training_debt_steps_and_counts_what_it_skipped(fear_node):
+    from fear_ros.nodes.fear_node import MAX_TRAINING_DEBT
+
+    node, deliver, _, dangers = fear_node("pipelined")
+    records = 1500
+    feed(deliver, records)
+    steps = records - records // 5
+    assert node.steps == steps and len(dangers) == records
+    assert node.steps - node.trained_steps == MAX_TRAINING_DEBT
+    assert node.skipped_updates == steps - MAX_TRAINING_DEBT
+    spin_until(node, lambda: node.trained_steps == node.steps)
+    assert node.skipped_updates == steps - MAX_TRAINING_DEBT  # paid, none skipped since
+    node.destroy_node()
+
+
+def test_the_run_plan_gives_an_exact_agent_an_exact_fear_node(tmp_path: Path):
+    from fear_ros.run_plan import RunRequest, plan_run
+    from tests.configs import CONFIG_DIR
+
+    def fear_sync(agent_sync: str | None) -> str:
+        parameters = {"agent_node": {"fear_sync": agent_sync}} if agent_sync else {}
+        request = RunRequest(str(CONFIG_DIR / "cartpole.yaml"), str(tmp_path / str(agent_sync)), parameters=parameters)
+        plan = plan_run(request)
+        return plan.files[plan.params_path]["/**/fear_node"]["ros__parameters"]["fear_sync"]
+
+    assert fear_sync("exact") == "exact"
+    assert fear_sync(None) == "pipelined"
