@@ -63,7 +63,10 @@
     max_state_age_s: 0.5
     cmd_timeout_s: 0.5
     control_rate_hz: 10.0
-    scale_factors: [0.5]
+    scale_factors: [0.5]         # unused while candidate_twists is set
+    # The agent's own twist_table as the candidates (with the rotations, reverse and stop): a replaced
+    # command is then an action the agent can store as executed; a slowed copy of it would be off the table.
+    candidate_twists: '[[0.25, 1.5], [0.25, 0.75], [0.25, 0.0], [0.25, -0.75], [0.25, -1.5]]'
     rotation_speed: 1.0
     reverse_speed: 0.1
 /**/agent_node:

@@ -98,6 +98,22 @@ def test_steer_rates_add_the_request_turning_more_and_less_at_its_own_speed():
     np.testing.assert_allclose(sent(outcome), (0.4, -0.3), atol=1e-12)
 
 
+def test_candidate_twists_replace_the_scaled_and_steered_copies_and_keep_the_escapes():
+    """A table agent's twists as candidates: a replacement is a command the agent can store, or an escape."""
+    table = [[0.25, 0.75], [0.25, 0.0], [0.25, -0.75]]
+    options = replace(OPTIONS, steer_rates=[0.5], candidate_twists=str(table))
+    space = twist_commands(options)
+    request = (0.25, 0.0)  # the table's own forward entry: dropped from its candidates as a repeat
+    candidates = [tuple(c) for c in space.candidates(np.array(request))]
+    assert candidates == [(0.25, 0.75), (0.25, -0.75), LEFT, RIGHT, REVERSE, STOP]
+    shield = Shield(options, space)
+    dangers = {request: 0.9, (0.25, 0.75): 0.8, (0.25, -0.75): 0.1}
+    outcome = fresh_step(shield, dangers, command=request)
+    assert outcome.decision.reason is Reason.REPLACED and sent(outcome) == STOP  # safe and nearer (0.5 < 0.75)
+    outcome = shield.step(1, request, 1, STATE, 1, scorer(dangers, default=0.9))  # every escape dangerous
+    assert outcome.decision.reason is Reason.REPLACED and sent(outcome) == (0.25, -0.75)
+
+
 def test_at_or_under_the_threshold_the_command_passes_unchanged():
     shield = twist_shield()
     for danger in (0.1, 0.5):  # 0.5 is the on threshold itself: "at or under" passes
@@ -312,6 +328,10 @@ def test_the_fallback_never_sends_something_more_dangerous_than_the_request():
         ({"mode": "block"}, "'mode' = 'block' is not one of"),
         ({"rotation_speed": 0.0}, "'rotation_speed' must be positive"),
         ({"steer_rates": [0.5, 0.0]}, "steer_rates must each be positive"),
+        ({"candidate_twists": "[[0.25, 0.0"}, "candidate_twists is not valid JSON"),
+        ({"candidate_twists": "[[0.25]]"}, "each entry is \\[linear_x, angular_z\\]"),
+        ({"candidate_twists": "[[0.25, NaN]]"}, "each entry is"),
+        ({"candidate_twists": '{"x": 1}'}, "must be a list of"),
         ({"on_threshold": 1.5}, "'on_threshold' = 1.5 is outside"),
     ],
 )

@@ -277,6 +277,7 @@ def test_in_real_time_the_agent_hears_the_shields_twist_and_does_not_credit_it_t
         shield_node={
             "initial_fear_checkpoint": str(tmp_path / "fixed" / "fear.pt"),
             "command_fear_model_topic": "not_fear_nodes/command_fear_model",
+            "candidate_twists": "[]",  # the request's slowed copies, not the table: a replacement off the table
         },
         robot_sim_node={"real_time_factor": 1.0},
     )

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 
 from fear_ros import topics
@@ -50,6 +51,12 @@ class ShieldOptions:
         "The request at its own speed with its turn rate raised and lowered by each (rad/s, clipped to "
         "max_angular_z): steering away without slowing down; [] leaves them out",
     )
+    candidate_twists: str = param(
+        "[]",
+        "JSON list of [linear_x, angular_z] candidates used instead of the request's scaled and steered copies "
+        "(the rotations, reverse and stop stay), e.g. a table agent's twist_table: a replaced command is then "
+        "one the agent can store; '[]': the copies",
+    )
     rotation_speed: float = param(0.5, "Angular speed of the two rotations in place, always candidates", 0.0, 1e6)
     reverse_speed: float = param(0.1, "Speed of the straight reverse candidate; 0 leaves it out", 0.0, 1e6)
     escape_after_stops: int = param(
@@ -71,6 +78,26 @@ class ShieldOptions:
             raise ConfigError(f"scale_factors must each be in (0, 1), got {self.scale_factors}")
         if not all(isinstance(r, float | int) and r > 0.0 for r in self.steer_rates):
             raise ConfigError(f"steer_rates must each be positive, got {self.steer_rates}")
+        self.fixed_twists()
+
+    def fixed_twists(self) -> list[tuple[float, float]]:
+        """``candidate_twists`` as (linear_x, angular_z) pairs of finite numbers; ConfigError if it is not that.
+
+        Not checked against the limits here: fear-ros launch fills those in from fear_node's after this check."""
+        try:
+            rows = json.loads(self.candidate_twists)
+        except json.JSONDecodeError as err:
+            raise ConfigError(f"candidate_twists is not valid JSON: {err}") from None
+        if not isinstance(rows, list):
+            raise ConfigError(f"candidate_twists must be a list of [linear_x, angular_z], got {self.candidate_twists}")
+        twists = []
+        for row in rows:
+            numbers = isinstance(row, list) and len(row) == 2
+            numbers = numbers and all(isinstance(v, float | int) and not isinstance(v, bool) for v in row)
+            if not numbers or not all(math.isfinite(v) for v in row):
+                raise ConfigError(f"candidate_twists: each entry is [linear_x, angular_z], got {row!r}")
+            twists.append((float(row[0]), float(row[1])))
+        return twists
 
 
 @dataclass

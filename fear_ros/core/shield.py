@@ -60,7 +60,7 @@ class Reason(Enum):
 
 
 def twist_commands(options: ShieldOptions) -> TwistCommands:
-    """The twist command space the options describe (limits, scale factors, steer rates, escape speeds)."""
+    """The twist command space the options describe (limits, scale factors or fixed twists, steer rates, escapes)."""
     return TwistCommands(
         options.max_linear_x,
         options.max_angular_z,
@@ -68,6 +68,7 @@ def twist_commands(options: ShieldOptions) -> TwistCommands:
         options.rotation_speed,
         options.reverse_speed,
         options.steer_rates,
+        options.fixed_twists(),
     )
 
 

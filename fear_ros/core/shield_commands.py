@@ -36,10 +36,13 @@ class TwistCommands:
         rotation_speed: float,
         reverse_speed: float,
         steer_rates: Sequence[float] = (),
+        fixed_twists: Sequence[Sequence[float]] = (),
     ) -> None:
         self.limits = np.array([max_linear_x, max_angular_z], np.float64)
         self.scale_factors = tuple(float(f) for f in scale_factors)
         self.steer_rates = tuple(float(r) for r in steer_rates)
+        #: Candidates instead of the request's scaled and steered copies (a table agent's twists), if any.
+        self.fixed_twists = tuple((float(x), float(z)) for x, z in fixed_twists)
         self.rotation_speed = float(rotation_speed)
         self.reverse_speed = float(reverse_speed)
         self.safe_command = np.zeros(2)
@@ -48,7 +51,7 @@ class TwistCommands:
         escapes = [(0.0, self.rotation_speed), (0.0, -self.rotation_speed)]
         if self.reverse_speed > 0.0:
             escapes.append((-self.reverse_speed, 0.0))
-        self._fixed_rows = (*escapes, (0.0, 0.0))
+        self._escape_rows = (*escapes, (0.0, 0.0))
         self._limits = (float(max_linear_x), float(max_angular_z))
 
     def as_command(self, command: object) -> np.ndarray:
@@ -60,7 +63,8 @@ class TwistCommands:
 
     def candidates(self, requested: np.ndarray) -> np.ndarray:
         """The request steered (its turn rate + and - each steer rate, same speed), slowed by each scale factor,
-        the rotations in place (+, -), reverse, stop, in that order.
+        the rotations in place (+, -), reverse, stop, in that order; with fixed twists, those instead of the
+        steered and slowed copies.
 
         The order breaks exact ties (motions before stop). A row equal to the request or to an earlier row
         is dropped, so a stopped robot's candidates are the rotations and the reverse.
@@ -87,14 +91,17 @@ class TwistCommands:
         rows = [(linear_x, angular_z)]
         # Float equality, as np.array_equal's (0.0 == -0.0); the request is finite, so no NaN to mind.
         seen = set(rows)
-        limit_z = self._limits[1]
-        steered = [
-            (linear_x, min(limit_z, max(-limit_z, angular_z + sign * rate)))
-            for rate in self.steer_rates
-            for sign in (1.0, -1.0)
-        ]
-        slowed = [(linear_x * factor, angular_z * factor) for factor in self.scale_factors]
-        for row in steered + slowed + list(self._fixed_rows):
+        if self.fixed_twists:
+            copies = list(self.fixed_twists)
+        else:
+            limit_z = self._limits[1]
+            steered = [
+                (linear_x, min(limit_z, max(-limit_z, angular_z + sign * rate)))
+                for rate in self.steer_rates
+                for sign in (1.0, -1.0)
+            ]
+            copies = steered + [(linear_x * factor, angular_z * factor) for factor in self.scale_factors]
+        for row in copies + list(self._escape_rows):
             if row not in seen:
                 seen.add(row)
                 rows.append(row)
