@@ -17,7 +17,9 @@ Measured per mode:
   ``observation`` and ``danger`` in the run's ROS domain; danger message n answers observation n
   (both paired by DDS publication sequence number). Two figures: *pipeline* = danger published −
   observation published (both stamped by their publishers: what the fear node adds), and *probe* =
-  danger received by the probe − observation published (end to end, one more cross-process hop).
+  danger received by the probe − observation published (end to end, one more cross-process hop); the
+  table and the targets take the records from the one of env step ``learning_starts`` on (after learning
+  starts, as issue 14 states them), results.json also all records and the second half.
 
 Usage::
 
@@ -36,6 +38,7 @@ folders under ``--out`` (default ``bench/results/throughput``), copies the table
 from __future__ import annotations
 
 import argparse
+import csv
 import dataclasses
 import json
 import os
@@ -313,8 +316,9 @@ class LatencyProbe:
         self.observations.clear()
         self.dangers.clear()
 
-    def result(self, csv_path: Path | None = None) -> dict[str, Any]:
-        """Latency percentiles in ms over the paired records (all, and the second half = steady state).
+    def result(self, csv_path: Path | None = None, first_learning_record: int | None = None) -> dict[str, Any]:
+        """Latency percentiles in ms over the paired records: all, the second half (steady state) and, given
+        ``first_learning_record``, the records from there on (after learning starts: the issue's figure).
 
         With ``csv_path``, every pair is also written there (sequence number, pipeline ms, probe ms).
         """
@@ -339,8 +343,12 @@ class LatencyProbe:
                 comments="",
             )
         half = len(pairs) // 2
+        learning = np.asarray(pairs) >= (first_learning_record or 0)
         for name, values in (("pipeline", pipeline), ("probe", probe)):
-            for part, chunk in (("all", values), ("second_half", values[half:])):
+            parts = [("all", values), ("second_half", values[half:])]
+            if first_learning_record is not None and learning.any():
+                parts.append(("after_learning_starts", values[learning]))
+            for part, chunk in parts:
                 out[f"{name}_{part}"] = {
                     "p50_ms": float(np.percentile(chunk, 50)),
                     "p99_ms": float(np.percentile(chunk, 99)),
@@ -481,8 +489,19 @@ def run_mode(
         row.update(json.loads((run_dir / CPU_FILE).read_text()))
     if probe is not None:
         time.sleep(0.2)  # let the last samples in flight arrive
-        row["latency"] = probe.result(run_dir / "latency.csv")
+        first = first_learning_record(run_dir / "metrics.csv", agent.learning_starts)
+        row["latency"] = probe.result(run_dir / "latency.csv", first)
     return row
+
+
+def first_learning_record(metrics_csv: Path, learning_starts: int) -> int | None:
+    """The index of the record of env step ``learning_starts``: each episode adds one reset record before
+    its steps, so it is ``learning_starts`` plus the episodes begun by then (metrics.csv: one row per episode)."""
+    if not metrics_csv.exists():
+        return None
+    with metrics_csv.open() as stream:
+        ended = [int(row["step"]) for row in csv.DictReader(stream)]
+    return learning_starts + 1 + sum(1 for step in ended if step < learning_starts)
 
 
 def run_labels(modes: list[str], fear_syncs: list[str]) -> dict[str, tuple[str, str]]:
@@ -525,7 +544,10 @@ def evaluate_targets(rows: dict[str, dict[str, Any]]) -> dict[str, Any]:
         return cpu_b / cpu_a if cpu_a and cpu_b else None
 
     def p99(mode: str, kind: str) -> float | None:
-        return rows.get(mode, {}).get("latency", {}).get(f"{kind}_all", {}).get("p99_ms")
+        """After learning starts (the issue's figure); over all records where that part is missing."""
+        latency = rows.get(mode, {}).get("latency", {})
+        stats = latency.get(f"{kind}_after_learning_starts") or latency.get(f"{kind}_all", {})
+        return stats.get("p99_ms")
 
     checks = {
         "in_process_over_sb3": (ratio("in-process", "sb3"), ">= 1.5", lambda v: v >= 1.5),
@@ -556,7 +578,7 @@ def tables(rows: dict[str, dict[str, Any]], sb3_note: str) -> str:
         latency = row.get("latency", {})
 
         def lat(kind: str, latency: dict[str, Any] = latency) -> str:
-            stats = latency.get(f"{kind}_all")
+            stats = latency.get(f"{kind}_after_learning_starts") or latency.get(f"{kind}_all")
             return "–" if not stats else f"{stats['p50_ms']:.2f} / {stats['p99_ms']:.2f}"
 
         if "error" in row:
@@ -595,8 +617,8 @@ def tables(rows: dict[str, dict[str, Any]], sb3_note: str) -> str:
         "× SB3",
         "CPU ms per step after learning starts",
         "catastrophes",
-        "danger latency p50 / p99 ms (pipeline)",
-        "danger latency p50 / p99 ms (probe)",
+        "danger latency p50 / p99 ms after learning starts (pipeline)",
+        "danger latency p50 / p99 ms after learning starts (probe)",
         "wall s",
     ]
     proc_header = ["mode", "process", "peak RSS MiB", "CPU s", "CPU % of one core"]

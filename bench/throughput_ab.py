@@ -92,7 +92,11 @@ def summarise(runs: dict[str, list[dict[str, Any]]], modes: Sequence[str] = DEFA
                     # CPU per step, SB3's over ours: what a loaded machine distorts least.
                     entry["over_sb3_cpu"] = [s / i for i, s in zip(cpu, sb3_cpu, strict=True)]
                     entry["median_over_sb3_cpu"] = statistics.median(entry["over_sb3_cpu"])
-            probes = [row.get("latency", {}).get("probe_all") for row in rows]
+            # After learning starts where the checkout measures it (older ones: all records).
+            probes = [
+                row.get("latency", {}).get("probe_after_learning_starts") or row.get("latency", {}).get("probe_all")
+                for row in rows
+            ]
             if all(probes):
                 entry["median_probe_p50_ms"] = statistics.median(p["p50_ms"] for p in probes)
                 entry["median_probe_p99_ms"] = statistics.median(p["p99_ms"] for p in probes)
