@@ -1,6 +1,10 @@
 """fear_node's training schedule: 'exact' trains each record's update before the next record; 'pipelined'
-labels and scores every record as it arrives and trains the owed steps in between (at most
-MAX_TRAINING_DEBT owed, older ones skipped and counted), its snapshots carrying the step trained up to."""
+labels and scores every record as it arrives, trains a fresh one at once and defers the update of one that
+queued behind the previous record, paying what it owes between records (at most MAX_TRAINING_DEBT owed,
+older ones skipped and counted), its snapshots carrying the step trained up to.
+
+Whether a record queued is timing (QUEUED_GAP_S); the tests set it so that every record counts as queued,
+or none does."""
 
 from __future__ import annotations
 
@@ -85,7 +89,26 @@ def test_exact_trains_each_record_before_the_next(fear_node):
     node.destroy_node()
 
 
-def test_pipelined_scores_every_record_at_once_and_trains_the_owed_steps_in_between(fear_node):
+@pytest.fixture
+def every_record_queued(monkeypatch):
+    monkeypatch.setattr("fear_ros.nodes.fear_node.QUEUED_GAP_S", 3600.0)
+
+
+@pytest.fixture
+def no_record_queued(monkeypatch):
+    monkeypatch.setattr("fear_ros.nodes.fear_node.QUEUED_GAP_S", 0.0)
+
+
+def test_pipelined_trains_a_record_that_did_not_queue_at_once_as_exact_does(fear_node, no_record_queued):
+    node, deliver, snapshots, dangers = fear_node("pipelined")
+    feed(deliver, 40)
+    assert node.trained_steps == node.steps == 32 and node.learner.updates > 0
+    assert snapshots == [5, 10, 15, 20, 25, 30] and len(dangers) == 40
+    assert node.training_timer.is_canceled()  # never armed: nothing was owed
+    node.destroy_node()
+
+
+def test_pipelined_scores_a_queued_burst_at_once_and_trains_the_owed_steps_in_between(fear_node, every_record_queued):
     node, deliver, snapshots, dangers = fear_node("pipelined")
     feed(deliver, 40)
     # No executor turn yet: every record is labelled and scored, no update has run.
@@ -101,7 +124,7 @@ def test_pipelined_scores_every_record_at_once_and_trains_the_owed_steps_in_betw
     node.destroy_node()
 
 
-def test_pipelined_owes_at_most_max_training_debt_steps_and_counts_what_it_skipped(fear_node):
+def test_pipelined_owes_at_most_max_training_debt_steps_and_counts_what_it_skipped(fear_node, every_record_queued):
     from fear_ros.nodes.fear_node import MAX_TRAINING_DEBT
 
     node, deliver, _, dangers = fear_node("pipelined")

@@ -68,6 +68,10 @@ COMMAND_DANGER_LOG = "command_danger_log.bin"
 #: fear_sync pipelined: the most training steps fear_node owes. Past it the oldest owed steps are skipped
 #: (counted as skipped_fear_updates): a fear model trained on time beats one that trains ever further behind.
 MAX_TRAINING_DEBT = 1000
+#: fear_sync pipelined: a record taken within this long of the previous one's end waited behind it (a burst,
+#: or the process was descheduled): its update is deferred. Fresh records (the env waits for the agent
+#: between two) arrive later than this and train at once, as in exact mode, with nothing reordered.
+QUEUED_GAP_S = 0.00025
 
 
 class FearNode(FearRosNode):
@@ -106,6 +110,7 @@ class FearNode(FearRosNode):
             for source in self.options.record_sources
         }
         self.last_record_time = time.monotonic()
+        self.record_done_time = 0.0  # when the last record's callback ended (time.monotonic)
         self.create_timer(LABELLED_PERIOD_S, self._publish_labelled)
         self.danger_publishers = {
             source: self.create_publisher(Float32, topics.in_source(source, topics.DANGER), DANGER_QOS)
@@ -235,6 +240,12 @@ class FearNode(FearRosNode):
         )
 
     def _on_record(self, source: str, record: StepRecord) -> None:
+        queued = time.monotonic() - self.record_done_time < QUEUED_GAP_S
+        self._take_record(source, record, queued)
+        self.record_done_time = time.monotonic()
+
+    def _take_record(self, source: str, record: StepRecord, queued: bool) -> None:
+        """Label, score and (now or owed) train one record; ``queued``: it waited behind the previous one."""
         learner = self.learner
         if record.gap_before:
             learner.buffers.interrupt(source)
@@ -253,8 +264,8 @@ class FearNode(FearRosNode):
         if record.event == StepEvent.RESET:
             return
         self.steps += 1
-        if self.training_timer is None:
-            self._train_step()  # exact: this record's update before the next record, as the trainer does
+        if self.training_timer is None or (not queued and self.trained_steps == self.steps - 1):
+            self._train_step()  # exact (the trainer's order), or pipelined with nothing queued or owed
         else:
             self._owe_training_step()
         if is_due(self.steps, self.options.fear_checkpoint_interval):
