@@ -10,6 +10,8 @@
 VENV   ?= .venv
 PYTHON ?= python3
 CONFIG ?= config/adventure_seeker.yaml
+# Test processes (pytest-xdist), each on its own ROS domain (tests/conftest.py); 0: none, pytest runs them itself.
+TEST_WORKERS ?= 2
 BIN    := $(VENV)/bin
 # Folders that may not exist yet in a fresh clone (git keeps no empty folders).
 SOURCES := $(wildcard fear_ros msg_adapters tests bench launch setup.py)
@@ -28,8 +30,8 @@ run: venv  ## start env_node, fear_node and agent_node on CONFIG
 train: venv  ## train on CONFIG in one process, without ROS
 	$(BIN)/python -m fear_ros.train --config $(CONFIG)
 
-test: lint  ## lint, format check, import contract, then every test
-	$(BIN)/pytest -q --durations=25
+test: lint  ## lint, format check, import contract, then every test (TEST_WORKERS processes, 2 by default)
+	$(BIN)/pytest -q -n $(TEST_WORKERS) --dist worksteal --durations=25
 
 test-fast: lint  ## lint, then the tests not marked slow (the edit loop; CI runs `test`)
 	$(BIN)/pytest -q -m "not slow"
