@@ -328,10 +328,10 @@ def test_the_fallback_never_sends_something_more_dangerous_than_the_request():
         ({"mode": "block"}, "'mode' = 'block' is not one of"),
         ({"rotation_speed": 0.0}, "'rotation_speed' must be positive"),
         ({"steer_rates": [0.5, 0.0]}, "steer_rates must each be positive"),
-        ({"candidate_twists": "[[0.25, 0.0"}, "candidate_twists is not valid JSON"),
+        ({"candidate_twists": "[[0.25, 0.0"}, "'candidate_twists' is not valid JSON"),
         ({"candidate_twists": "[[0.25]]"}, "each entry is \\[linear_x, angular_z\\]"),
         ({"candidate_twists": "[[0.25, NaN]]"}, "each entry is"),
-        ({"candidate_twists": '{"x": 1}'}, "must be a list of"),
+        ({"candidate_twists": '{"x": 1}'}, "'candidate_twists' must be a JSON list of"),
         ({"on_threshold": 1.5}, "'on_threshold' = 1.5 is outside"),
     ],
 )

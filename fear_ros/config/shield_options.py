@@ -18,6 +18,17 @@ SHIELD_COMMAND_TYPES = ("twist", "twist_stamped", "action")
 MAX_COMMAND_FACTOR = 10.0
 
 
+def json_list(text: str, name: str, what: str) -> list:
+    """Parameter ``name``'s JSON text as a list; ConfigError naming the parameter if it is not one."""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise ConfigError(f"parameter '{name}' is not valid JSON: {err}") from None
+    if not isinstance(value, list):
+        raise ConfigError(f"parameter '{name}' must be a JSON list of {what}, got {value!r}")
+    return value
+
+
 @dataclass
 class ShieldOptions:
     """How the shield judges and replaces commands; times in seconds, speeds in m/s and rad/s."""
@@ -84,12 +95,7 @@ class ShieldOptions:
         """``candidate_twists`` as (linear_x, angular_z) pairs of finite numbers; ConfigError if it is not that.
 
         Not checked against the limits here: fear-ros launch fills those in from fear_node's after this check."""
-        try:
-            rows = json.loads(self.candidate_twists)
-        except json.JSONDecodeError as err:
-            raise ConfigError(f"candidate_twists is not valid JSON: {err}") from None
-        if not isinstance(rows, list):
-            raise ConfigError(f"candidate_twists must be a list of [linear_x, angular_z], got {self.candidate_twists}")
+        rows = json_list(self.candidate_twists, "candidate_twists", "[linear_x, angular_z]")
         twists = []
         for row in rows:
             numbers = isinstance(row, list) and len(row) == 2
@@ -186,9 +192,4 @@ class ShieldNodeOptions(ShieldOptions):
     def check(self) -> None:
         """ShieldOptions' rules, and a state to judge commands in."""
         super().check()
-        try:
-            entries = json.loads(self.state_topics)
-        except json.JSONDecodeError as err:
-            raise ConfigError(f"parameter 'state_topics' is not valid JSON: {err}") from None
-        if not isinstance(entries, list):
-            raise ConfigError(f"parameter 'state_topics' must be a JSON list of state parts, got {entries!r}")
+        json_list(self.state_topics, "state_topics", "state parts")
