@@ -172,14 +172,14 @@ def main(argv: list[str] | None = None) -> int:
     configured = yaml.safe_load(CONFIG.read_text())["/**/agent_node"]["ros__parameters"]["fear_factor"]
     fear_factor = configured if args.fear_factor is None else args.fear_factor
     out = Path(args.out)
+    if args.plot_only:
+        plot(out, args.steps, args.seeds, args.agents, out / "robot_sim.png")
+        return 0
     shield = None
     if any(name in PRETRAINED_SHIELD for name in args.agents):
         if not args.shield_fear or args.shield_threshold is None:
             parser.error("if_shielded_pretrained needs --shield-fear and --shield-threshold")
         shield = pretrained_shield(str(Path(args.shield_fear).resolve()), args.shield_threshold)
-    if args.plot_only:
-        plot(out, args.steps, args.seeds, args.agents, out / "robot_sim.png")
-        return 0
     jobs = [
         (
             name,
