@@ -1,10 +1,9 @@
 """fear_node's training schedule: 'exact' trains each record's update before the next record; 'pipelined'
-labels and scores every record as it arrives, trains a fresh one at once and defers the update of one that
-queued behind the previous record, paying what it owes between records (at most MAX_TRAINING_DEBT owed,
-older ones skipped and counted), its snapshots carrying the step trained up to.
+labels and scores a record as it arrives and then takes a training turn: every record already queued is
+taken and scored first, then one owed update runs (a zero-period timer brings the next turn). At most
+MAX_TRAINING_DEBT updates are owed, older ones skipped and counted; snapshots carry the step trained up to.
 
-Whether a record queued is timing (QUEUED_GAP_S); the tests set it so that every record counts as queued,
-or none does."""
+The queued bursts are real: records published over DDS while the node does not spin."""
 
 from __future__ import annotations
 
@@ -14,7 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rclpy
+from std_msgs.msg import UInt8MultiArray
 
+from fear_ros.qos import STEP_QOS
 from fear_ros.records import EnvInfo, StepEvent
 from msg_adapters.env_info import env_info_to_msg
 from msg_adapters.step_record import record_to_msg
@@ -89,53 +90,51 @@ def test_exact_trains_each_record_before_the_next(fear_node):
     node.destroy_node()
 
 
-@pytest.fixture
-def every_record_queued(monkeypatch):
-    monkeypatch.setattr("fear_ros.nodes.fear_node.QUEUED_GAP_S", 3600.0)
-
-
-@pytest.fixture
-def no_record_queued(monkeypatch):
-    monkeypatch.setattr("fear_ros.nodes.fear_node.QUEUED_GAP_S", 0.0)
-
-
-def test_pipelined_trains_a_record_that_did_not_queue_at_once_as_exact_does(fear_node, no_record_queued):
+def test_pipelined_trains_a_record_that_did_not_queue_at_once_as_exact_does(fear_node):
     node, deliver, snapshots, dangers = fear_node("pipelined")
-    feed(deliver, 40)
+    feed(deliver, 40)  # handed over one by one: nothing is ever queued behind a record
     assert node.trained_steps == node.steps == 32 and node.learner.updates > 0
     assert snapshots == [5, 10, 15, 20, 25, 30] and len(dangers) == 40
-    assert node.training_timer.is_canceled()  # never armed: nothing was owed
+    assert node.training_timer.is_canceled()  # nothing owed
     node.destroy_node()
 
 
-def test_pipelined_scores_a_queued_burst_at_once_and_trains_the_owed_steps_in_between(fear_node, every_record_queued):
-    node, deliver, snapshots, dangers = fear_node("pipelined")
-    feed(deliver, 40)
-    # No executor turn yet: every record is labelled and scored, no update has run.
-    assert len(dangers) == 40 and node.steps == 32 and node.trained_steps == 0 and node.learner.updates == 0
-    assert len(node.learner.buffers.danger) > 0
+def publish_burst(node, records: int, start: int = 1) -> None:
+    """Publish records over DDS from another node without letting ``node`` spin: they queue for it."""
+    sender = rclpy.create_node("burst_sender")
+    publisher = sender.create_publisher(UInt8MultiArray, "/step_record", STEP_QOS)
+    deadline = time.monotonic() + 10
+    while publisher.get_subscription_count() == 0:
+        assert time.monotonic() < deadline, "fear_node's record subscription never matched"
+        time.sleep(0.01)
+    feed(publisher.publish, records, start)
+    time.sleep(0.3)  # delivered into fear_node's queue
+    sender.destroy_node()
+
+
+def test_pipelined_scores_a_queued_burst_at_once_and_trains_the_owed_steps_in_between(fear_node):
+    node, _, snapshots, dangers = fear_node("pipelined")
+    publish_burst(node, 40)
+    spin_until(node, lambda: node.steps > 0)  # the first record's callback takes the other 39, trains once
+    assert len(dangers) == 40 and node.steps == 32 and node.trained_steps == 1
+    assert len(node.learner.buffers.danger) > 0 and not node.training_timer.is_canceled()
     spin_until(node, lambda: node.trained_steps == node.steps)
     assert node.learner.updates > 0 and node.skipped_updates == 0
     assert snapshots == [5, 10, 15, 20, 25, 30]  # each carries the step its model was trained up to
-    assert not node.training_timer.is_ready() and node.training_timer.is_canceled()  # idle: nothing owed
-    feed(deliver, 5, start=41)
-    spin_until(node, lambda: node.trained_steps == node.steps)
-    assert node.steps == 36 and snapshots[-1] == 35
+    assert node.training_timer.is_canceled()  # idle: nothing owed
     node.destroy_node()
 
 
-def test_pipelined_owes_at_most_max_training_debt_steps_and_counts_what_it_skipped(fear_node, every_record_queued):
-    from fear_ros.nodes.fear_node import MAX_TRAINING_DEBT
-
-    node, deliver, _, dangers = fear_node("pipelined")
-    records = 1500
-    feed(deliver, records)
-    steps = records - records // 5
-    assert node.steps == steps and len(dangers) == records
-    assert node.steps - node.trained_steps == MAX_TRAINING_DEBT
-    assert node.skipped_updates == steps - MAX_TRAINING_DEBT
+def test_pipelined_owes_at_most_max_training_debt_steps_and_counts_what_it_skipped(fear_node, monkeypatch):
+    monkeypatch.setattr("fear_ros.nodes.fear_node.MAX_TRAINING_DEBT", 10)
+    node, _, _, dangers = fear_node("pipelined")
+    publish_burst(node, 40)
+    spin_until(node, lambda: node.steps > 0)
+    assert node.steps == 32 and len(dangers) == 40
+    assert node.steps - node.trained_steps == 10 - 1  # 10 owed when the burst was taken, then one turn
+    assert node.skipped_updates == 32 - 10
     spin_until(node, lambda: node.trained_steps == node.steps)
-    assert node.skipped_updates == steps - MAX_TRAINING_DEBT  # paid, none skipped since
+    assert node.skipped_updates == 32 - 10  # paid, none skipped since
     node.destroy_node()
 
 

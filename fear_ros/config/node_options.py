@@ -81,9 +81,9 @@ class FearNodeOptions(PublisherTrustOptions):
         "pipelined",
         "'exact': train each record's fear update before taking the next record (the in-process trainer's order, "
         "what agent_node's fear_sync exact needs; fear-ros launch sets it when agent_node's is exact); "
-        "'pipelined': score and label each record as it arrives; a record that queued behind the previous one has "
-        "its update deferred to between records, so a danger score never waits behind a backlog of training "
-        "(at most 1000 steps owed: older ones are skipped, counted).",
+        "'pipelined': label and score each record as it arrives, and every record queued behind it, before the "
+        "next fear update, so a danger score never waits behind a backlog of training (one update per executor "
+        "turn; at most 1000 steps owed: older ones are skipped, counted).",
         choices=("exact", "pipelined"),
     )
     control_rate_hz: float = param(10.0, "Observe mode: ticks per second of ROS time.", 0.01, 10_000.0)

@@ -68,10 +68,6 @@ COMMAND_DANGER_LOG = "command_danger_log.bin"
 #: fear_sync pipelined: the most training steps fear_node owes. Past it the oldest owed steps are skipped
 #: (counted as skipped_fear_updates): a fear model trained on time beats one that trains ever further behind.
 MAX_TRAINING_DEBT = 1000
-#: fear_sync pipelined: a record taken within this long of the previous one's end waited behind it (a burst,
-#: or the process was descheduled): its update is deferred. Fresh records (the env waits for the agent
-#: between two) arrive later than this and train at once, as in exact mode, with nothing reordered.
-QUEUED_GAP_S = 0.00025
 
 
 class FearNode(FearRosNode):
@@ -94,12 +90,13 @@ class FearNode(FearRosNode):
         #: The steps whose fear update has run: ``steps`` in exact mode; pipelined, up to MAX_TRAINING_DEBT behind.
         self.trained_steps = 0
         self.skipped_updates = 0
-        # Pipelined: a zero-period timer trains one owed step per call, so records queued meanwhile are
-        # labelled and scored first (the executor takes events in order); cancelled while nothing is owed.
+        # Pipelined: each training turn first takes every record already queued (labelled and scored at
+        # once), then trains one owed step; a zero-period timer runs the turns while steps are owed.
         self.training_timer = None
+        self.taking_queued = False
         if self.options.fear_sync == "pipelined":
             self.training_timer = self.create_timer(
-                0.0, self._train_owed_step, clock=Clock(clock_type=ClockType.STEADY_TIME)
+                0.0, self._training_turn, clock=Clock(clock_type=ClockType.STEADY_TIME)
             )
             self.training_timer.cancel()
         # The agent waits, when it stops, until the last record it acted on is labelled here.
@@ -110,7 +107,6 @@ class FearNode(FearRosNode):
             for source in self.options.record_sources
         }
         self.last_record_time = time.monotonic()
-        self.record_done_time = 0.0  # when the last record's callback ended (time.monotonic)
         self.create_timer(LABELLED_PERIOD_S, self._publish_labelled)
         self.danger_publishers = {
             source: self.create_publisher(Float32, topics.in_source(source, topics.DANGER), DANGER_QOS)
@@ -240,12 +236,13 @@ class FearNode(FearRosNode):
         )
 
     def _on_record(self, source: str, record: StepRecord) -> None:
-        queued = time.monotonic() - self.record_done_time < QUEUED_GAP_S
-        self._take_record(source, record, queued)
-        self.record_done_time = time.monotonic()
+        """Exact: label, score and train the record. Pipelined: label and score it, then a training turn."""
+        self._take_record(source, record)
+        if self.training_timer is not None and not self.taking_queued:
+            self._training_turn()
 
-    def _take_record(self, source: str, record: StepRecord, queued: bool) -> None:
-        """Label, score and (now or owed) train one record; ``queued``: it waited behind the previous one."""
+    def _take_record(self, source: str, record: StepRecord) -> None:
+        """Label and score one record; its fear update now (exact) or owed (pipelined)."""
         learner = self.learner
         if record.gap_before:
             learner.buffers.interrupt(source)
@@ -264,8 +261,8 @@ class FearNode(FearRosNode):
         if record.event == StepEvent.RESET:
             return
         self.steps += 1
-        if self.training_timer is None or (not queued and self.trained_steps == self.steps - 1):
-            self._train_step()  # exact (the trainer's order), or pipelined with nothing queued or owed
+        if self.training_timer is None:
+            self._train_step()  # exact: this record's update before the next record, as the trainer does
         else:
             self._owe_training_step()
         if is_due(self.steps, self.options.fear_checkpoint_interval):
@@ -284,7 +281,7 @@ class FearNode(FearRosNode):
             self._publish_snapshot()
 
     def _owe_training_step(self) -> None:
-        """Pipelined: one more step to train; the timer pays it once the queued records are handled."""
+        """Pipelined: one more step to train, paid by a training turn."""
         owed = self.steps - self.trained_steps
         if owed > MAX_TRAINING_DEBT:
             self.skipped_updates += owed - MAX_TRAINING_DEBT
@@ -297,13 +294,25 @@ class FearNode(FearRosNode):
                 ),
                 warning=True,
             )
-        if owed == 1:
-            self.training_timer.reset()
 
-    def _train_owed_step(self) -> None:
+    def _training_turn(self) -> None:
+        """Take the records queued meanwhile, then train one owed step; the timer comes back while more are owed.
+
+        With one record at a time (the env waits for the agent) the queue is empty and each record is trained
+        on at once, in the trainer's order. In a burst (before learning starts the env outruns the training,
+        or the process was descheduled) every queued record is scored first and the updates wait.
+        """
+        self.taking_queued = True
+        try:
+            for source in self.sources:
+                source.take_queued()
+        finally:
+            self.taking_queued = False
         if self.trained_steps < self.steps:
             self._train_step()
-        if self.trained_steps >= self.steps:
+        if self.trained_steps < self.steps:
+            self.training_timer.reset()
+        else:
             self.training_timer.cancel()
 
     def _publish_danger(self, source: str, record: StepRecord) -> None:

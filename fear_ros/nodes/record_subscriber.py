@@ -95,6 +95,20 @@ class RecordSubscriber:
                 self.node.destroy_subscription(subscription)
         self._env_info_subscription = self._record_subscription = None
 
+    def take_queued(self) -> None:
+        """Take every record already waiting in the subscription's queue and hand each on, in order.
+
+        For a node that must not fall behind a burst (fear_node, pipelined): the executor's own events
+        for the records taken here find nothing left and run no callback.
+        """
+        subscription = self._record_subscription
+        while subscription is not None:
+            with subscription.handle:
+                taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+            if taken is None:
+                return
+            self.receive_record(taken[0])
+
     def receive_record(self, msg: UInt8MultiArray) -> None:
         """Decode one packed record (rejecting bad ones, counted) and hand on whatever it completes."""
         if not self.admit(self.record_topic):
