@@ -91,14 +91,19 @@ def test_signal_stops_every_node_quickly_and_leaves_loadable_checkpoints(tmp_pat
     # was too short on a loaded CI machine, where the agent had not taken a step after 3 s.
     assert wait_for_episode_ending_after(out / "metrics.csv", step=300, timeout_s=120), "no episode ended in time"
     children = tree.children(recursive=True)
-    assert len([c for c in children if "fear_ros.nodes" in " ".join(c.cmdline())]) == 3
+    nodes = [c for c in children if "fear_ros.nodes" in " ".join(c.cmdline())]
+    assert len(nodes) == 3
     started = time.monotonic()
     launcher.send_signal(stop_signal)
-    launcher.wait(timeout=STOP_GRACE_S + 10)
-    _, still_alive = psutil.wait_procs(children, timeout=max(0.1, STOPPED_WITHIN_S - (time.monotonic() - started)))
+    _, running = psutil.wait_procs(nodes, timeout=STOP_GRACE_S + 10)
+    nodes_stopped_s = time.monotonic() - started
+    launcher.wait(timeout=STOP_GRACE_S + 10)  # then it writes the summary and the plot
+    _, still_alive = psutil.wait_procs(children, timeout=10)
     # Well inside the launcher's grace (after which it kills): every node stopped on the signal itself.
-    # Quiet, this takes 2-4 s; at load 13 on 2 cores 11 s were seen.
-    assert time.monotonic() - started < STOPPED_WITHIN_S
+    # Quiet, this takes 2-4 s; at load 13 on 2 cores 11 s were seen. The launcher's own summary and plot
+    # afterwards are not part of it (under load its matplotlib import alone took seconds).
+    said = launcher.stderr.read().decode(errors="replace")[-3000:] if launcher.stderr else ""
+    assert not running and nodes_stopped_s < STOPPED_WITHIN_S, (nodes_stopped_s, running, said)
     assert not still_alive, f"orphans: {still_alive}"
     agent = load_checkpoint(out / AGENT_CHECKPOINT)
     fear = load_checkpoint(out / FEAR_CHECKPOINT)
