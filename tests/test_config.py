@@ -74,6 +74,8 @@ def test_node_options_and_ros_parameters_are_accepted():
         ("/**/agent_node", {"batch_size": "32"}, r"'batch_size' .* has type str, expected int"),
         ("/**/env_node", {"env_kwargs": "{oops"}, r"'env_kwargs' is not valid JSON"),
         ("/**", {"hidden_sizes": []}, r"'hidden_sizes'"),
+        ("/**/fear_node", {"record_sources": []}, r"'record_sources' must list at least one item"),
+        ("/**/agent_node", {"record_sources": []}, r"'record_sources' must list at least one item"),
     ],
 )
 def test_bad_values_are_rejected_with_their_range(section, values, message):
@@ -115,6 +117,8 @@ def test_other_node_sections_and_bag_input_are_checked_when_read():
         parameter_file_from_dict({"/**/robot_sim_node": {"ros__parameters": {"rate_hx": 5.0}}})
     with pytest.raises(ConfigError, match="storage"):
         parameter_file_from_dict({"/**/recorder_node": {"ros__parameters": {"storage": "zip"}}})
+    with pytest.raises(ConfigError, match="'topics' must list at least one item"):
+        parameter_file_from_dict({"/**/recorder_node": {"ros__parameters": {"topics": []}}})
     with pytest.raises(ConfigError, match="did you mean 'observation_topic'"):
         parameter_file_from_dict({"bag_input": {"observaton_topic": "scan"}})
     kept = parameter_file_from_dict({"bag_input": {"observation_topic": "scan"}})

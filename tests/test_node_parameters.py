@@ -58,6 +58,50 @@ def test_an_empty_list_default_still_refuses_the_wrong_item_type(ros_args):
         declare_config(Node("shield_node"), ShieldNodeOptions)
 
 
+@pytest.fixture
+def empty_scale_factors_file(tmp_path):
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump({"/**/shield_node": {"ros__parameters": {"scale_factors": []}}}))
+    return str(path)
+
+
+@pytest.mark.parametrize("given", ["params-file", "-p"])
+def test_an_empty_list_given_replaces_a_non_empty_default(given, empty_scale_factors_file):
+    """rcl hands ``[]`` on as a parameter with no value; the node must not fall back to the default."""
+    from rclpy.node import Node
+
+    from fear_ros.config import ShieldNodeOptions
+    from fear_ros.nodes.parameters import declare_config
+
+    source = ["--params-file", empty_scale_factors_file] if given == "params-file" else ["-p", "scale_factors:=[]"]
+    rclpy.init(args=["test", "--ros-args", *source])
+    try:
+        node = Node("shield_node")
+        assert declare_config(node, ShieldNodeOptions).scale_factors == []
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+
+
+@pytest.mark.parametrize("ros_args", [["-p", "on_threshold:=[]"]], indirect=True)
+def test_an_empty_list_for_a_scalar_is_rejected_not_replaced_by_the_default(ros_args):
+    from rclpy.node import Node
+
+    from fear_ros.config import ShieldNodeOptions
+    from fear_ros.nodes.parameters import declare_config
+
+    with pytest.raises(ConfigError, match="'on_threshold' is given no value"):
+        declare_config(Node("shield_node"), ShieldNodeOptions)
+
+
+@pytest.mark.parametrize("ros_args", [["-p", "record_sources:=[]"]], indirect=True)
+def test_a_list_that_needs_items_refuses_an_empty_one(ros_args):
+    from fear_ros.nodes.fear_node import FearNode
+
+    with pytest.raises(ConfigError, match="'record_sources' must list at least one item"):
+        FearNode()
+
+
 @pytest.mark.parametrize("ros_args", [["-p", "buffer_policy:=lifo"]], indirect=True)
 def test_unknown_choice_is_rejected(ros_args):
     from fear_ros.nodes.fear_node import FearNode

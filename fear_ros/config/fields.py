@@ -51,6 +51,13 @@ def validate(config: Any) -> None:
         check()
 
 
+def require_items(config: Any, *names: str) -> None:
+    """Raise :class:`ConfigError` if any of the list fields ``names`` of ``config`` is empty."""
+    for name in names:
+        if not getattr(config, name):
+            raise ConfigError(f"parameter '{name}' must list at least one item, got []")
+
+
 def coerce(cls: type, values: dict[str, Any], section: str) -> Any:
     """Build ``cls`` from the entries of ``values`` it owns, rejecting wrong types (ints pass as floats)."""
     kwargs = {}

@@ -7,7 +7,7 @@ import math
 from dataclasses import dataclass
 
 from fear_ros import topics
-from fear_ros.config.fields import param
+from fear_ros.config.fields import param, require_items
 
 #: Bag storage formats (rosbag2 plugins) the recorder writes.
 BAG_STORAGES = ("mcap", "sqlite3")
@@ -113,6 +113,9 @@ class FearNodeOptions(PublisherTrustOptions):
         choices=("header", "receive"),
     )
 
+    def check(self) -> None:
+        require_items(self, "record_sources")
+
 
 @dataclass
 class AgentNodeOptions(PublisherTrustOptions):
@@ -204,6 +207,9 @@ class AgentNodeOptions(PublisherTrustOptions):
         0.0,
         1e6,
     )
+
+    def check(self) -> None:
+        require_items(self, "record_sources")
 
 
 #: A full circle: the laser's default field of view.
@@ -317,6 +323,9 @@ class RecorderOptions:
         0.01,
         3600.0,
     )
+
+    def check(self) -> None:
+        require_items(self, "topics")
 
 
 @dataclass

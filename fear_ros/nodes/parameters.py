@@ -75,12 +75,26 @@ def declare_config(node: Node, cls: type[ConfigT]) -> ConfigT:
             raise ConfigError(f"parameter '{field.name}' must be of type {type(default).__name__} ({err})") from None
         try:
             value = node.get_parameter(field.name).value
-        except ParameterUninitializedException:  # an empty list default, declared by type only, not given
-            value = default
+        except ParameterUninitializedException:
+            value = _unset_value(field.name, default)
         values[field.name] = list(value) if isinstance(default, list) else value
     config = cls(**values)
     validate(config)
     return config
+
+
+def _unset_value(name: str, default: Any) -> Any:
+    """The value of a parameter declared but left without one: an empty list default not given, or a ``[]``.
+
+    rcl passes an empty YAML list (``scale_factors: []``, ``-p scale_factors:=[]``) on as a parameter
+    without a type or value, which replaces the declared default. For a list field the user asked for an
+    empty list; for any other field ``[]`` is no value at all.
+    """
+    if isinstance(default, list):
+        return []
+    raise ConfigError(
+        f"parameter '{name}' is given no value (an empty list?); it must be of type {type(default).__name__}"
+    )
 
 
 def unknown_parameter_warnings(given: Iterable[str], declared: Iterable[str]) -> list[str]:
