@@ -16,7 +16,10 @@ default 3) so that a load change on this shared machine hits every mode alike; m
 Per run: frames/s after learning starts (env steps after learning starts x 4 frame skip / wall seconds)
 and CPU ms per env step after learning starts (the process's ``time.process_time`` over the same steps).
 
-Modes: ``if-dqn`` (the config as shipped), ``if-dqn-fear-every-step`` (``fear_train_frequency`` 1: four
+Modes: ``if-dqn`` (the config as shipped), ``if-dqn-multi-process`` (the same run through the ROS pipeline,
+``fear-ros launch`` with the default ``fear_sync`` pipelined: env_node, fear_node and agent_node each in its own
+process, so F trains beside the agent instead of on its core; frames/s from agent_node's summary, CPU per env
+step for each node), ``if-dqn-fear-every-step`` (``fear_train_frequency`` 1: four
 fear updates per Q update, fear_ros's default before the Atari configs said otherwise), ``dqn`` (fear_ros
 with the fear model off: lambda = 0, so no F(s'), and the warm-up past the run, so no fear update; the
 states are still labelled: what fear_ros costs for SB3's arithmetic) and ``sb3``
@@ -27,6 +30,7 @@ Usage::
     python bench/atari_throughput.py                          # 3 rounds, 1,000 + 2,000 steps per run
     python bench/atari_throughput.py --steps 500 --repeats 1  # a quick look
     python bench/atari_throughput.py --modes if-dqn sb3
+    python bench/atari_throughput.py --modes if-dqn if-dqn-multi-process sb3
 
 Writes ``results.json`` and ``atari_throughput.md`` into ``--out`` (default ``bench/results/atari_throughput``).
 """
@@ -46,14 +50,21 @@ from pathlib import Path
 from typing import Any
 
 import _common  # bench/ is sys.path[0] when this file runs as a script
-from throughput import CPU_FILE, CPU_KEY, SB3_SCRIPT, CpuClock, sb3_interpreter
+from throughput import CPU_FILE, CPU_KEY, SB3_SCRIPT, CpuClock, ProcessSampler, sb3_interpreter
 
 _common.use_checkout()
 
 CONFIG = _common.CONFIG_DIR / "seaquest.yaml"
 FRAME_SKIP = 4
 #: fear_ros modes: their ``fear_train_frequency`` (None: the config's; 0: the fear model off, see below).
-FEAR_ROS_MODES: dict[str, int | None] = {"if-dqn": None, "if-dqn-fear-every-step": 1, "dqn": 0}
+FEAR_ROS_MODES: dict[str, int | None] = {
+    "if-dqn": None,
+    "if-dqn-multi-process": None,
+    "if-dqn-fear-every-step": 1,
+    "dqn": 0,
+}
+#: Modes run through the ROS pipeline (``fear-ros launch``) rather than the in-process trainer.
+PIPELINE_MODES = ("if-dqn-multi-process",)
 MODES = (*FEAR_ROS_MODES, "sb3")
 RATE_KEY = "steps_per_second_after_learning_starts"
 
@@ -130,13 +141,28 @@ def bench_config(args: Args | argparse.Namespace, mode: str, run_dir: Path) -> A
 
 
 def worker_main(ns: argparse.Namespace) -> int:
-    """Child process: one in-process IF-DQN run; summary.json and cpu.json land in ``ns.run_dir``."""
+    """Child process: one fear_ros run; summary.json (and, in process, cpu.json) land in ``ns.run_dir``."""
+    if ns.worker in PIPELINE_MODES:
+        return pipeline_worker(ns)
     from fear_ros.core.trainer import Trainer
 
     trainer = Trainer(bench_config(ns, ns.worker, ns.run_dir), ns.run_dir, source=ns.worker)
     timer = trainer.learners.learning.timer = CpuClock(trainer.learners.learning.timer)
     trainer.run(progress=False)
     (ns.run_dir / CPU_FILE).write_text(json.dumps({CPU_KEY: timer.cpu_ms_per_step}) + "\n")
+    return 0
+
+
+def pipeline_worker(ns: argparse.Namespace) -> int:
+    """The scaled config written as an experiment file and started as ``fear-ros launch FILE --out RUN`` does."""
+    from fear_ros.config import experiment_to_dict
+    from fear_ros.config.parameter_file import write_parameter_file
+    from fear_ros.launcher import launch
+    from fear_ros.run_plan import RunRequest
+
+    config = bench_config(ns, ns.worker, ns.run_dir)
+    config_path = write_parameter_file(experiment_to_dict(config), ns.run_dir / "bench_config.yaml")
+    launch(RunRequest(str(config_path), str(ns.run_dir), overwrite=True), progress=False)
     return 0
 
 
@@ -182,8 +208,17 @@ def run_once(mode: str, args: Args, sb3_python: str | None, run_dir: Path) -> di
         command += ["--seed", str(args.seed)]
     start = time.perf_counter()
     with (run_dir / "log.txt").open("w") as log:
-        code = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, timeout=args.timeout_s).returncode
+        process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT)
+        sampler = ProcessSampler(process.pid, 0.2)
+        sampler.start()
+        try:
+            code = process.wait(timeout=args.timeout_s)
+        except subprocess.TimeoutExpired:
+            process.terminate()
+            code = process.wait(timeout=30)
+    processes = sampler.stop()
     row: dict[str, Any] = {"mode": mode, "exit_code": code, "wall_s": time.perf_counter() - start}
+    row["processes"] = processes
     summary_path = run_dir / "summary.json"
     if code != 0 or not summary_path.exists():
         row["error"] = f"exit code {code}; see {run_dir / 'log.txt'}"
@@ -191,6 +226,8 @@ def run_once(mode: str, args: Args, sb3_python: str | None, run_dir: Path) -> di
     summary = json.loads(summary_path.read_text())
     if (run_dir / CPU_FILE).exists():
         summary.update(json.loads((run_dir / CPU_FILE).read_text()))
+    if mode in PIPELINE_MODES:
+        summary["fear_updates"] = pipeline_fear_updates(run_dir)
     rate = summary.get(RATE_KEY)
     row.update(
         frames_per_second=None if rate is None else rate * FRAME_SKIP,
@@ -200,6 +237,13 @@ def run_once(mode: str, args: Args, sb3_python: str | None, run_dir: Path) -> di
         catastrophes=summary.get("catastrophes"),
     )
     return row
+
+
+def pipeline_fear_updates(run_dir: Path) -> int:
+    """fear_node's F updates, from the fear.pt it wrote on the way out (its summary is the agent's)."""
+    from fear_ros.core.checkpoint import FEAR_CHECKPOINT, FEAR_FORMAT, load_checkpoint
+
+    return int(load_checkpoint(run_dir / FEAR_CHECKPOINT, FEAR_FORMAT)["fear"]["updates"])
 
 
 def median_of(rows: list[dict[str, Any]], key: str) -> float | None:
@@ -215,7 +259,8 @@ def report(results: dict[str, list[dict[str, Any]]]) -> str:
     for mode, runs in results.items():
         fps, cpu = median_of(runs, "frames_per_second"), median_of(runs, "cpu_ms_per_step")
         rounds = ", ".join(
-            "failed" if "error" in r else f"{r['frames_per_second']:.0f} / {r['cpu_ms_per_step']:.2f}" for r in runs
+            "failed" if "error" in r else f"{r['frames_per_second']:.0f} / {_fmt(r['cpu_ms_per_step'], 2)}"
+            for r in runs
         )
         rows.append(
             [
@@ -225,8 +270,9 @@ def report(results: dict[str, list[dict[str, Any]]]) -> str:
                 _fmt(cpu, 2),
                 _fmt(sb3_cpu / cpu if cpu and sb3_cpu else None, 2),
                 rounds,
-                runs[-1].get("fear_updates", "–"),
-                runs[-1].get("q_updates", "–"),
+                _count(runs[-1].get("fear_updates")),
+                _count(runs[-1].get("q_updates")),
+                process_cpu(runs),
             ]
         )
     header = [
@@ -238,8 +284,22 @@ def report(results: dict[str, list[dict[str, Any]]]) -> str:
         "rounds (frames/s / CPU ms)",
         "fear updates",
         "Q updates",
+        "CPU s per process (median, whole run)",
     ]
     return _common.markdown_table(header, rows)
+
+
+def process_cpu(runs: list[dict[str, Any]]) -> str:
+    """Median CPU seconds of each process of a mode's runs (the pipeline's nodes; one process otherwise)."""
+    per_process: dict[str, list[float]] = {}
+    for run in runs:
+        for process in run.get("processes", []):
+            per_process.setdefault(process["process"], []).append(process["cpu_s"])
+    return ", ".join(f"{name} {statistics.median(values):.1f}" for name, values in sorted(per_process.items())) or "–"
+
+
+def _count(value: int | None) -> str:
+    return "–" if value is None else str(value)
 
 
 def _fmt(value: float | None, digits: int) -> str:
@@ -288,10 +348,18 @@ def target_verdict(results: dict[str, list[dict[str, Any]]]) -> str:
     if None in fps or None in cpu:
         return "target (IF-DQN frames/s >= SB3's): not evaluated, a run failed"
     fps_ratio, cpu_ratio = fps[0] / fps[1], cpu[0] / cpu[1]
-    return (
+    verdict = (
         f"target IF-DQN frames/s >= SB3's: {fps_ratio:.2f}x ({'met' if fps_ratio >= 1 else 'missed'}); "
         f"in CPU per env step {cpu_ratio:.2f}x ({'met' if cpu_ratio >= 1 else 'missed'})"
     )
+    pipeline_fps = median_of(results.get("if-dqn-multi-process", []), "frames_per_second")
+    if pipeline_fps is not None:
+        ratio = pipeline_fps / fps[1]
+        verdict += (
+            f"; multi-process (F trained in fear_node's own process) {ratio:.2f}x SB3 frames/s "
+            f"({'met' if ratio >= 1 else 'missed'})"
+        )
+    return verdict
 
 
 if __name__ == "__main__":

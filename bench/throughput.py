@@ -218,10 +218,20 @@ class ProcessSampler(threading.Thread):
                     cpu = process.cpu_times()
                     entry = self.stats.get(process.pid)
                     if entry is None:
-                        entry = self.stats[process.pid] = {"created": process.create_time(), "peak_rss": 0}
+                        created = process.create_time()
+                        # Complete from the start: a process that exits between two calls below keeps a whole entry.
+                        entry = self.stats[process.pid] = {
+                            "created": created,
+                            "peak_rss": 0,
+                            "cpu_s": 0.0,
+                            "last_seen": created,
+                            "name": "?",
+                        }
                     # Named on every sample: a child caught between fork and exec still shows its
-                    # parent's command line (a fear_node once stayed labelled "launcher").
-                    entry["name"] = _process_name(process.cmdline())
+                    # parent's command line (a fear_node once stayed labelled "launcher"). An exiting one has none.
+                    cmdline = process.cmdline()
+                    if cmdline:
+                        entry["name"] = _process_name(cmdline)
                     entry["peak_rss"] = max(entry["peak_rss"], rss)
                     entry["cpu_s"] = cpu.user + cpu.system
                     entry["last_seen"] = now
@@ -260,7 +270,8 @@ def _process_name(cmdline: list[str]) -> str:
             return node
     if "--worker" in cmdline:
         mode = cmdline[cmdline.index("--worker") + 1]
-        return {"in-process": "trainer", "composed": "composed (3 nodes)", "multi-process": "launcher"}[mode]
+        roles = {"in-process": "trainer", "composed": "composed (3 nodes)", "multi-process": "launcher"}
+        return roles.get(mode, "launcher" if "multi-process" in mode else "trainer")
     if "sb3_dqn.py" in text:
         return "sb3"
     return Path(cmdline[0]).name if cmdline else "?"

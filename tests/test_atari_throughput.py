@@ -53,14 +53,21 @@ def test_dqn_mode_turns_the_fear_model_off(tmp_path: Path) -> None:
 def test_tiny_run_writes_results(tmp_path: Path) -> None:
     out = tmp_path / "atari_throughput"
     command = [sys.executable, str(BENCH / "atari_throughput.py"), "--steps", "24", "--learning-starts", "16"]
-    command += ["--repeats", "1", "--modes", "if-dqn", "dqn", "--out", str(out)]
+    command += ["--repeats", "1", "--modes", "if-dqn", "dqn", "if-dqn-multi-process", "--out", str(out)]
     result = subprocess.run(command, capture_output=True, text=True, timeout=300, check=False)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
     results = json.loads((out / "results.json").read_text())
     assert results["command"].startswith("python bench/atari_throughput.py")
-    for mode in ("if-dqn", "dqn"):
+    for mode in ("if-dqn", "dqn", "if-dqn-multi-process"):
         (run,) = results["runs"][mode]
-        assert run["exit_code"] == 0 and run["frames_per_second"] > 0 and run["cpu_ms_per_step"] > 0
-        assert run["q_updates"] == 7  # steps 16, 20, ..., 40
+        assert run["exit_code"] == 0 and run["frames_per_second"] > 0
+        assert run["q_updates"] == 7  # steps 16, 20, ..., 40: the same schedule in process and through ROS
+        assert run["fear_updates"] is not None
+    for mode in ("if-dqn", "dqn"):
+        assert results["runs"][mode][0]["cpu_ms_per_step"] > 0
     assert results["runs"]["dqn"][0]["fear_updates"] == 0
-    assert "| if-dqn |" in (out / "atari_throughput.md").read_text()
+    # Through the launcher: one process per node, each sampled.
+    roles = {process["process"] for process in results["runs"]["if-dqn-multi-process"][0]["processes"]}
+    assert {"env_node", "fear_node", "agent_node"} <= roles
+    table = (out / "atari_throughput.md").read_text()
+    assert "| if-dqn |" in table and "| if-dqn-multi-process |" in table
