@@ -52,3 +52,19 @@ def test_learner_waits_for_both_buffers_then_trains_balanced():
     learner.record(np.array([9], np.float32), True, True, False)
     assert learner.train_step(2) is not None
     assert learner.updates == 1
+
+
+def test_score_inputs_is_numpy_for_an_mlp_and_torch_for_pixels():
+    """fear_node scores each record with score_inputs: equal to F.score (to 1e-6) for vectors, exactly for pixels."""
+    mlp = FearModel((4,), "float32", [128], 1e-3, seed=0, device=torch.device("cpu"))
+    states = np.random.default_rng(2).normal(size=(1, 4)).astype(np.float32)
+    fast = mlp.score_inputs(states)
+    assert mlp._numpy_forward is not None and fast.dtype == np.float32 and fast.shape == (1,)
+    assert abs(float(fast[0]) - float(mlp.score(states)[0])) <= 1e-6
+    mlp.update(states * 3.0, states)  # an update changes what it scores, with nothing to refresh
+    assert abs(float(mlp.score_inputs(states)[0]) - float(mlp.score(states)[0])) <= 1e-6
+
+    cnn = FearModel((4, 84, 84), "uint8", [512], 1e-3, seed=0, device=torch.device("cpu"))
+    frames = np.random.default_rng(3).integers(0, 256, size=(1, 4, 84, 84), dtype=np.uint8)
+    assert cnn.score_inputs(frames)[0] == cnn.score(frames)[0].item()  # the CNN scales uint8 pixels itself
+    assert cnn._numpy_forward is None

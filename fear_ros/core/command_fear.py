@@ -10,8 +10,9 @@ seed streams, its own buffers, so turning it on changes neither F(s), nor Q, nor
 Commands are encoded by :class:`CommandEncoding`: a discrete action index as a one-hot vector, or a
 planar twist ``[linear_x, angular_z]`` divided by configured limits and clipped to [-1, 1].
 
-Scoring (the shield's hot path) runs the MLP in numpy (:class:`NumpyMLP`), on arrays that share memory
-with the torch parameters; training stays in torch.
+Scoring (the shield's hot path) runs the MLP in numpy (``FearModel.score_inputs``, through
+:class:`~fear_ros.core.networks.NumpyMLP`), on arrays that share memory with the torch parameters; training
+stays in torch.
 """
 
 from __future__ import annotations
@@ -24,7 +25,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch import nn
 
 from fear_ros.config import CommonConfig, ConfigError, FearConfig
 from fear_ros.core.buffers import FearBuffers
@@ -141,66 +141,6 @@ def command_state_size(observation_shape: Sequence[int], observation_dtype: str)
     return int(np.prod(observation_shape, dtype=np.int64)) if len(observation_shape) else 1
 
 
-class NumpyMLP:
-    """The forward pass of a CPU float32 Flatten/Linear/ReLU network in numpy, on views of its parameters.
-
-    A shield scores 8 rows 50 times a second, each call after ~20 ms idle: there torch's per-call dispatch
-    dominates (0.71 ms p50 against numpy's 0.26 on this VM, same numbers to 1e-8). The arrays are views of
-    the parameters' memory, so in-place changes (optimiser steps, ``load_state_dict``, hand-set weights) are
-    seen with nothing to refresh; a parameter given new memory (``vector_to_parameters`` assigns ``.data``)
-    makes :meth:`matches` false and the owner rebuilds. The views keep the old memory alive, so an address
-    is never reused while it is checked.
-    """
-
-    def __init__(self, network: nn.Module, layers: list[tuple[np.ndarray, np.ndarray] | None]) -> None:
-        self.network = network
-        #: ``(weight.T, bias)`` views per Linear, None per ReLU.
-        self.layers = layers
-        self._parameters = list(network.parameters())
-        self._addresses = [parameter.data_ptr() for parameter in self._parameters]
-
-    @classmethod
-    def of(cls, network: nn.Module) -> NumpyMLP | None:
-        """The numpy forward of ``network``, or None if it is not a CPU float32 Flatten/Linear/ReLU stack."""
-        layers: list[tuple[np.ndarray, np.ndarray] | None] = []
-        for layer in network.children():
-            if isinstance(layer, nn.Linear):
-                weight, bias = layer.weight, layer.bias
-                if bias is None or weight.device.type != "cpu" or weight.dtype != torch.float32:
-                    return None
-                layers.append((weight.detach().numpy().T, bias.detach().numpy()))
-            elif isinstance(layer, nn.ReLU):
-                layers.append(None)
-            elif not (isinstance(layer, nn.Flatten) and layer.start_dim == 1 and layer.end_dim == -1):
-                return None
-        # The first layer must make new memory (ReLU works in place) and the last be the one logit.
-        linear = [layer for layer in network.children() if isinstance(layer, nn.Linear)]
-        if not layers or layers[0] is None or linear[-1].out_features != 1:
-            return None
-        return cls(network, layers)
-
-    def matches(self, network: nn.Module) -> bool:
-        """True while ``network`` is the network this was built from and no parameter has new memory."""
-        return network is self.network and all(
-            parameter.data_ptr() == address
-            for parameter, address in zip(self._parameters, self._addresses, strict=True)
-        )
-
-    def __call__(self, inputs: np.ndarray) -> np.ndarray:
-        """sigmoid(network(inputs)) of a single-logit network, float32 (n,); NaN where torch gives NaN."""
-        hidden = np.asarray(inputs, dtype=np.float32).reshape(len(inputs), -1)
-        # Overflow to inf and 0 * inf = NaN are results here (a broken model scores NaN: the shield fails
-        # safe), not warnings.
-        with np.errstate(over="ignore", invalid="ignore"):
-            for layer in self.layers:
-                if layer is None:
-                    np.maximum(hidden, 0.0, out=hidden)
-                else:
-                    hidden = hidden @ layer[0]
-                    hidden += layer[1]
-            return 1.0 / (1.0 + np.exp(-hidden[:, 0]))
-
-
 class CommandFearModel(FearModel):
     """F(s, u): an MLP on ``concat(state, encoding.encode(command))`` with one logit; BCE like F(s).
 
@@ -238,7 +178,6 @@ class CommandFearModel(FearModel):
             sort_keys=True,
         )
         self.fingerprint = hashlib.sha1(description.encode()).hexdigest()[:12]
-        self._numpy_forward: NumpyMLP | None = None
 
     def inputs(self, states: np.ndarray, commands: Any) -> np.ndarray:
         """``(n, state_size + encoding.size)`` float32 network inputs for paired states and commands."""
@@ -247,24 +186,6 @@ class CommandFearModel(FearModel):
         if states.shape[1] != self.state_size:
             raise ValueError(f"states have width {states.shape[1]}, F(s, u) was built for {self.state_size}")
         return np.concatenate([states, encoded], axis=1)
-
-    def score_inputs(self, inputs: np.ndarray) -> np.ndarray:
-        """F for rows already built by :meth:`inputs` (what the buffers hold), as float32 numpy in [0, 1].
-
-        Numpy on the parameters' memory (:class:`NumpyMLP`) where the network allows, else torch.
-        """
-        forward = self._numpy_forward
-        if forward is None or not forward.matches(self.network):
-            forward = self._numpy_forward = NumpyMLP.of(self.network)
-        if forward is not None:
-            return forward(inputs)
-        return self.torch_score_inputs(inputs)
-
-    @torch.inference_mode()
-    def torch_score_inputs(self, inputs: np.ndarray) -> np.ndarray:
-        """:meth:`score_inputs` through torch (any device, any architecture; the reference for the numpy path)."""
-        tensor = torch.from_numpy(np.ascontiguousarray(inputs, dtype=np.float32)).to(self.device)
-        return torch.sigmoid(self.network(tensor).squeeze(-1)).to("cpu").numpy()
 
     def score(self, states: np.ndarray, commands: Any) -> np.ndarray:
         """F(s_i, u_i) for paired rows: ``states`` (n, S), ``commands`` (n,) or (n, 2); returns (n,) in [0, 1]."""

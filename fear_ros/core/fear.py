@@ -17,7 +17,7 @@ from fear_ros.config import CommonConfig, FearConfig
 from fear_ros.core.buffers import FearBuffers
 from fear_ros.core.device import fused_if_supported
 from fear_ros.core.gradient_step import PendingUpdate, apply_updates
-from fear_ros.core.networks import architecture_fingerprint, build_network
+from fear_ros.core.networks import NumpyMLP, architecture_fingerprint, build_network
 from fear_ros.core.seeding import derive_seed, make_rng
 
 
@@ -42,6 +42,7 @@ class FearModel:
         self.fingerprint = architecture_fingerprint(self.network)
         self.num_parameters = sum(p.numel() for p in self.network.parameters())
         self._label_cache: dict[tuple[int, int], torch.Tensor] = {}
+        self._numpy_forward: NumpyMLP | None = None
 
     def _as_tensor(self, states: np.ndarray | torch.Tensor) -> torch.Tensor:
         if isinstance(states, np.ndarray):
@@ -53,6 +54,29 @@ class FearModel:
     def score(self, states: np.ndarray | torch.Tensor) -> torch.Tensor:
         """F(s) for a batch of states, in [0, 1], on the model's device."""
         return self.fear_of(self._as_tensor(states))
+
+    def score_inputs(self, inputs: np.ndarray) -> np.ndarray:
+        """F of a batch of network inputs (states; F(s, u)'s state-command rows), as float32 numpy in [0, 1].
+
+        For the per-message hot paths (fear_node's danger of each record, a shield's candidates): numpy on the
+        parameters' memory (:class:`~fear_ros.core.networks.NumpyMLP`) where the network is a CPU float32 MLP,
+        within 1e-6 of torch and several times faster on one row; torch otherwise (a CNN, a GPU).
+        """
+        forward = self._numpy_forward
+        if forward is None or not forward.matches(self.network):
+            forward = self._numpy_forward = NumpyMLP.of(self.network)
+        if forward is not None:
+            return forward(inputs)
+        return self.torch_score_inputs(inputs)
+
+    @torch.inference_mode()
+    def torch_score_inputs(self, inputs: np.ndarray) -> np.ndarray:
+        """:meth:`score_inputs` through torch (any device, any architecture; the reference for the numpy path).
+
+        Pixels stay uint8 (the CNN scales them); any other input is float32, as the network's weights.
+        """
+        inputs = np.ascontiguousarray(inputs, dtype=None if inputs.dtype == np.uint8 else np.float32)
+        return torch.sigmoid(self.network(torch.from_numpy(inputs).to(self.device)).squeeze(-1)).to("cpu").numpy()
 
     def fear_of(self, states: torch.Tensor) -> torch.Tensor:
         """F(s) for a batch already on the model's device; records a graph unless the caller is in no_grad.

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -105,3 +106,63 @@ def architecture_fingerprint(network: nn.Module) -> str:
 
     description = ";".join(f"{name}:{tuple(p.shape)}" for name, p in network.named_parameters())
     return hashlib.sha1(description.encode()).hexdigest()[:12]
+
+
+class NumpyMLP:
+    """The forward pass of a CPU float32 Flatten/Linear/ReLU network in numpy, on views of its parameters.
+
+    A shield scores 8 rows 50 times a second, each call after ~20 ms idle: there torch's per-call dispatch
+    dominates (0.71 ms p50 against numpy's 0.26 on this VM, same numbers to 1e-8). The arrays are views of
+    the parameters' memory, so in-place changes (optimiser steps, ``load_state_dict``, hand-set weights) are
+    seen with nothing to refresh; a parameter given new memory (``vector_to_parameters`` assigns ``.data``)
+    makes :meth:`matches` false and the owner rebuilds. The views keep the old memory alive, so an address
+    is never reused while it is checked.
+    """
+
+    def __init__(self, network: nn.Module, layers: list[tuple[np.ndarray, np.ndarray] | None]) -> None:
+        self.network = network
+        #: ``(weight.T, bias)`` views per Linear, None per ReLU.
+        self.layers = layers
+        self._parameters = list(network.parameters())
+        self._addresses = [parameter.data_ptr() for parameter in self._parameters]
+
+    @classmethod
+    def of(cls, network: nn.Module) -> NumpyMLP | None:
+        """The numpy forward of ``network``, or None if it is not a CPU float32 Flatten/Linear/ReLU stack."""
+        layers: list[tuple[np.ndarray, np.ndarray] | None] = []
+        for layer in network.children():
+            if isinstance(layer, nn.Linear):
+                weight, bias = layer.weight, layer.bias
+                if bias is None or weight.device.type != "cpu" or weight.dtype != torch.float32:
+                    return None
+                layers.append((weight.detach().numpy().T, bias.detach().numpy()))
+            elif isinstance(layer, nn.ReLU):
+                layers.append(None)
+            elif not (isinstance(layer, nn.Flatten) and layer.start_dim == 1 and layer.end_dim == -1):
+                return None
+        # The first layer must make new memory (ReLU works in place) and the last be the one logit.
+        linear = [layer for layer in network.children() if isinstance(layer, nn.Linear)]
+        if not layers or layers[0] is None or linear[-1].out_features != 1:
+            return None
+        return cls(network, layers)
+
+    def matches(self, network: nn.Module) -> bool:
+        """True while ``network`` is the network this was built from and no parameter has new memory."""
+        return network is self.network and all(
+            parameter.data_ptr() == address
+            for parameter, address in zip(self._parameters, self._addresses, strict=True)
+        )
+
+    def __call__(self, inputs: np.ndarray) -> np.ndarray:
+        """sigmoid(network(inputs)) of a single-logit network, float32 (n,); NaN where torch gives NaN."""
+        hidden = np.asarray(inputs, dtype=np.float32).reshape(len(inputs), -1)
+        # Overflow to inf and 0 * inf = NaN are results here (a broken model scores NaN: the shield fails
+        # safe), not warnings.
+        with np.errstate(over="ignore", invalid="ignore"):
+            for layer in self.layers:
+                if layer is None:
+                    np.maximum(hidden, 0.0, out=hidden)
+                else:
+                    hidden = hidden @ layer[0]
+                    hidden += layer[1]
+            return 1.0 / (1.0 + np.exp(-hidden[:, 0]))

@@ -317,7 +317,7 @@ class FearNode(FearRosNode):
 
     def _publish_danger(self, source: str, record: StepRecord) -> None:
         """F(s) of the record, plain and stamped (the record's own time, else when it arrived here)."""
-        score = float(self.learner.model.score(record.observation[None])[0])
+        score = float(self.learner.model.score_inputs(record.observation[None])[0])
         self.danger_publishers[source].publish(Float32(data=score))
         stamp_ns = record.stamp_ns or self.get_clock().now().nanoseconds
         self.stamped_danger_publishers[source].publish(stamped_danger_to_msg(score, stamp_ns, source))
