@@ -155,6 +155,7 @@ class RunMonitor:
             current = current + 1 if flag else 0
             longest = max(longest, current)
         return {
+            "motion": motion_breakdown(linear, angular, req_linear, np.diff(path, prepend=0.0)[: len(steps)]),
             "collisions_while": self._collision_causes(collisions, interventions, passes),
             "robot_steps": int(steps[-1]) if len(steps) else 0,
             "sampled_steps": len(steps),
@@ -187,6 +188,33 @@ class RunMonitor:
             else:
                 causes["no_decision"] += 1
         return causes
+
+
+#: Motion kinds of a robot tick, by what the base executed against what the controller asked.
+MOTIONS = ("as_requested", "slower", "reverse", "rotate", "still", "other")
+
+
+def motion_breakdown(
+    linear: np.ndarray, angular: np.ndarray, requested_linear: np.ndarray, hop: np.ndarray
+) -> dict[str, dict[str, float]]:
+    """Robot ticks and path length (m, ``hop``: each tick's move, made at its velocity) per kind of executed motion.
+
+    *as_requested*: forward at the requested speed; *slower*: forward below it; *reverse*: backwards;
+    *rotate*: turning in place; *still*: neither; *other*: forward faster than asked (a held command).
+    Where the shield's distance goes: a robot that backs off at 0.1 m/s covers ground, slowly.
+    """
+    forward = linear >= STILL_LINEAR
+    kinds = {
+        "as_requested": forward & (np.abs(linear - requested_linear) < 1e-3),
+        "slower": forward & (linear < requested_linear - 1e-3),
+        "reverse": linear <= -STILL_LINEAR,
+        "rotate": (np.abs(linear) < STILL_LINEAR) & (np.abs(angular) >= STILL_ANGULAR),
+        "still": (np.abs(linear) < STILL_LINEAR) & (np.abs(angular) < STILL_ANGULAR),
+    }
+    kinds["other"] = ~np.logical_or.reduce(list(kinds.values()))
+    return {
+        kind: {"ticks": int(mask.sum()), "distance_m": round(float(hop[mask].sum()), 3)} for kind, mask in kinds.items()
+    }
 
 
 def shield_counters(shield: Any) -> dict[str, Any]:
@@ -276,6 +304,13 @@ def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
         for key in ("interventions", "fallbacks", "replaced", "safe_commands_sent", "snapshots_loaded"):
             summary[name][key] = _common.mean_std([r["shield"][key] for r in rows])
         summary[name]["stale"] = _common.mean_std([r["observe"]["stale_ticks"] for r in rows])
+        summary[name]["motion"] = {
+            kind: {
+                measure: _common.mean_std([r["motion"][kind][measure] for r in rows])
+                for measure in ("ticks", "distance_m")
+            }
+            for kind in MOTIONS
+        }
     off = summary["off"]
     on = summary["on"]
     collisions_on = on["collisions"]["mean"]

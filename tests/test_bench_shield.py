@@ -42,13 +42,18 @@ def test_shield_bench_smoke(tmp_path: Path) -> None:
     assert set(runs) == {"off", "on"}
     for run in runs.values():
         shield = run["shield"]
-        # The sampled robot ticks track fear_node's clock (nodes keep up), and every decision is counted once.
-        assert 300 <= run["robot_steps"] <= 450
+        # The sampled robot ticks track fear_node's clock, and every decision is counted once. Under heavy load the
+        # simulator's own sim-time steps go on while the other nodes' timers skip one (1.55x seen at load 9).
+        assert 300 <= run["robot_steps"] <= 540
         assert shield["decisions"] >= shield["passes"] + shield["interventions"]
         assert shield["interventions"] == shield["replaced"] + shield["fallbacks"] + shield["stops"]
         assert shield["model_step"] > 0  # started from phase 1's fear.pt, never without a model
         assert sum(run["curve"]["collisions"][-1:]) <= run["collisions"]
         assert run["distance_m"] > 0.0
+        # Every sampled tick is one kind of motion, and the kinds' path lengths add up to the whole.
+        motion = run["motion"]
+        assert sum(kind["ticks"] for kind in motion.values()) == run["sampled_steps"]
+        assert sum(kind["distance_m"] for kind in motion.values()) == pytest.approx(run["distance_m"], abs=0.01)
     # Off (observe mode) sends every request unchanged: the robot is never held still on the shield's word.
     assert runs["off"]["shield"]["safe_commands_sent"] == 0
     assert runs["off"]["stuck_ticks"] <= 0.05 * runs["off"]["robot_steps"]
