@@ -68,3 +68,15 @@ def test_score_inputs_is_numpy_for_an_mlp_and_torch_for_pixels():
     frames = np.random.default_rng(3).integers(0, 256, size=(1, 4, 84, 84), dtype=np.uint8)
     assert cnn.score_inputs(frames)[0] == cnn.score(frames)[0].item()  # the CNN scales uint8 pixels itself
     assert cnn._numpy_forward is None
+
+
+def test_score_inputs_takes_read_only_pixels_without_a_warning():
+    """Observations decoded from messages are read-only views; torch must get a writable copy, not warn."""
+    import warnings
+
+    cnn = FearModel((4, 84, 84), "uint8", [512], 1e-3, seed=0, device=torch.device("cpu"))
+    frames = np.zeros((1, 4, 84, 84), np.uint8)
+    frames.flags.writeable = False
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert 0.0 <= cnn.score_inputs(frames)[0] <= 1.0

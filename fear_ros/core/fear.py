@@ -76,7 +76,7 @@ class FearModel:
         Pixels stay uint8 (the CNN scales them); any other input is float32, as the network's weights.
         """
         inputs = np.ascontiguousarray(inputs, dtype=None if inputs.dtype == np.uint8 else np.float32)
-        return torch.sigmoid(self.network(torch.from_numpy(inputs).to(self.device)).squeeze(-1)).to("cpu").numpy()
+        return torch.sigmoid(self.network(self._as_tensor(inputs)).squeeze(-1)).to("cpu").numpy()
 
     def fear_of(self, states: torch.Tensor) -> torch.Tensor:
         """F(s) for a batch already on the model's device; records a graph unless the caller is in no_grad.

@@ -111,8 +111,9 @@ def architecture_fingerprint(network: nn.Module) -> str:
 class NumpyMLP:
     """The forward pass of a CPU float32 Flatten/Linear/ReLU network in numpy, on views of its parameters.
 
-    A shield scores 8 rows 50 times a second, each call after ~20 ms idle: there torch's per-call dispatch
-    dominates (0.71 ms p50 against numpy's 0.26 on this VM, same numbers to 1e-8). The arrays are views of
+    fear_node scores one state per record and a shield 8 rows per command, each call often after an idle gap:
+    there torch's per-call dispatch dominates (0.71 ms p50 against numpy's 0.26 on this VM for the shield's 8
+    rows after ~20 ms idle, same numbers to 1e-8). The arrays are views of
     the parameters' memory, so in-place changes (optimiser steps, ``load_state_dict``, hand-set weights) are
     seen with nothing to refresh; a parameter given new memory (``vector_to_parameters`` assigns ``.data``)
     makes :meth:`matches` false and the owner rebuilds. The views keep the old memory alive, so an address
