@@ -18,8 +18,8 @@ and CPU ms per env step after learning starts (the process's ``time.process_time
 
 Modes: ``if-dqn`` (the config as shipped), ``if-dqn-multi-process`` (the same run through the ROS pipeline,
 ``fear-ros launch`` with the default ``fear_sync`` pipelined: env_node, fear_node and agent_node each in its own
-process, so F trains beside the agent instead of on its core; frames/s from agent_node's summary, CPU per env
-step for each node), ``if-dqn-fear-every-step`` (``fear_train_frequency`` 1: four
+process, so F trains beside the agent instead of on its core; frames/s from agent_node's summary, F updates from
+fear.pt, CPU seconds per node), ``if-dqn-fear-every-step`` (``fear_train_frequency`` 1: four
 fear updates per Q update, fear_ros's default before the Atari configs said otherwise), ``dqn`` (fear_ros
 with the fear model off: lambda = 0, so no F(s'), and the warm-up past the run, so no fear update; the
 states are still labelled: what fear_ros costs for SB3's arithmetic) and ``sb3``
