@@ -42,15 +42,13 @@ import dataclasses
 import json
 import shlex
 import statistics
-import subprocess
 import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import _common  # bench/ is sys.path[0] when this file runs as a script
-from throughput import CPU_FILE, CPU_KEY, SB3_SCRIPT, CpuClock, ProcessSampler, sb3_interpreter
+from throughput import CPU_FILE, CPU_KEY, SB3_SCRIPT, CpuClock, run_sampled, sb3_interpreter
 
 _common.use_checkout()
 
@@ -206,19 +204,8 @@ def run_once(mode: str, args: Args, sb3_python: str | None, run_dir: Path) -> di
         command = [sys.executable, str(Path(__file__).resolve()), "--worker", mode, "--run-dir", str(run_dir)]
         command += ["--steps", str(args.steps), "--learning-starts", str(args.learning_starts)]
         command += ["--seed", str(args.seed)]
-    start = time.perf_counter()
-    with (run_dir / "log.txt").open("w") as log:
-        process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT)
-        sampler = ProcessSampler(process.pid, 0.2)
-        sampler.start()
-        try:
-            code = process.wait(timeout=args.timeout_s)
-        except subprocess.TimeoutExpired:
-            process.terminate()
-            code = process.wait(timeout=30)
-    processes = sampler.stop()
-    row: dict[str, Any] = {"mode": mode, "exit_code": code, "wall_s": time.perf_counter() - start}
-    row["processes"] = processes
+    code, wall, processes = run_sampled(command, run_dir / "log.txt", 0.2, args.timeout_s)
+    row: dict[str, Any] = {"mode": mode, "exit_code": code, "wall_s": wall, "processes": processes}
     summary_path = run_dir / "summary.json"
     if code != 0 or not summary_path.exists():
         row["error"] = f"exit code {code}; see {run_dir / 'log.txt'}"

@@ -262,6 +262,25 @@ class ProcessSampler(threading.Thread):
         return sorted(report, key=lambda r: r["process"])
 
 
+def run_sampled(
+    command: list[str], log_path: Path, interval_s: float, timeout_s: float
+) -> tuple[int, float, list[dict[str, Any]]]:
+    """Run ``command`` (output to ``log_path``) while :class:`ProcessSampler` samples it and its children;
+    terminated after ``timeout_s``. Returns the exit code, the wall seconds and the per-process report."""
+    with log_path.open("w") as log:
+        start = time.perf_counter()
+        process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy())
+        sampler = ProcessSampler(process.pid, interval_s)
+        sampler.start()
+        try:
+            code = process.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            process.terminate()
+            code = process.wait(timeout=30)
+        wall = time.perf_counter() - start
+    return code, wall, sampler.stop()
+
+
 def _process_name(cmdline: list[str]) -> str:
     """A readable role for a benchmark child process from its command line."""
     text = " ".join(cmdline)
@@ -457,19 +476,7 @@ def run_mode(
         ]
     if probe is not None:
         probe.reset()
-    log = (run_dir / "log.txt").open("w")
-    start = time.perf_counter()
-    process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy())
-    sampler = ProcessSampler(process.pid, args.sample_interval_s)
-    sampler.start()
-    try:
-        code = process.wait(timeout=args.timeout_s)
-    except subprocess.TimeoutExpired:
-        process.terminate()
-        code = process.wait(timeout=30)
-    wall = time.perf_counter() - start
-    processes = sampler.stop()
-    log.close()
+    code, wall, processes = run_sampled(command, run_dir / "log.txt", args.sample_interval_s, args.timeout_s)
     row: dict[str, Any] = {
         "mode": mode,
         "fear_sync": None if mode in ("in-process", "sb3") else fear_sync,
