@@ -345,10 +345,9 @@ def test_record_topics_survive_fuzzing(ros, node_name, info, keep_order):
     on_record = subscriber.on_record
     subscriber.on_record = lambda source, record: (released.append(record), on_record(source, record))
 
-    initial = {"/env_info"} | ({"/fear_model", "/labelled_record"} if node_name == "agent_node" else set())
-    assert set(callbacks(node)) == initial
+    extra = {"/fear_model", "/labelled_record"} if node_name == "agent_node" else set()
+    assert set(callbacks(node)) == {"/env_info", "/step_record"} | extra, "every subscription is fuzzed below"
     callbacks(node)["/env_info"](env_info_to_msg(info))
-    assert set(callbacks(node)) == initial | {"/step_record"}, "every subscription is fuzzed below"
     receive = callbacks(node)
 
     records, published = record_stream(info, 240, rng)
@@ -408,6 +407,34 @@ def test_record_topics_survive_fuzzing(ros, node_name, info, keep_order):
     for state in stored:
         assert finite_and_shaped(state, info.observation_shape)
         assert np.asarray(state).tobytes() in valid_states, "a state of a rejected or incomplete record was stored"
+    node.destroy_node()
+
+
+@pytest.mark.parametrize("node_name", ["fear_node", "agent_node"])
+def test_records_before_env_info_are_held_until_it_comes(ros, node_name):
+    """The record subscription exists from the start; what arrives before env_info waits, a queue's depth of it."""
+    from fear_ros.qos import STEP_QOS
+
+    ros()
+    rng = np.random.default_rng([SEED, len(node_name), 7])
+    node, subscriber = build(node_name, VECTOR_INFO)
+    log = watch_rejections(node)
+    released: list[StepRecord] = []
+    on_record = subscriber.on_record
+    subscriber.on_record = lambda source, record: (released.append(record), on_record(source, record))
+    overflow = 3
+    records, published = record_stream(VECTOR_INFO, STEP_QOS.depth + overflow, rng, bad_fraction=0.0)
+    for _, message, _ in published:
+        callbacks(node)["/step_record"](message)
+    assert released == [] and (node.learner if node_name == "fear_node" else node.agent) is None
+
+    callbacks(node)["/env_info"](env_info_to_msg(VECTOR_INFO))
+    assert [r.index for r in released] == [r.index for r in records[overflow:]], "the oldest are the ones dropped"
+    assert all(
+        np.array_equal(r.observation, sent.observation) for r, sent in zip(released, records[overflow:], strict=True)
+    )
+    assert dict(node.rejections.counts) == {("step_record", "before_env_info"): overflow}
+    assert sum("before_env_info" in line for line in log.warnings) == 1
     node.destroy_node()
 
 

@@ -630,6 +630,7 @@ def test_fuzzed_lockstep_records_are_rejected_counted_and_never_judged_in(make_r
     log = shield.rejections.logger = LogRecorder()
     receive = {s.topic_name: s.callback for s in shield.subscriptions if s.topic_name != "/clock"}
     assert set(receive) == {"/action_in", "/env_info", "/step_record", "/command_fear_model"}
+    ros.spin_until(lambda: shield.records.env_info is not None)  # records before it are held, not judged
     good = record_to_msg(1, np.array([1.0], np.float32), 0.0, False, StepEvent.RESET, "float32")
     nan = with_bytes(good, HEADER_BYTES, np.float32(math.nan).tobytes())
     two_values = record_to_msg(1, np.array([0.0, 0.0], np.float32), 0.0, False, StepEvent.RESET, "float32")

@@ -7,8 +7,8 @@ each packed record carries (:mod:`msg_adapters.step_record`).
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable
-from typing import Any
 
 from rclpy.node import Node
 from std_msgs.msg import String, UInt8MultiArray
@@ -25,12 +25,20 @@ from msg_adapters.step_record import msg_to_record
 
 
 class RecordSubscriber:
-    """Waits for ``env_info``, then takes the packed records of one source.
+    """Takes the packed records of one source, decoded once its ``env_info`` is known.
 
     ``on_record(source, record)`` receives them in publication order; ``source`` is the topic prefix
     (a robot's namespace, ``''`` for a single env node in this namespace). ``admit(topic)``, if given
     (the node's :class:`~fear_ros.nodes.publisher_guard.PublisherGuard`), may refuse a message before
     it is decoded, counting the refusal itself.
+
+    Both subscriptions are made here, when the node starts, not once env_info arrives: in one process
+    the middleware hands a record to its subscriptions in the order they were made, so nodes built
+    in the run plan's order (fear_node, shield_node, agent_node) see each record in that order, on
+    every run. Made in the env_info callbacks, the order was whichever env_info was delivered first:
+    in half the composed runs the agent acted and trained before fear_node scored the record, and
+    the danger came ~1.3 ms later (BENCHMARKS.md §2). Records that arrive before env_info are held,
+    at most a record queue's depth of them, and decoded once it comes.
     """
 
     def __init__(
@@ -52,13 +60,16 @@ class RecordSubscriber:
         self.env_info: EnvInfo | None = None
         self.known_env_publishers: set[graph.Gid] = set()
         self.record_topic = topics.in_source(source, topics.STEP_RECORD)
-        self._record_subscription: Any = None
+        self._before_env_info: deque[UInt8MultiArray] = deque()
         self._env_info_subscription = node.create_subscription(
             String, topics.in_source(source, topics.ENV_INFO), self.receive_env_info, LATCHED_QOS
         )
+        self._record_subscription = node.create_subscription(
+            UInt8MultiArray, self.record_topic, self.receive_record, STEP_QOS
+        )
 
     def receive_env_info(self, msg: String) -> None:
-        """Handle the env description; the record subscription is made once it is known."""
+        """Handle the env description; the records held until it came are decoded now."""
         if not self.admit(topics.in_source(self.source, topics.ENV_INFO)):
             return
         try:
@@ -84,9 +95,8 @@ class RecordSubscriber:
         self.known_env_publishers = graph.publisher_gids(self.node, topics.in_source(self.source, topics.ENV_INFO))
         self.env_info = info
         self.on_env_info(info)
-        self._record_subscription = self.node.create_subscription(
-            UInt8MultiArray, self.record_topic, self.receive_record, STEP_QOS
-        )
+        while self._before_env_info:
+            self._decode(self._before_env_info.popleft())
 
     def close(self) -> None:
         """Destroy its subscriptions (a managed node's cleanup)."""
@@ -110,10 +120,20 @@ class RecordSubscriber:
             self.receive_record(taken[0])
 
     def receive_record(self, msg: UInt8MultiArray) -> None:
-        """Decode one packed record (rejecting bad ones, counted) and hand on whatever it completes."""
+        """Decode one packed record (held while env_info is unknown) and hand on whatever it completes."""
         if not self.admit(self.record_topic):
             return
-        assert self.env_info is not None  # subscribed only once env_info is known
+        if self.env_info is None:
+            if len(self._before_env_info) == STEP_QOS.depth:
+                self._before_env_info.popleft()
+                self.rejections.reject(self.record_topic, "before_env_info", "more records than the queue holds")
+            self._before_env_info.append(msg)
+            return
+        self._decode(msg)
+
+    def _decode(self, msg: UInt8MultiArray) -> None:
+        """Rejects a bad record, counted; the assembler releases the complete ones in order."""
+        assert self.env_info is not None
         try:
             step = msg_to_record(msg, self.env_info.observation_shape, self.env_info.observation_dtype)
         except MessageRejected as err:
