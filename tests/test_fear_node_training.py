@@ -99,6 +99,19 @@ def test_pipelined_trains_a_record_that_did_not_queue_at_once_as_exact_does(fear
     node.destroy_node()
 
 
+@pytest.mark.parametrize("fear_sync", ["exact", "pipelined"])
+def test_a_catastrophe_records_danger_goes_out_before_its_window_is_fsynced(fear_node, fear_sync):
+    """Labelling a catastrophe fsyncs its window (ms on a busy disk); the record's danger must not wait for it."""
+    node, deliver, _, dangers = fear_node(fear_sync)
+    events: list[tuple[str, int]] = []
+    append = node.danger_log.append
+    node.danger_log.append = lambda states: (events.append(("logged", len(dangers))), append(states))
+    feed(deliver, 10)  # two episodes, each ending in a catastrophe (records 5 and 10)
+    assert events == [("logged", 5), ("logged", 10)], "each window logged after its own record's danger"
+    assert node.danger_log.entries == 2 and len(dangers) == 10
+    node.destroy_node()
+
+
 def publish_burst(node, records: int, start: int = 1) -> None:
     """Publish records over DDS from another node without letting ``node`` spin: they queue for it."""
     sender = rclpy.create_node("burst_sender")

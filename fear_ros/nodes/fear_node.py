@@ -242,7 +242,10 @@ class FearNode(FearRosNode):
             self._training_turn()
 
     def _take_record(self, source: str, record: StepRecord) -> None:
-        """Label and score one record; its fear update now (exact) or owed (pipelined)."""
+        """Score and label one record; its fear update now (exact) or owed (pipelined)."""
+        # The danger goes out first: labelling a catastrophe fsyncs its window to the danger log (0.2-2 ms here),
+        # and the score does not depend on the labels.
+        self._publish_danger(source, record)
         learner = self.learner
         if record.gap_before:
             learner.buffers.interrupt(source)
@@ -257,7 +260,6 @@ class FearNode(FearRosNode):
                 self.command_danger_log.append(dangerous_pairs)
         self.labelled[source] = record.index
         self.last_record_time = time.monotonic()
-        self._publish_danger(source, record)
         if record.event == StepEvent.RESET:
             return
         self.steps += 1
