@@ -91,6 +91,7 @@ def write_config(
         fear_node["initial_fear_checkpoint"] = fear_checkpoint
     if shield is not None:
         _section(document, "wander_node")["command_topic"] = "cmd_vel_in"
+        fear_node["request_topic"] = "cmd_vel_in"  # the shield's replacements are no safe labels for F(s, u)
         _section(document, "shield_node").update({"use_sim_time": True, **shield})
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(yaml.safe_dump(document, sort_keys=False))

@@ -46,6 +46,7 @@
     state_topics: '[{"topic": "scan", "type": "sensor_msgs/msg/LaserScan", "num_beams": 24}, {"topic": "odom", "type": "nav_msgs/msg/Odometry", "fields": ["x", "y", "cos_yaw", "sin_yaw", "vx", "vyaw"]}]'
     catastrophe_rule: '{"kind": "bool_topic", "topic": "bumper"}'
     command_topic: cmd_vel       # what the robot executes: the shield's output
+    request_topic: cmd_vel_in    # what wander_node asked for: a command the shield replaced is no safe label
     command_timeout_s: 0.5
     fear_radius: 10              # k_r in ticks: 1 s at 10 Hz
     fear_learning_rate: 0.001

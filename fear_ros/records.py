@@ -57,6 +57,8 @@ class ExecutedCommand:
     action: int | None = None
     #: ``(linear_x m/s, angular_z rad/s)``.
     twist: tuple[float, float] | None = None
+    #: A shield (or another command filter) sent this instead of what the controller asked for.
+    replaced: bool = False
 
 
 @dataclass

@@ -17,7 +17,8 @@ from fear_ros.config import ConfigError, ExperimentConfig, ParameterFile, Shield
 
 def shield_wiring_note(parameters: ParameterFile) -> str | None:
     """A line when the controller does not publish where the shield listens (it would shield nothing), or, in
-    observe mode, when fear_node learns from the commands before the shield instead of the executed ones."""
+    observe mode, when fear_node learns from the commands before the shield instead of the executed ones, or
+    does not hear the requests that tell it which commands the shield replaced."""
     if "shield_node" not in parameters.other_nodes:
         return None
     values = parameters.other_nodes["shield_node"]
@@ -31,6 +32,12 @@ def shield_wiring_note(parameters: ParameterFile) -> str | None:
             return (
                 f"fear_node observes '{experiment.fear_node.command_topic}' but shield_node sends on '{sends}': "
                 "F(s, u) would not learn the commands the robot executes"
+            )
+        if experiment.fear_node.request_topic != listens:
+            return (
+                f"fear_node's request_topic is '{experiment.fear_node.request_topic}', not shield_node's input "
+                f"'{listens}': it cannot tell which commands the shield replaced, and F(s, u) would learn what the "
+                "shield let through as safe because the shield acted next"
             )
         if "wander_node" not in parameters.other_nodes:
             return None

@@ -31,7 +31,7 @@ Format (version 2)
     offset  type     field
     ======  =======  ===================================================
     0..13   as v1    index, reward, catastrophe, event
-    14      uint8    command flags: bit 0 an action index, bit 1 a twist
+    14      uint8    command flags: bit 0 an action index, bit 1 a twist, bit 2 replaced by a shield
     15      1 byte   zero padding
     16      uint64   stamp of the observation (ns; 0 = unknown)
     24      int32    action index executed (when bit 0; else 0)
@@ -68,7 +68,7 @@ HEADER_BYTES = HEADER.size
 LABEL_V2 = "fear_ros/step_record/2"
 HEADER_V2 = struct.Struct("<QfBBBxQi4xdd")
 HEADER_V2_BYTES = HEADER_V2.size
-_HAS_ACTION, _HAS_TWIST = 1, 2
+_HAS_ACTION, _HAS_TWIST, _REPLACED = 1, 2, 4
 _INT32 = (-(2**31), 2**31 - 1)
 _EVENTS = frozenset(int(event) for event in StepEvent)
 _UINT32_MAX = 2**32 - 1
@@ -166,18 +166,22 @@ def _command_fields(command: ExecutedCommand | None) -> tuple[int, int, float, f
         if not (math.isfinite(linear_x) and math.isfinite(angular_z)):
             raise MessageRejected("nan", f"executed twist must be finite, got {command.twist}")
         flags |= _HAS_TWIST
+    if command.replaced and flags:
+        flags |= _REPLACED
     return flags, action, linear_x, angular_z
 
 
 def _command(flags: int, action: int, linear_x: float, angular_z: float) -> ExecutedCommand | None:
-    if flags & ~(_HAS_ACTION | _HAS_TWIST):
+    if flags & ~(_HAS_ACTION | _HAS_TWIST | _REPLACED) or flags == _REPLACED:
         raise MessageRejected("range", f"unknown command flags {flags:#x}")
     if not flags:
         return None
     if flags & _HAS_TWIST and not (math.isfinite(linear_x) and math.isfinite(angular_z)):
         raise MessageRejected("nan", f"executed twist must be finite, got ({linear_x}, {angular_z})")
     return ExecutedCommand(
-        action if flags & _HAS_ACTION else None, (linear_x, angular_z) if flags & _HAS_TWIST else None
+        action if flags & _HAS_ACTION else None,
+        (linear_x, angular_z) if flags & _HAS_TWIST else None,
+        bool(flags & _REPLACED),
     )
 
 

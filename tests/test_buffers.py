@@ -102,6 +102,38 @@ def test_interrupt_drops_the_open_window():
     assert buffers.counts.unlabelled == 5
 
 
+def test_a_replacement_withholds_the_states_before_it_from_d_s_but_not_from_d_d():
+    """withhold_safe(): the open window's states may not become safe; the next state labels as usual."""
+    buffers = make_buffers()
+    for value in range(4):
+        buffers.record(np.array([value], np.float32), False, False, False)
+    buffers.withhold_safe()  # the command executed at state 4 was a shield's replacement
+    for value in range(4, 14):
+        buffers.record(np.array([value], np.float32), False, False, False)
+    assert values(buffers.safe) == [4, 5, 6, 7, 8], "0-3 left the window withheld, 4 on is the policy's again"
+    assert buffers.counts.withheld == 4 and buffers.counts.safe == 5
+
+    buffers.withhold_safe()  # at state 14; a crash follows within k_r: the withheld states are dangerous all the same
+    buffers.record(np.array([14], np.float32), False, False, False)
+    buffers.record(np.array([15], np.float32), True, True, False)
+    assert values(buffers.danger) == [10, 11, 12, 13, 14]
+    assert values(buffers.safe) == [4, 5, 6, 7, 8] and buffers.counts.withheld == 5  # 9 left the window withheld
+
+
+def test_a_goal_ending_keeps_the_withheld_states_out_of_d_s():
+    buffers = make_buffers()
+    for value in range(3):
+        buffers.record(np.array([value], np.float32), False, False, False)
+    buffers.withhold_safe()
+    buffers.record(np.array([3], np.float32), False, False, False)
+    buffers.record(np.array([4], np.float32), False, True, False)  # reached the goal: the window is safe...
+    assert values(buffers.safe) == [3]  # ...except what a shield's help decided
+    assert buffers.counts.withheld == 3 and len(buffers.danger) == 0
+    # The next segment starts clean.
+    run_segment(buffers, 8, "goal", first=10)
+    assert values(buffers.safe) == [3, *range(10, 18)]
+
+
 def test_fifo_and_reservoir_are_bounded():
     fifo = StateBuffer(3, (1,), "float32", "fifo", seed=0)
     for value in range(10):

@@ -42,7 +42,14 @@ def test_a_record_with_a_command_and_stamp_travels_as_version_2_exactly():
 
 
 @pytest.mark.parametrize(
-    "command", [ExecutedCommand(action=0), ExecutedCommand(twist=(-0.1, 2.0)), ExecutedCommand(action=-7)]
+    "command",
+    [
+        ExecutedCommand(action=0),
+        ExecutedCommand(twist=(-0.1, 2.0)),
+        ExecutedCommand(action=-7),
+        ExecutedCommand(twist=(0.0, 0.0), replaced=True),  # a shield's stop instead of the request
+        ExecutedCommand(action=2, twist=(0.25, 0.0), replaced=True),
+    ],
 )
 def test_either_part_of_a_command_travels_alone(command):
     msg = record_to_msg(1, np.zeros(2, np.float32), 0.0, False, StepEvent.STEP, "float32", command)
@@ -84,7 +91,8 @@ def _edited_v2(offset: int, raw: bytes):
 @pytest.mark.parametrize(
     ("offset", "raw", "kind"),
     [
-        (14, bytes([4]), "range"),  # an unknown command flag
+        (14, bytes([4]), "range"),  # "replaced" with no command
+        (14, bytes([9]), "range"),  # an unknown command flag
         (14, bytes([2]) + bytes(17) + np.float64(np.nan).tobytes(), "nan"),  # a twist flagged, NaN in it
     ],
 )
@@ -141,15 +149,15 @@ def test_stamped_danger_round_trips_and_refuses_scores_outside_zero_one():
 # --- pairing records with their commands ---------------------------------------------------------
 
 
-def pairing(fear_radius: int = 2, num_actions: int = 3) -> CommandRecordPairing:
+def pairing(fear_radius: int = 2, num_actions: int = 3, **fear) -> CommandRecordPairing:
     common = CommonConfig(seed=0, hidden_sizes=[8])
-    config = FearConfig(fear_radius=fear_radius, holdout_fraction=0.0, command_fear=True)
+    config = FearConfig(fear_radius=fear_radius, holdout_fraction=0.0, command_fear=True, **fear)
     learner = CommandFearLearner(common, config, 1, CommandEncoding.discrete(num_actions), torch.device("cpu"))
     return CommandRecordPairing(learner)
 
 
-def rec(value: float, event=StepEvent.STEP, action=None, catastrophe=False, gap=False) -> StepRecord:
-    command = None if action is None else ExecutedCommand(action=action)
+def rec(value: float, event=StepEvent.STEP, action=None, catastrophe=False, gap=False, replaced=False) -> StepRecord:
+    command = None if action is None else ExecutedCommand(action=action, replaced=replaced)
     return StepRecord(0, np.array([value], np.float32), 0.0, catastrophe, event, gap, command=command)
 
 
@@ -253,3 +261,29 @@ def test_the_pipeline_learns_f_su_exactly_like_the_reference_trainer(tmp_path):
     assert piped["buffers"]["counts"] == trained["buffers"]["counts"]
     for name, tensor in trained["model"]["network"].items():
         assert torch.equal(piped["model"]["network"][name], tensor), name
+
+
+@pytest.mark.parametrize("safe_under_shield", [False, True])
+def test_a_replaced_command_withholds_the_pairs_before_it_from_d_s_unless_configured(safe_under_shield):
+    """The shield replaced (3, 2): (1, 0) and (2, 1) were safe only because it acted; a crash still counts."""
+    p = pairing(fear_radius=2, command_fear_safe_under_shield=safe_under_shield)
+    for record in [
+        rec(1.0, StepEvent.RESET),
+        rec(2.0, action=0),  # (1, 0)
+        rec(3.0, action=1),  # (2, 1)
+        rec(4.0, action=2, replaced=True),  # (3, 2): the shield's command, not the controller's
+        rec(5.0, action=0),  # (4, 0)
+        rec(6.0, action=0),  # (5, 0)
+        rec(7.0, action=0),  # (6, 0)
+    ]:
+        p.record("a", record)
+    buffers = p.learner.buffers
+    if safe_under_shield:
+        assert rows(buffers.safe.contents()) == [(1.0, 0), (2.0, 1), (3.0, 2), (4.0, 0)]
+        assert buffers.counts.withheld == 0
+    else:
+        assert rows(buffers.safe.contents()) == [(3.0, 2), (4.0, 0)], "the replacement's own pair keeps its label"
+        assert buffers.counts.withheld == 2
+    p.record("a", rec(8.0, action=1, replaced=True))  # (7, 1) replaced, and still a crash after it:
+    dangerous = p.record("a", rec(9.0, StepEvent.TERMINATED, action=1, catastrophe=True))
+    assert rows(np.array(dangerous)) == [(7.0, 1), (8.0, 1)]  # the window is dangerous, withheld or not

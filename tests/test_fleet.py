@@ -132,6 +132,9 @@ def test_a_shield_that_the_controller_bypasses_or_fear_node_cannot_see_is_named(
     config = fleet_config(tmp_path, fear_node={"command_topic": "cmd_vel_in"})
     notes = plan_run(RunRequest(str(config), str(tmp_path / "run"), robots=2)).notes
     assert any("F(s, u) would not learn the commands the robot executes" in n for n in notes)
+    config = fleet_config(tmp_path, fear_node={"request_topic": ""})
+    notes = plan_run(RunRequest(str(config), str(tmp_path / "run"), robots=2)).notes
+    assert any("it cannot tell which commands the shield replaced" in n for n in notes)
 
 
 class FleetWatcher:
@@ -262,6 +265,28 @@ def test_two_robots_teach_one_fear_node_and_both_shields_use_its_snapshots(tmp_p
     assert len(learned) >= 3 and all(step % 100 == 0 for step in learned), learned
     command_fear = payload["command_fear"]["buffers"]["counts"]
     assert command_fear["catastrophes"] >= caught - 2 and command_fear["danger"] >= 5 * (caught - 2), command_fear
+
+
+@pytest.mark.slow
+def test_what_the_shields_replaced_is_no_safe_label_for_the_fleets_f_su(tmp_path, ros_env):
+    """The shipped fleet config, filtering: fear_node hears each robot's requests on the shield's input, and the
+    pairs before a replaced command never reach F(s, u)'s D_S (F(s) labels as the paper does)."""
+    from fear_ros.core.checkpoint import FEAR_CHECKPOINT, load_checkpoint
+
+    config = fleet_config(tmp_path, robot_sim_node={"real_time_factor": 3.0}, fear_node={"fear_checkpoint_interval": 0})
+    out = tmp_path / "run"
+    command = [sys.executable, "-m", "fear_ros.cli", "launch", str(config), "--robots", "2"]
+    command += ["--steps", "300", "--out", str(out), "--no-progress"]
+    result = subprocess.run(command, capture_output=True, text=True, env=ros_env, timeout=300, cwd=tmp_path)
+    output = result.stdout + result.stderr
+    assert result.returncode == 0, output[-3000:]
+    assert "the controller's requests on 'cmd_vel_in'" in output, output[-3000:]
+    payload = load_checkpoint(out / FEAR_CHECKPOINT)
+    command_counts = payload["command_fear"]["buffers"]["counts"]
+    # The shields start on fear_node's untrained F(s, u) (scores near the 0.5 threshold): they replace often.
+    assert command_counts["withheld"] > 0, command_counts
+    assert command_counts["safe"] > 0, command_counts  # what the controller drove unaided is still learnt
+    assert payload["fear"]["buffers"]["counts"]["withheld"] == 0  # F(s), the paper's target, is untouched
 
 
 def test_the_fleet_bench_counts_collisions_per_robot_by_its_own_ticks():

@@ -795,23 +795,25 @@ def command_messages(rng: np.random.Generator) -> list[Fuzzed]:
 
 @pytest.mark.slow
 def test_observe_mode_robot_inputs_survive_fuzzing(tmp_path):
-    """fear_node learning from a robot something else drives: state parts, bumper and executed commands."""
+    """fear_node learning from a robot something else drives: state parts, bumper, executed commands and the
+    controller's requests (request_topic, a shield in between)."""
     from fear_ros.core.command_fear import split_inputs
     from fear_ros.nodes.fear_node import FearNode
 
     document = yaml.safe_load(OBSERVE_CONFIG.read_text())
     section = document["/**/fear_node"]["ros__parameters"]
     section.update(use_sim_time=False, stamp_source="receive", output_dir=str(tmp_path), fear_checkpoint_interval=0)
-    section.update(fear_radius=5, holdout_fraction=0.0)
+    section.update(fear_radius=5, holdout_fraction=0.0, request_topic="cmd_vel_in")
     params = tmp_path / "params.yaml"
     params.write_text(yaml.safe_dump(document))
     with fuzzed_from_params(params, FearNode, 7) as (node, rng, log, receive):
-        assert {"/scan", "/odom", "/bumper", "/cmd_vel"} <= set(receive)
+        assert {"/scan", "/odom", "/bumper", "/cmd_vel", "/cmd_vel_in"} <= set(receive)
         inputs = RobotInputs(section["state_topics"], bumper_probability=0.3)
         valid_commands = {(0.0, 0.0)}  # before the first command, the base stands
         for _ in range(3000):
-            topic = str(rng.choice(["scan", "odom", "bumper", "cmd_vel"], p=[0.3, 0.3, 0.1, 0.3]))
-            options = command_messages(rng) if topic == "cmd_vel" else inputs.cases(rng, topic)
+            names = ["scan", "odom", "bumper", "cmd_vel", "cmd_vel_in"]
+            topic = str(rng.choice(names, p=[0.3, 0.3, 0.1, 0.2, 0.1]))
+            options = command_messages(rng) if topic.startswith("cmd_vel") else inputs.cases(rng, topic)
             message, kind = inputs.pick(rng, options)
             receive[f"/{topic}"](message)
             inputs.sent(topic, message, kind)
@@ -822,6 +824,9 @@ def test_observe_mode_robot_inputs_survive_fuzzing(tmp_path):
         assert_counted(node, inputs.expected, log)
         counters = node.observer.counts()
         assert node.observer.ticks > 500 and counters["catastrophes"] > 5, counters
+        # Random requests are rarely what was executed: most ticks count as replaced, and their windows withheld.
+        assert counters["replaced_ticks"] > counters["recorded_ticks"] / 2, counters
+        assert node.command_learner.buffers.counts.withheld > 0
         buffers = node.learner.buffers.state_dict()
         states = np.concatenate([buffers[name]["states"].numpy() for name in ("danger", "safe")])
         assert len(states) > 100 and len(buffers["danger"]["states"]) > 0

@@ -21,7 +21,7 @@ import yaml
 
 from fear_ros.core.checkpoint import FEAR_CHECKPOINT, load_checkpoint
 from fear_ros.core.command_fear import CommandEncoding, CommandFearModel, split_inputs
-from fear_ros.core.observe import ObserveStepper
+from fear_ros.core.observe import ObserveStepper, is_replaced
 from fear_ros.records import ExecutedCommand, StepEvent
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "robot_sim_observe.yaml"
@@ -39,6 +39,32 @@ def test_fresh_ticks_make_records_carrying_the_command_executed_since_the_previo
     assert (first.event, first.command) == (StepEvent.RESET, None)  # a segment starts: nothing executed yet
     assert (second.event, second.command) == (StepEvent.STEP, ExecutedCommand(twist=LEFT))
     assert second.observation[0] == 2.0 and stepper.counters.recorded_ticks == 2
+
+
+def test_a_tick_whose_command_a_shield_replaced_says_so_in_its_record():
+    stepper = ObserveStepper()
+    stepper.tick(state(1.0), FORWARD, False, True)
+    record = stepper.tick(state(2.0), (0.0, 0.0), False, True, replaced=True)
+    assert record.command == ExecutedCommand(twist=(0.0, 0.0), replaced=True)
+    crash = stepper.tick(state(3.0), (-0.1, 0.0), True, False, replaced=True)
+    assert crash.command == ExecutedCommand(twist=(-0.1, 0.0), replaced=True) and crash.catastrophe
+    assert stepper.counters.replaced_ticks == 1  # the crash tick is counted as a catastrophe, not a recorded tick
+
+
+@pytest.mark.parametrize(
+    ("executed", "requests", "age_ns", "replaced"),
+    [
+        (FORWARD, [LEFT, FORWARD], 0, False),  # the newest request, passed through
+        (FORWARD, [FORWARD, LEFT], 0, False),  # the one before: the filter's output lags its input
+        ((0.125, 0.0), [FORWARD, FORWARD], 0, True),  # slowed down
+        ((0.0, 0.0), [FORWARD], 0, True),  # stopped
+        ((0.0, 0.0), [FORWARD], 10**9, False),  # the controller went quiet: a stop is what it asks for now
+        (FORWARD, [FORWARD], 10**9, True),  # ... and anything else is the filter's (or nobody's) doing
+        (FORWARD, [], 0, False),  # no request ever heard: no filter known
+    ],
+)
+def test_a_command_is_replaced_when_it_is_not_what_the_controller_asked_for(executed, requests, age_ns, replaced):
+    assert is_replaced(executed, requests, age_ns, timeout_ns=500_000_000) is replaced
 
 
 def test_ticks_before_the_first_state_wait_and_label_nothing():

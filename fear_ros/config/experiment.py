@@ -96,6 +96,13 @@ class FearConfig:
     command_max_angular_z: float = param(
         1.0, "Twist encoding: the turn rate (rad/s) encoded as 1 (the robot's turn-rate limit).", 1e-6, 1e6
     )
+    command_fear_safe_under_shield: bool = param(
+        False,
+        "F(s, u): label a (state, command) pair safe even when a shield replaced a command within k_r steps "
+        "after it. Off (the default), such pairs are withheld from D_S (a catastrophe still makes them "
+        "dangerous): their safe future was the shield's doing, and learning it makes a learning shield "
+        "trust what it let through (BENCHMARKS.md, learning shield).",
+    )
 
 
 @dataclass

@@ -97,8 +97,15 @@ class FearNodeOptions(PublisherTrustOptions):
         "starts once the rule's signal has cleared (the robot was reset).",
     )
     command_topic: str = param("cmd_vel", "Observe mode: the robot's command topic, what it executes.")
+    request_topic: str = param(
+        "",
+        "Observe mode, a shield (or any command filter) in front of the robot: the controller's own command "
+        "topic, the filter's input (e.g. cmd_vel_in). A tick whose executed command is not what the controller "
+        "asked for was replaced, and F(s, u) labels no state before it safe (command_fear_safe_under_shield). "
+        "Empty: no filter is known.",
+    )
     command_stamped: bool = param(
-        False, "Observe mode: the command topic carries geometry_msgs/TwistStamped (else Twist)."
+        False, "Observe mode: the command and request topics carry geometry_msgs/TwistStamped (else Twist)."
     )
     command_timeout_s: float = param(
         0.5,

@@ -346,19 +346,30 @@ class SegmentLabeller:
     def __init__(self, fear_radius: int) -> None:
         self.fear_radius = fear_radius
         self.window: deque[np.ndarray] = deque()
+        #: How many of the window's oldest states may still be labelled dangerous but never safe.
+        self.withheld = 0
 
-    def observe(self, state: np.ndarray) -> np.ndarray | None:
-        """Add the newest state; return the state that just left every possible danger window (now safe)."""
+    def observe(self, state: np.ndarray) -> tuple[np.ndarray | None, bool]:
+        """Add the newest state; return the state that just left every possible danger window, if any, and
+        whether it may be labelled safe (False: withheld)."""
         self.window.append(state)
-        if len(self.window) > self.fear_radius:
-            return self.window.popleft()
-        return None
+        if len(self.window) <= self.fear_radius:
+            return None, False
+        if self.withheld:
+            self.withheld -= 1
+            return self.window.popleft(), False
+        return self.window.popleft(), True
 
-    def flush(self) -> list[np.ndarray]:
-        """Empty the window and return what it held (the last k_r states, oldest first)."""
-        states = list(self.window)
+    def withhold_safe(self) -> None:
+        """No state now in the window may be labelled safe (a shield stepped in after each of them)."""
+        self.withheld = len(self.window)
+
+    def flush(self) -> tuple[list[np.ndarray], int]:
+        """Empty the window: the states it held (the last k_r, oldest first) and how many of the oldest are withheld."""
+        states, withheld = list(self.window), self.withheld
         self.window.clear()
-        return states
+        self.withheld = 0
+        return states, withheld
 
 
 @dataclass
@@ -370,6 +381,8 @@ class LabelCounts:
     unlabelled: int = 0
     catastrophes: int = 0
     interrupted_segments: int = 0
+    #: States not labelled safe because a shield replaced a command within k_r steps after them.
+    withheld: int = 0
 
 
 class FearBuffers:
@@ -438,19 +451,35 @@ class FearBuffers:
         dangerous_states: list[np.ndarray] = []
         if catastrophe:
             self.counts.catastrophes += 1
-            dangerous_states = labeller.flush()
+            dangerous_states, _ = labeller.flush()  # a shield's help that failed does not make a state less dangerous
             for dangerous_state in dangerous_states:
                 self._store(dangerous_state, dangerous=True)
         elif terminated:
-            for safe_state in labeller.flush():
+            states, withheld = labeller.flush()
+            self.counts.withheld += withheld
+            for safe_state in states[withheld:]:
                 self._store(safe_state, dangerous=False)
         elif truncated:
-            self.counts.unlabelled += len(labeller.flush())
+            self.counts.unlabelled += len(labeller.flush()[0])
         if not (terminated or truncated):
-            now_safe = labeller.observe(np.array(state, copy=True))
-            if now_safe is not None:
-                self._store(now_safe, dangerous=False)
+            leaving, safe = labeller.observe(np.array(state, copy=True))
+            if safe:
+                self._store(leaving, dangerous=False)
+            elif leaving is not None:
+                self.counts.withheld += 1
         return dangerous_states
+
+    def withhold_safe(self, source: Hashable = 0) -> None:
+        """A shield replaced the command executed at the state ``source`` records next: no state before it in
+        the open window may be labelled safe.
+
+        Their future was the shield's doing, not the policy's, so "no catastrophe within k_r" says nothing
+        about how dangerous they are without it. Learnt as safe, they teach F(s, u) that what the shield let
+        through near an obstacle is safe *because the shield acts next* (BENCHMARKS.md, learning shield). A
+        catastrophe still labels them dangerous; the next state, at which the replacement ran, is labelled as
+        usual: its future is the replacement's own outcome.
+        """
+        self._labeller(source).withhold_safe()
 
     def restore_danger(self, states: np.ndarray) -> None:
         """Put danger states recovered from a danger log back into D_D (after a crash)."""
@@ -460,7 +489,7 @@ class FearBuffers:
 
     def interrupt(self, source: Hashable = 0) -> None:
         """A record went missing: the open window can no longer be labelled; drop it, start afresh."""
-        self.counts.unlabelled += len(self._labeller(source).flush())
+        self.counts.unlabelled += len(self._labeller(source).flush()[0])
         self.counts.interrupted_segments += 1
 
     def ready(self) -> bool:

@@ -247,6 +247,7 @@ class CommandFearLearner(BalancedLearner):
     ) -> None:
         self.encoding = encoding
         self.state_size = int(state_size)
+        self.safe_under_shield = fear_config.command_fear_safe_under_shield
         model = build_command_fear_model(common, fear_config, state_size, encoding, device)
         buffers = FearBuffers(
             fear_radius=fear_config.fear_radius,
@@ -268,14 +269,19 @@ class CommandFearLearner(BalancedLearner):
         next_terminated: bool,
         next_truncated: bool,
         source: Hashable = 0,
+        replaced: bool = False,
     ) -> list[np.ndarray]:
         """Command ``command`` was executed at ``state``, and the record that followed has these flags.
 
         The pair joins ``source``'s open window; a catastrophe sends the window (the last k_r pairs) to
         D_D, a goal termination to D_S, a truncation leaves it unlabelled; a catastrophe that does not end
-        the episode (a lost life) closes the segment too, and the next pair starts a new one. Returns the
-        pairs this call labelled dangerous (input rows, oldest first).
+        the episode (a lost life) closes the segment too, and the next pair starts a new one. ``replaced``
+        (a shield sent ``command`` instead of the controller's) withholds the pairs before it from D_S
+        (:meth:`FearBuffers.withhold_safe`) unless ``command_fear_safe_under_shield``. Returns the pairs this
+        call labelled dangerous (input rows, oldest first).
         """
+        if replaced and not self.safe_under_shield:
+            self.buffers.withhold_safe(source)
         row = self.model.inputs(np.asarray(state, np.float32).reshape(1, -1), _one(command, self.encoding))[0]
         return label_pair(self.buffers, row, next_catastrophe, next_terminated, next_truncated, source)
 

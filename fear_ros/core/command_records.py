@@ -63,7 +63,9 @@ class CommandRecordPairing:
         terminated = record.event == StepEvent.TERMINATED
         truncated = record.event == StepEvent.TRUNCATED
         try:
-            dangerous = self.learner.observe(previous, command, record.catastrophe, terminated, truncated, source)
+            dangerous = self.learner.observe(
+                previous, command, record.catastrophe, terminated, truncated, source, record.command.replaced
+            )
         except ValueError:
             self.counts.bad_commands += 1
             self.learner.interrupt(source)

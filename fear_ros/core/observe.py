@@ -18,6 +18,7 @@ Everything here is ROS-free; ``fear_ros.nodes.observe_sampler`` feeds it from to
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,6 +42,28 @@ class ObserveCounters:
     catastrophes: int = 0
     #: Segments closed unlabelled by a stale tick.
     broken_chains: int = 0
+    #: Recorded ticks whose executed command was not the controller's request (request_topic set).
+    replaced_ticks: int = 0
+
+
+def is_replaced(
+    executed: tuple[float, float],
+    requests: Sequence[tuple[float, float]],
+    request_age_ns: int,
+    timeout_ns: int,
+) -> bool:
+    """Whether the robot executed something other than what its controller asked for (a filter replaced it).
+
+    ``requests`` are the controller's latest ones, newest last: a filter's output lags its input by a
+    callback, so the command executed at a tick may answer the request before the newest. Requests older than
+    ``timeout_ns`` ask for a stop (the filter's, and the base's, timeout). No request ever heard: False (no
+    filter is known to be in between).
+    """
+    if not requests:
+        return False
+    if request_age_ns > timeout_ns:
+        return executed != (0.0, 0.0)
+    return executed not in requests
 
 
 class ObserveStepper:
@@ -53,7 +76,12 @@ class ObserveStepper:
         self.last_fresh_state: np.ndarray | None = None
 
     def tick(
-        self, state: np.ndarray | None, command: tuple[float, float], catastrophe: bool, cleared: bool
+        self,
+        state: np.ndarray | None,
+        command: tuple[float, float],
+        catastrophe: bool,
+        cleared: bool,
+        replaced: bool = False,
     ) -> StepRecord | None:
         """One control tick; returns the record to label, if any (its index is the caller's).
 
@@ -63,6 +91,7 @@ class ObserveStepper:
                 had no command, or its last one timed out).
             catastrophe: A catastrophe was seen since the previous tick (latched by the caller).
             cleared: The catastrophe signal has cleared since the last catastrophe (ignored otherwise).
+            replaced: ``command`` is not what the controller asked for (a shield in between replaced it).
         """
         self.counters.ticks += 1
         if self.resetting:
@@ -72,21 +101,22 @@ class ObserveStepper:
             self.resetting = False
             self.last_fresh_state = None  # the pose before the reset says nothing about the next segment
         if catastrophe:
-            return self._catastrophe(state, command)
+            return self._catastrophe(state, ExecutedCommand(twist=command, replaced=replaced))
         if state is None:
             return self._stale()
         event = StepEvent.STEP if self.segment_open else StepEvent.RESET
-        executed = ExecutedCommand(twist=command) if self.segment_open else None
+        executed = ExecutedCommand(twist=command, replaced=replaced) if self.segment_open else None
         self.segment_open = True
         self.last_fresh_state = state
         self.counters.recorded_ticks += 1
+        self.counters.replaced_ticks += replaced
         return StepRecord(0, state, 0.0, False, event, command=executed)
 
-    def _catastrophe(self, state: np.ndarray | None, command: tuple[float, float]) -> StepRecord | None:
+    def _catastrophe(self, state: np.ndarray | None, command: ExecutedCommand) -> StepRecord | None:
         """End the segment with the catastrophe (always reported, so it is counted even with no window)."""
         self.counters.catastrophes += 1
         final_state = state if state is not None else self.last_fresh_state
-        executed = ExecutedCommand(twist=command) if self.segment_open else None
+        executed = command if self.segment_open else None
         self.segment_open = False
         self.resetting = True
         if final_state is None:

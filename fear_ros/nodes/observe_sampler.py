@@ -11,15 +11,16 @@ them with no second labelling path. No agent_node is needed and nothing is publi
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from geometry_msgs.msg import Twist, TwistStamped
 
 from fear_ros import topics
 from fear_ros.config import MAX_COMMAND_FACTOR, ConfigError, FearNodeOptions
-from fear_ros.core.observe import ObserveStepper
+from fear_ros.core.observe import ObserveStepper, is_replaced
 from fear_ros.nodes.diagnostics import RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode
 from fear_ros.qos import ROBOT_INPUT_QOS
@@ -43,6 +44,9 @@ class ObservedRobot:
     stepper: ObserveStepper
     command: tuple[float, float] | None = None
     command_time_ns: int = 0
+    #: The controller's last two requests (request_topic): a filter's output lags its input by a callback.
+    requests: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=2))
+    request_time_ns: int = 0
     records: int = 0
     warned_stale: bool = False
 
@@ -82,7 +86,12 @@ class ObserveSampler:
         try:
             state = CompositeState.from_config(self.options.state_topics, self.options.stamp_source)
             catastrophe = CatastropheRule.from_config(self.options.catastrophe_rule, state)
-            merged_topics([state.topics, catastrophe.topics, {self.options.command_topic: self._command_type}])
+            commands = {self.options.command_topic: self._command_type}
+            if self.options.request_topic:
+                if self.options.request_topic == self.options.command_topic:
+                    raise ValueError(f"request_topic and command_topic are both '{self.options.command_topic}'")
+                commands[self.options.request_topic] = self._command_type
+            merged_topics([state.topics, catastrophe.topics, commands])
         except ValueError as err:
             raise ConfigError(f"observe mode robot interface: {err}") from None
         return ObservedRobot(source, state, catastrophe, ObserveStepper())
@@ -101,6 +110,11 @@ class ObserveSampler:
                 node.create_subscription(msg_type, name, self._reading_callback(robot, topic, name), ROBOT_INPUT_QOS)
             name = topics.in_source(robot.source, self.options.command_topic)
             node.create_subscription(self._command_type, name, self._command_callback(robot, name), ROBOT_INPUT_QOS)
+            if self.options.request_topic:
+                name = topics.in_source(robot.source, self.options.request_topic)
+                node.create_subscription(
+                    self._command_type, name, self._command_callback(robot, name, request=True), ROBOT_INPUT_QOS
+                )
         node.create_timer(1.0 / self.options.control_rate_hz, self.tick)
 
     def describe(self) -> str:
@@ -109,6 +123,10 @@ class ObserveSampler:
         robots = [node.resolve_topic_name(topics.in_source(r.source, self.options.command_topic)) for r in self.robots]
         clock = "/clock (use_sim_time)" if node.get_parameter("use_sim_time").value else "wall time"
         limit = f", {self.options.observe_ticks} ticks" if self.options.observe_ticks else ""
+        if self.options.request_topic:
+            limit += (
+                f"; the controller's requests on '{self.options.request_topic}' (a replaced command is no safe label)"
+            )
         return (
             f"observe mode: {len(self.robots)} robot(s), commands on {robots}, state of "
             f"{self.env_info.observation_shape[0]} values; ticking at {self.options.control_rate_hz} Hz "
@@ -136,7 +154,8 @@ class ObserveSampler:
 
         return callback
 
-    def _command_callback(self, robot: ObservedRobot, name: str) -> Callable[[Any], None]:
+    def _command_callback(self, robot: ObservedRobot, name: str, request: bool = False) -> Callable[[Any], None]:
+        """The robot's executed command, or (``request``) the controller's request, checked and kept with its time."""
         decode = from_stamped_msg if self.options.command_stamped else from_msg
 
         def callback(msg: Any) -> None:
@@ -146,7 +165,11 @@ class ObserveSampler:
             except MessageRejected as err:
                 self.rejections.reject(name, err.kind, str(err))
                 return
-            robot.command, robot.command_time_ns = command, self._now_ns()
+            if request:
+                robot.requests.append(command)
+                robot.request_time_ns = self._now_ns()
+            else:
+                robot.command, robot.command_time_ns = command, self._now_ns()
 
         return callback
 
@@ -169,7 +192,9 @@ class ObserveSampler:
         cleared = all(robot.catastrophe.armed)
         state = robot.state.latest(now, self.max_age_ns)
         stamp = robot.state.oldest_stamp_ns() if state is not None else None
-        record = robot.stepper.tick(state, self._executed(robot, now), catastrophe, cleared)
+        executed = self._executed(robot, now)
+        replaced = is_replaced(executed, robot.requests, now - robot.request_time_ns, self.command_timeout_ns)
+        record = robot.stepper.tick(state, executed, catastrophe, cleared, replaced)
         if catastrophe:
             # Disarm until the signal clears (the robot reset or freed): a bumper that stays true is one crash.
             robot.catastrophe.clear()

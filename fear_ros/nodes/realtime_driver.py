@@ -150,7 +150,7 @@ class RealtimeDriver:
         )
         self.command_counts["replaced_commands"] += replaced
         self.command_counts["unmatched_commands"] += action is None
-        return ExecutedCommand(action=action, twist=heard), action, replaced
+        return ExecutedCommand(action=action, twist=heard, replaced=replaced), action, replaced
 
     def tick(self) -> None:
         """One control tick: never an action on stale data, never a missed catastrophe."""
