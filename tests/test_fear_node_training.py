@@ -138,6 +138,25 @@ def test_pipelined_scores_a_queued_burst_at_once_and_trains_the_owed_steps_in_be
     node.destroy_node()
 
 
+def test_a_queued_burst_is_scored_before_its_windows_are_fsynced_and_trained_on_only_after(fear_node):
+    """The env publishes its reset right after a catastrophe: that record's danger must not wait for the fsync
+    either, and no fear update may run on a window that is not on disk yet."""
+    node, _, _, dangers = fear_node("pipelined")
+    logged: list[tuple[int, int, int]] = []  # (dangers published, fear updates, log entries before) per append
+    append = node.danger_log.append
+    node.danger_log.append = lambda states: (
+        logged.append((len(dangers), node.trained_steps, node.danger_log.entries)),
+        append(states),
+    )
+    publish_burst(node, 10)  # catastrophes at records 5 and 10, all ten queued
+    spin_until(node, lambda: node.steps > 0)
+    assert logged == [(10, 0, 0), (10, 0, 1)], "both windows after every queued danger, before any update"
+    assert node.trained_steps == 1 and node.learner.buffers.counts.danger == 4  # k_r = 2 states per window
+    node.save()
+    assert node.danger_log.entries == 2
+    node.destroy_node()
+
+
 def test_pipelined_owes_at_most_max_training_debt_steps_and_counts_what_it_skipped(fear_node, monkeypatch):
     monkeypatch.setattr("fear_ros.nodes.fear_node.MAX_TRAINING_DEBT", 10)
     node, _, _, dangers = fear_node("pipelined")

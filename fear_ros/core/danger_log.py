@@ -1,8 +1,9 @@
-"""An append-only, fsynced log of danger states: each catastrophe's window is durable the moment it is labelled.
+"""An append-only, fsynced log of danger states: each catastrophe's window is durable before anything learns from it.
 
 Checkpoints come every N steps; danger states are too rare and too valuable to wait for the next one.
-The fear node appends every catastrophe's k_r danger states here at once (one entry per catastrophe)
-and, on restart, replays the entries its checkpoint does not already hold into D_D.
+The fear node appends every catastrophe's k_r danger states here (one entry per catastrophe) before its
+next fear update or checkpoint, once the records already queued are scored, and, on restart, replays the
+entries its checkpoint does not already hold into D_D.
 
 File layout: a header (``MAGIC``, a 4-byte length, then JSON with the state shape and dtype), then
 entries of ``ENTRY_MAGIC``, state count (u32), CRC-32 of the payload (u32) and the payload (the

@@ -24,6 +24,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import numpy as np
 from geometry_msgs.msg import Vector3Stamped
 from rclpy.clock import Clock, ClockType
 from std_msgs.msg import Float32, Float32MultiArray, UInt64
@@ -101,6 +102,8 @@ class FearNode(FearRosNode):
             self.training_timer.cancel()
         # The agent waits, when it stops, until the last record it acted on is labelled here.
         self.labelled: dict[str, int] = {}
+        #: Danger windows labelled but not yet fsynced, with their log (see _log_windows).
+        self.unlogged_windows: list[tuple[DangerLog, list[np.ndarray]]] = []
         self.labelled_published: dict[str, int] = {}
         self.labelled_publishers = {
             source: self.create_publisher(UInt64, topics.in_source(source, topics.LABELLED_RECORD), LATCHED_QOS)
@@ -253,22 +256,34 @@ class FearNode(FearRosNode):
         truncated = record.event == StepEvent.TRUNCATED
         dangerous = learner.record(record.observation, record.catastrophe, terminated, truncated, source)
         if dangerous:
-            self.danger_log.append(dangerous)
+            self.unlogged_windows.append((self.danger_log, dangerous))
         if self.command_pairing is not None:
             dangerous_pairs = self.command_pairing.record(source, record)
             if dangerous_pairs:
-                self.command_danger_log.append(dangerous_pairs)
+                self.unlogged_windows.append((self.command_danger_log, dangerous_pairs))
         self.labelled[source] = record.index
         self.last_record_time = time.monotonic()
         if record.event == StepEvent.RESET:
             return
         self.steps += 1
         if self.training_timer is None:
+            self._log_windows()
             self._train_step()  # exact: this record's update before the next record, as the trainer does
         else:
             self._owe_training_step()
         if is_due(self.steps, self.options.fear_checkpoint_interval):
             self.save()
+
+    def _log_windows(self) -> None:
+        """Make the danger windows labelled since the last call durable (fsynced to their danger logs).
+
+        Called before any fear update, any checkpoint and, pipelined, once the queued records are scored: the
+        record after a catastrophe (the env's reset, published at once) then gets its danger without waiting
+        for the fsync (0.2-2 ms here). No update ever trains on a window that is not on disk.
+        """
+        for log, window in self.unlogged_windows:
+            log.append(window)
+        self.unlogged_windows.clear()
 
     def _train_step(self) -> None:
         """The next owed step's fear update (and F(s, u)'s); its snapshot when that step is a sync step."""
@@ -310,6 +325,7 @@ class FearNode(FearRosNode):
                 source.take_queued()
         finally:
             self.taking_queued = False
+        self._log_windows()
         if self.trained_steps < self.steps:
             self._train_step()
         if self.trained_steps < self.steps:
@@ -411,6 +427,7 @@ class FearNode(FearRosNode):
         """Checkpoint the buffers and model (the danger buffer is the run's most valuable data)."""
         if self.learner is None:
             return
+        self._log_windows()  # the checkpoint counts the danger log's entries: every labelled window is one
         document = experiment_to_dict(ExperimentConfig(common=self.common, fear=self.config))
         command_state = None
         if self.command_learner is not None:
