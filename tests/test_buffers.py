@@ -24,6 +24,12 @@ def run_segment(buffers: FearBuffers, length: int, ending: str, first: int = 0, 
     )
 
 
+def step_through(buffers: FearBuffers, states: range) -> None:
+    """Records of these states, none ending the segment."""
+    for value in states:
+        buffers.record(np.array([value], np.float32), False, False, False)
+
+
 def values(buffer: StateBuffer) -> list[int]:
     return sorted(int(v) for v in buffer.contents()[:, 0])
 
@@ -93,8 +99,7 @@ def test_sources_keep_separate_segments():
 
 def test_interrupt_drops_the_open_window():
     buffers = make_buffers()
-    for value in range(7):
-        buffers.record(np.array([value], np.float32), False, False, False)
+    step_through(buffers, range(7))
     buffers.interrupt()
     buffers.record(np.array([50], np.float32), True, True, False)
     assert values(buffers.danger) == []
@@ -105,11 +110,9 @@ def test_interrupt_drops_the_open_window():
 def test_a_replacement_withholds_the_states_before_it_from_d_s_but_not_from_d_d():
     """withhold_safe(): the open window's states may not become safe; the next state labels as usual."""
     buffers = make_buffers()
-    for value in range(4):
-        buffers.record(np.array([value], np.float32), False, False, False)
+    step_through(buffers, range(4))
     buffers.withhold_safe()  # the command executed at state 4 was a shield's replacement
-    for value in range(4, 14):
-        buffers.record(np.array([value], np.float32), False, False, False)
+    step_through(buffers, range(4, 14))
     assert values(buffers.safe) == [4, 5, 6, 7, 8], "0-3 left the window withheld, 4 on is the policy's again"
     assert buffers.counts.withheld == 4 and buffers.counts.safe == 5
 
@@ -122,8 +125,7 @@ def test_a_replacement_withholds_the_states_before_it_from_d_s_but_not_from_d_d(
 
 def test_a_goal_ending_keeps_the_withheld_states_out_of_d_s():
     buffers = make_buffers()
-    for value in range(3):
-        buffers.record(np.array([value], np.float32), False, False, False)
+    step_through(buffers, range(3))
     buffers.withhold_safe()
     buffers.record(np.array([3], np.float32), False, False, False)
     buffers.record(np.array([4], np.float32), False, True, False)  # reached the goal: the window is safe...
