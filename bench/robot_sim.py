@@ -5,10 +5,10 @@ only, composed in one process on simulated time. Collisions are the catastrophes
 IF-DQN learning behind the run-time shield (``config/robot_sim_shield.yaml``: fear_node also learns
 F(s, u), shield_node filters the agent's commands with its snapshots), storing the executed command
 (``if_shielded``) or also a penalised proposed one (``if_shielded_penalty``, HIRL's blocker);
-``if_shielded_safe_labels`` is ``if_shielded`` with ``command_fear_safe_under_shield`` (F(s, u) labels the
-pairs before a replaced command safe, as before stop 16). ``if_shielded_pretrained`` is the deployment
-bench/shield.py measures: the shield starts from a fear.pt learnt beforehand from another controller's
-driving (``--shield-fear``, e.g. bench/shield.py's phase 1, with ``--shield-threshold`` from
+``if_shielded_withheld`` is ``if_shielded`` with ``command_fear_safe_under_shield`` off (the pairs before a
+replaced command withheld from F(s, u)'s D_S; the config learns them as safe). ``if_shielded_pretrained`` is
+the deployment bench/shield.py measures: the shield starts from a fear.pt learnt beforehand from another
+controller's driving (``--shield-fear``, e.g. bench/shield.py's phase 1, with ``--shield-threshold`` from
 ``fear-ros shield-threshold``) and keeps it (frozen), while the agent's
 own fear_node learns F(s) from scratch as IF-DQN alone does.
 
@@ -43,15 +43,15 @@ AGENTS = {
         {"replaced_command_penalty": 1.0},
     ),
     "if_shielded_pretrained": ("IF-DQN behind a shield trained beforehand (frozen)", SHIELD_CONFIG, True, {}),
-    "if_shielded_safe_labels": (
-        "IF-DQN behind the shield, F(s, u) learning the shield's help as safety",
+    "if_shielded_withheld": (
+        "IF-DQN behind the shield, the pairs before a replacement withheld from F(s, u)'s D_S",
         SHIELD_CONFIG,
         True,
         {},
     ),
 }
 #: fear_node overrides per agent (the rest keep the config's).
-FEAR_OVERRIDES = {"if_shielded_safe_labels": {"command_fear_safe_under_shield": True}}
+FEAR_OVERRIDES = {"if_shielded_withheld": {"command_fear_safe_under_shield": False}}
 #: Agents whose shield starts from ``--shield-fear`` and takes no snapshots.
 PRETRAINED_SHIELD = ("if_shielded_pretrained",)
 COLORS = {
@@ -60,7 +60,7 @@ COLORS = {
     "if_shielded": "tab:green",
     "if_shielded_penalty": "tab:purple",
     "if_shielded_pretrained": "tab:olive",
-    "if_shielded_safe_labels": "tab:gray",
+    "if_shielded_withheld": "tab:gray",
 }
 
 

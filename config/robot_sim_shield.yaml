@@ -50,6 +50,10 @@
     command_encoding: twist
     command_max_linear_x: 0.5    # the robot's limits (robot_sim_node max_linear_speed, max_angular_speed)
     command_max_angular_z: 2.0
+    # A shield learning from scratch in front of a learning agent replaces most of its commands: withholding
+    # the ticks before each replacement from D_S (the default) left F(s, u) 1-4k safe pairs of 15k ticks and
+    # the agent no progress (return 0.1 against 1.9, BENCHMARKS.md). Here the help is learnt as safety.
+    command_fear_safe_under_shield: true
 /**/shield_node:
   ros__parameters:
     use_sim_time: true

@@ -787,3 +787,34 @@ def test_an_observe_plan_has_no_agent_and_ends_with_fear_node(tmp_path):
     assert [spec.executable for spec in plan.nodes] == ["robot_sim_node", "fear_node", "wander_node"]
     assert plan.observing and plan.final_node == "fear_node"
     assert plan.experiment.fear_node.observe_ticks == 77
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("safe_under_shield", [True, False], ids=["as_shipped", "withheld"])
+def test_an_agent_behind_a_shield_tells_fear_node_which_commands_were_replaced(tmp_path, ros_env, safe_under_shield):
+    """config/robot_sim_shield.yaml through fear-ros launch --composed: agent_node's records carry "replaced", and
+    F(s, u) withholds the pairs before each replacement unless command_fear_safe_under_shield (as shipped)."""
+    import json
+    import subprocess
+    import sys
+
+    from fear_ros.core.checkpoint import FEAR_CHECKPOINT, load_checkpoint
+
+    document = yaml.safe_load((REPO / "config" / "robot_sim_shield.yaml").read_text())
+    document["/**/robot_sim_node"]["ros__parameters"]["real_time_factor"] = 4.0
+    document["/**/fear_node"]["ros__parameters"]["command_fear_safe_under_shield"] = safe_under_shield
+    config = tmp_path / "shield.yaml"
+    config.write_text(yaml.safe_dump(document))
+    out = tmp_path / "run"
+    command = [sys.executable, "-m", "fear_ros.cli", "launch", str(config), "--composed", "--steps", "200"]
+    command += ["--out", str(out), "--no-progress"]
+    result = subprocess.run(command, capture_output=True, text=True, env=ros_env, timeout=300, cwd=tmp_path)
+    assert result.returncode == 0, (result.stdout + result.stderr)[-3000:]
+    replaced = json.loads((out / "summary.json").read_text())["replaced_commands"]
+    counts = load_checkpoint(out / FEAR_CHECKPOINT)["command_fear"]["buffers"]["counts"]
+    # The shield starts with no F(s, u), then fear_node's untrained one: it replaces from the first ticks.
+    assert replaced > 0
+    if safe_under_shield:
+        assert counts["withheld"] == 0 and counts["safe"] > 0, counts
+    else:
+        assert counts["withheld"] > 0, counts
