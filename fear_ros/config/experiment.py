@@ -101,7 +101,8 @@ class FearConfig:
         "F(s, u): label a (state, command) pair safe even when a shield replaced a command within k_r steps "
         "after it. Off (the default), such pairs are withheld from D_S (a catastrophe still makes them "
         "dangerous): their safe future was the shield's doing, and learning it makes a learning shield "
-        "trust what it let through (BENCHMARKS.md, learning shield).",
+        "trust what it let through (BENCHMARKS.md, learning shield). Turn it on for a shield that learns from "
+        "scratch and replaces most commands: withheld, F(s, u) gets too few safe pairs (robot_sim_shield.yaml).",
     )
 
 
