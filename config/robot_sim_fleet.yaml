@@ -46,7 +46,11 @@
     state_topics: '[{"topic": "scan", "type": "sensor_msgs/msg/LaserScan", "num_beams": 24}, {"topic": "odom", "type": "nav_msgs/msg/Odometry", "fields": ["x", "y", "cos_yaw", "sin_yaw", "vx", "vyaw"]}]'
     catastrophe_rule: '{"kind": "bool_topic", "topic": "bumper"}'
     command_topic: cmd_vel       # what the robot executes: the shield's output
-    request_topic: cmd_vel_in    # what wander_node asked for: a command the shield replaced is no safe label
+    request_topic: cmd_vel_in    # what wander_node asked for: fear_node counts the shield's replacements
+    # The shields learn from scratch and replace half of the commands: withholding the ticks before each
+    # replacement from D_S would leave F(s, u) too few safe pairs (BENCHMARKS.md, "A learning shield that does
+    # not learn from its own help"). Starting the shields from a trained fear.pt, set it to false.
+    command_fear_safe_under_shield: true
     command_timeout_s: 0.5
     fear_radius: 10              # k_r in ticks: 1 s at 10 Hz
     fear_learning_rate: 0.001
