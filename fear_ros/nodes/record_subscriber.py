@@ -33,9 +33,10 @@ class RecordSubscriber:
     it is decoded, counting the refusal itself.
 
     Both subscriptions are made here, when the node starts, not once env_info arrives: in one process
-    the middleware hands a record to its subscriptions in the order they were made, so nodes built
-    in the run plan's order (fear_node, shield_node, agent_node) see each record in that order, on
-    every run. Made in the env_info callbacks, the order was whichever env_info was delivered first:
+    Fast DDS handed a record to its subscriptions in the order they were made (traced in composed runs;
+    the order is the middleware's, not an rclpy promise), so nodes built in the run plan's order
+    (fear_node, shield_node, agent_node) see each record in that order. Made in the env_info
+    callbacks, the order was whichever env_info was delivered first:
     in half the composed runs the agent acted and trained before fear_node scored the record, and
     the danger came ~1.3 ms later (BENCHMARKS.md §2). Records that arrive before env_info are held,
     at most a record queue's depth of them, and decoded once it comes.
