@@ -157,6 +157,31 @@ def test_a_queued_burst_is_scored_before_its_windows_are_fsynced_and_trained_on_
     node.destroy_node()
 
 
+def test_records_before_env_info_and_those_queued_meanwhile_are_labelled_in_publication_order(tmp_path, monkeypatch):
+    """Composed, env_info can come after the first records (the record subscription exists from the start): the
+    held ones are handed on first, and what queued meanwhile (a training turn takes it) after them, none lost."""
+    from fear_ros.nodes.node_main import FearRosNode
+
+    monkeypatch.setattr(FearRosNode, "composed", True)
+    params = {"fear_sync": "pipelined", "fear_radius": 2, "fear_batch_size": 2, "fear_warmup_steps": 0}
+    rclpy.init(args=ros_arguments("fear_training", {**params, "output_dir": str(tmp_path)}))
+    try:
+        from fear_ros.nodes.fear_node import FearNode
+
+        node = FearNode()
+        receive = {s.topic_name: s.callback for s in node.subscriptions}
+        feed(receive["/step_record"], 10)  # held: env_info not known yet
+        publish_burst(node, 10, start=11)  # queued in the subscription meanwhile
+        receive["/env_info"](env_info_to_msg(INFO))
+        spin_until(node, lambda: node.steps == 16 and node.trained_steps == node.steps)
+        stats = node.sources[0].assembler.stats
+        assert (stats.released, stats.duplicates, stats.lost) == (20, 0, 0)
+        assert node.learner.buffers.counts.catastrophes == 4  # records 5, 10, 15 and 20
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+
+
 def test_pipelined_owes_at_most_max_training_debt_steps_and_counts_what_it_skipped(fear_node, monkeypatch):
     monkeypatch.setattr("fear_ros.nodes.fear_node.MAX_TRAINING_DEBT", 10)
     node, _, _, dangers = fear_node("pipelined")

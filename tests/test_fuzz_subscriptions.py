@@ -345,9 +345,10 @@ def test_record_topics_survive_fuzzing(ros, node_name, info, keep_order):
     on_record = subscriber.on_record
     subscriber.on_record = lambda source, record: (released.append(record), on_record(source, record))
 
-    extra = {"/fear_model", "/labelled_record"} if node_name == "agent_node" else set()
-    assert set(callbacks(node)) == {"/env_info", "/step_record"} | extra, "every subscription is fuzzed below"
+    initial = {"/env_info"} | ({"/fear_model", "/labelled_record"} if node_name == "agent_node" else set())
+    assert set(callbacks(node)) == initial
     callbacks(node)["/env_info"](env_info_to_msg(info))
+    assert set(callbacks(node)) == initial | {"/step_record"}, "every subscription is fuzzed below"
     receive = callbacks(node)
 
     records, published = record_stream(info, 240, rng)
@@ -411,11 +412,17 @@ def test_record_topics_survive_fuzzing(ros, node_name, info, keep_order):
 
 
 @pytest.mark.parametrize("node_name", ["fear_node", "agent_node"])
-def test_records_before_env_info_are_held_until_it_comes(ros, node_name):
-    """The record subscription exists from the start; what arrives before env_info waits, a queue's depth of it."""
+def test_records_before_env_info_are_held_until_it_comes(ros, node_name, monkeypatch):
+    """Composed, the record subscription exists from the start; what arrives before env_info waits, a queue's
+    depth of it. In a process of its own the subscription is made with env_info (the env's start-up barrier)."""
+    from fear_ros.nodes.node_main import FearRosNode
     from fear_ros.qos import STEP_QOS
 
     ros()
+    alone, _ = build(node_name, VECTOR_INFO)
+    assert "/step_record" not in callbacks(alone)
+    alone.destroy_node()
+    monkeypatch.setattr(FearRosNode, "composed", True)
     rng = np.random.default_rng([SEED, len(node_name), 7])
     node, subscriber = build(node_name, VECTOR_INFO)
     log = watch_rejections(node)

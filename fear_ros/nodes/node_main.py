@@ -48,6 +48,8 @@ class FearRosNode(Node):
     load_failed: bool = False
     #: True if a subscription callback takes MessageInfo (the EventsExecutor cannot call those).
     needs_message_info: bool = False
+    #: True while :func:`run_nodes` builds several nodes for one executor (a composed process).
+    composed: bool = False
 
     def declare_experiment(
         self, section: type[Section], options: type[Options]
@@ -195,6 +197,7 @@ def run_nodes(
     previous_sigint = signal.signal(signal.SIGINT, StopRequest.handle_signal)
     nodes: list[FearRosNode] = []
     code = 0
+    FearRosNode.composed = len(factories) > 1
     try:
         for factory in factories:
             if StopRequest.requested:
@@ -208,6 +211,7 @@ def run_nodes(
         print(f"[fear_ros] fatal: {err}", file=sys.stderr)
         code = 2
     finally:
+        FearRosNode.composed = False
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut a checkpoint short
         for node in reversed(nodes):
             if not node.load_failed:

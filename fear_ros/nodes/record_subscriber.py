@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable
+from typing import Any
 
 from rclpy.node import Node
 from std_msgs.msg import String, UInt8MultiArray
@@ -32,14 +33,18 @@ class RecordSubscriber:
     (the node's :class:`~fear_ros.nodes.publisher_guard.PublisherGuard`), may refuse a message before
     it is decoded, counting the refusal itself.
 
-    Both subscriptions are made here, when the node starts, not once env_info arrives: in one process
-    Fast DDS handed a record to its subscriptions in the order they were made (traced in composed runs;
-    the order is the middleware's, not an rclpy promise), so nodes built in the run plan's order
-    (fear_node, shield_node, agent_node) see each record in that order. Made in the env_info
-    callbacks, the order was whichever env_info was delivered first:
-    in half the composed runs the agent acted and trained before fear_node scored the record, and
-    the danger came ~1.3 ms later (BENCHMARKS.md §2). Records that arrive before env_info are held,
-    at most a record queue's depth of them, and decoded once it comes.
+    In a composed process (``FearRosNode.composed``) the record subscription is made when the node
+    starts: there Fast DDS handed a record to its subscriptions in the order they were made (traced;
+    the middleware's order, not an rclpy promise), so nodes built in the run plan's order (fear_node,
+    shield_node, agent_node) see each record in that order. Made in the env_info callbacks, the order
+    was whichever env_info was delivered first: in half the composed runs the agent acted and trained
+    before fear_node scored the record, and the danger came ~1.3 ms later (BENCHMARKS.md §2). Records
+    that arrive before env_info are held, at most a record queue's depth, and decoded once it comes;
+    one executor runs every node there, so the env cannot outrun a node still handling env_info.
+    In a process of its own the subscription is made once env_info is handled, as the env node's
+    start-up barrier needs: it waits for its record subscribers, and a subscriber that exists is
+    then ready (an agent in another process would otherwise run ahead of a fear node still building
+    its learner, past what the queue holds).
     """
 
     def __init__(
@@ -65,12 +70,17 @@ class RecordSubscriber:
         self._env_info_subscription = node.create_subscription(
             String, topics.in_source(source, topics.ENV_INFO), self.receive_env_info, LATCHED_QOS
         )
-        self._record_subscription = node.create_subscription(
+        self._record_subscription: Any = None
+        if getattr(node, "composed", False):
+            self._subscribe_records()
+
+    def _subscribe_records(self) -> None:
+        self._record_subscription = self.node.create_subscription(
             UInt8MultiArray, self.record_topic, self.receive_record, STEP_QOS
         )
 
     def receive_env_info(self, msg: String) -> None:
-        """Handle the env description; the records held until it came are decoded now."""
+        """Handle the env description; the records held until it came (composed) are decoded now."""
         if not self.admit(topics.in_source(self.source, topics.ENV_INFO)):
             return
         try:
@@ -96,6 +106,8 @@ class RecordSubscriber:
         self.known_env_publishers = graph.publisher_gids(self.node, topics.in_source(self.source, topics.ENV_INFO))
         self.env_info = info
         self.on_env_info(info)
+        if self._record_subscription is None:
+            self._subscribe_records()
         while self._before_env_info:
             self._decode(self._before_env_info.popleft())
 
@@ -128,6 +140,11 @@ class RecordSubscriber:
             if len(self._before_env_info) == STEP_QOS.depth:
                 self._before_env_info.popleft()
                 self.rejections.reject(self.record_topic, "before_env_info", "more records than the queue holds")
+            self._before_env_info.append(msg)
+            return
+        if self._before_env_info:
+            # The held records are still being handed on (a training turn took this one meanwhile): after them,
+            # or the assembler would see the newer first and drop the held ones as duplicates.
             self._before_env_info.append(msg)
             return
         self._decode(msg)
