@@ -113,11 +113,10 @@ class NumpyMLP:
 
     fear_node scores one state per record and a shield 8 rows per command, each call often after an idle gap:
     there torch's per-call dispatch dominates (0.71 ms p50 against numpy's 0.26 on this VM for the shield's 8
-    rows after ~20 ms idle, same numbers to 1e-8). The arrays are views of
-    the parameters' memory, so in-place changes (optimiser steps, ``load_state_dict``, hand-set weights) are
-    seen with nothing to refresh; a parameter given new memory (``vector_to_parameters`` assigns ``.data``)
-    makes :meth:`matches` false and the owner rebuilds. The views keep the old memory alive, so an address
-    is never reused while it is checked.
+    rows after ~20 ms idle, same numbers to 1e-8). The arrays are views of the parameters' memory, so in-place
+    changes (optimiser steps, ``load_state_dict``, hand-set weights) are seen with nothing to refresh; a parameter
+    given new memory (``vector_to_parameters`` assigns ``.data``) makes :meth:`matches` false and the owner
+    rebuilds. The views keep the old memory alive, so an address is never reused while it is checked.
     """
 
     def __init__(self, network: nn.Module, layers: list[tuple[np.ndarray, np.ndarray] | None]) -> None:

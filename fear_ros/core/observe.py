@@ -46,6 +46,10 @@ class ObserveCounters:
     replaced_ticks: int = 0
 
 
+#: The command a robot executes when it has none (or its last one timed out): a base stops.
+STOPPED = (0.0, 0.0)
+
+
 def is_replaced(
     executed: tuple[float, float],
     requests: Sequence[tuple[float, float]],
@@ -62,7 +66,7 @@ def is_replaced(
     if not requests:
         return False
     if request_age_ns > timeout_ns:
-        return executed != (0.0, 0.0)
+        return executed != STOPPED
     return executed not in requests
 
 

@@ -20,7 +20,7 @@ from geometry_msgs.msg import Twist, TwistStamped
 
 from fear_ros import topics
 from fear_ros.config import MAX_COMMAND_FACTOR, ConfigError, FearNodeOptions
-from fear_ros.core.observe import ObserveStepper, is_replaced
+from fear_ros.core.observe import STOPPED, ObserveStepper, is_replaced
 from fear_ros.nodes.diagnostics import RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode
 from fear_ros.qos import ROBOT_INPUT_QOS
@@ -29,9 +29,6 @@ from fear_ros.rules.robot_catastrophe import CatastropheRule
 from msg_adapters import MessageRejected
 from msg_adapters.composite import CompositeState, merged_topics
 from msg_adapters.twist import check_limits, from_msg, from_stamped_msg
-
-#: The command a robot executes when it has none (or its last one timed out): a base stops.
-STOPPED = (0.0, 0.0)
 
 
 @dataclass
