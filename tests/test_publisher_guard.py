@@ -293,7 +293,11 @@ def test_rogue_catastrophes_and_danger_scores_are_detected_and_in_strict_mode_ne
     else:
         assert buffers.counts.catastrophes == 15 and len(buffers.danger) > 0  # what the rogue would do
 
-    spin_until(ros, lambda: fear.publisher_guard.as_values().get("unexpected_publishers/step_record") == 1)
+    # The danger topic is only seen by the periodic check, and an endpoint whose node name rmw has not
+    # learnt yet is reported a period later: wait for both rather than for a fixed time.
+    guard_values = fear.publisher_guard.as_values
+    spin_until(ros, lambda: guard_values().get("unexpected_publishers/step_record") == 1)
+    spin_until(ros, lambda: guard_values().get("unexpected_publishers/danger") == 1)
     spin_for(ros, 1.1)  # more checks: still one warning per (topic, node)
     values = diagnostics_of(fear)
     assert values["unexpected_publishers/step_record"] == values["unexpected_publishers/danger"] == 1
