@@ -16,7 +16,9 @@ default 3) so that a load change on this shared machine hits every mode alike; m
 Per run: frames/s after learning starts (env steps after learning starts x 4 frame skip / wall seconds)
 and CPU ms per env step after learning starts (the process's ``time.process_time`` over the same steps).
 
-Modes: ``if-dqn`` (the config as shipped), ``if-dqn-multi-process`` (the same run through the ROS pipeline,
+Modes: ``if-dqn`` (the config as shipped: F's updates on a second thread, ``fear_update_thread``),
+``if-dqn-one-thread`` (the same with F's updates on the agent's thread, in one call with Q's),
+``if-dqn-multi-process`` (the same run through the ROS pipeline,
 ``fear-ros launch`` with the default ``fear_sync`` pipelined: env_node, fear_node and agent_node each in its own
 process, so F trains beside the agent instead of on its core; frames/s from agent_node's summary, F updates from
 fear.pt, CPU seconds per node), ``if-dqn-fear-every-step`` (``fear_train_frequency`` 1: four
@@ -57,10 +59,13 @@ FRAME_SKIP = 4
 #: fear_ros modes: their ``fear_train_frequency`` (None: the config's; 0: the fear model off, see below).
 FEAR_ROS_MODES: dict[str, int | None] = {
     "if-dqn": None,
+    "if-dqn-one-thread": None,
     "if-dqn-multi-process": None,
     "if-dqn-fear-every-step": 1,
     "dqn": 0,
 }
+#: Modes with F's updates on the agent's thread (``fear_update_thread`` off; the Atari configs turn it on).
+ONE_THREAD_MODES = ("if-dqn-one-thread",)
 #: Modes run through the ROS pipeline (``fear-ros launch``) rather than the in-process trainer.
 PIPELINE_MODES = ("if-dqn-multi-process",)
 MODES = (*FEAR_ROS_MODES, "sb3")
@@ -128,6 +133,8 @@ def bench_config(args: Args | argparse.Namespace, mode: str, run_dir: Path) -> A
         agent = dataclasses.replace(agent, fear_factor=0.0)
     elif frequency is not None:
         fear_changes["fear_train_frequency"] = frequency
+    if mode in ONE_THREAD_MODES:
+        fear_changes["fear_update_thread"] = False
     config = dataclasses.replace(
         config,
         agent=agent,

@@ -29,6 +29,7 @@
     buffer_policy: fifo
     fear_batch_size: 32
     fear_train_frequency: 4  # the authors' code trains F in its Q update: once per 4 env steps
+    fear_update_thread: true  # in process (fear-ros train): F's CNN update on a second core, same results
     fear_learning_rate: 0.00025
     fear_warmup_steps: 20000
     holdout_fraction: 0.02

@@ -79,6 +79,12 @@ class FearConfig:
     holdout_fraction: float = param(
         0.1, "Share of labelled states kept out of training to measure fear accuracy.", 0.0, 0.5
     )
+    fear_update_thread: bool = param(
+        False,
+        "In-process trainers: make F's gradient steps on a second thread, beside the Q update and the env steps "
+        "(the same arithmetic and results; one more core busy). Pays for the Atari CNN, not for an MLP. fear_node "
+        "trains in its own process and ignores it.",
+    )
     command_fear: bool = param(
         False,
         "Also learn F(s, u), the danger of executing command u at state s (the run-time shield's model; "

@@ -180,6 +180,16 @@ class BalancedLearner:
         None when none is due: before ``fear_warmup_steps``, off ``fear_train_frequency``, or while a
         buffer is empty. The update is counted here; the caller makes it before the next step.
         """
+        batch = self.pending_batch(step)
+        return None if batch is None else self.update_on(batch)
+
+    def pending_batch(self, step: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """The first half of :meth:`pending_update`: the balanced batch (danger, safe), drawn now, if due.
+
+        The update is counted here. The draws are the learner's seeded stream, so they stay on the caller's
+        thread, in step order; :meth:`update_on` may then run anywhere
+        (:class:`~fear_ros.core.update_thread.UpdateThread`).
+        """
         if step < self.config.fear_warmup_steps or not self.buffers.ready():
             return None
         if step % self.config.fear_train_frequency:
@@ -187,9 +197,13 @@ class BalancedLearner:
         half = self.config.fear_batch_size // 2
         danger = self.buffers.danger.sample(half, self.rng)
         safe = self.buffers.safe.sample(self.config.fear_batch_size - half, self.rng)
-        update = self.model.pending_update(danger, safe)
-        self._last_loss = update.loss.detach()
         self.updates += 1
+        return danger, safe
+
+    def update_on(self, batch: tuple[np.ndarray, np.ndarray]) -> PendingUpdate:
+        """The second half of :meth:`pending_update`: the loss of a batch from :meth:`pending_batch`."""
+        update = self.model.pending_update(*batch)
+        self._last_loss = update.loss.detach()
         return update
 
     def train_step(self, step: int) -> float | None:

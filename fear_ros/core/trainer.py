@@ -35,13 +35,14 @@ from fear_ros.core.checkpoint import (
 from fear_ros.core.command_fear import TWIST, CommandEncoding, CommandFearLearner, command_state_size
 from fear_ros.core.device import configure_torch, select_device
 from fear_ros.core.dqn import DQNAgent
-from fear_ros.core.fear import FearLearner, build_fear_model
-from fear_ros.core.gradient_step import apply_updates
+from fear_ros.core.fear import BalancedLearner, FearLearner, build_fear_model
+from fear_ros.core.gradient_step import PendingUpdate, apply_updates
 from fear_ros.core.learning_step import LearningStep
 from fear_ros.core.metrics import RunRecorder
 from fear_ros.core.progress import PROGRESS_INTERVAL, TrainingProgress
 from fear_ros.core.schedules import is_due
 from fear_ros.core.seeding import derive_seed
+from fear_ros.core.update_thread import UpdateThread
 from fear_ros.envs.catastrophe import CATASTROPHE_KEY
 from fear_ros.envs.factory import describe_env, make_env
 from fear_ros.records import EnvInfo, Transition
@@ -79,6 +80,8 @@ class Learners:
         self.learning = LearningStep(self.agent, recorder, config.agent, self.save)
         #: F(s, u) on (state, executed action) pairs; None unless ``command_fear`` is on.
         self.command_fear = build_command_fear_learner(config, env_info, device)
+        #: Where F's updates run beside the Q update; None (``fear_update_thread`` off): with it, in one call.
+        self.update_thread = UpdateThread(config.common.torch_threads) if config.fear.fear_update_thread else None
 
     def start_segment(self, observation: np.ndarray, source: Hashable = 0) -> None:
         """Label the first observation of an episode of ``source``."""
@@ -91,7 +94,7 @@ class Learners:
         self.fear.record(
             transition.next_observation, transition.catastrophe, transition.terminated, transition.truncated, source
         )
-        fear_updates = [self.fear.pending_update(step)]
+        learners: list[BalancedLearner] = [self.fear]
         if self.command_fear is not None:
             self.command_fear.observe(
                 transition.observation,
@@ -101,18 +104,39 @@ class Learners:
                 transition.truncated,
                 source,
             )
-            fear_updates.append(self.command_fear.pending_update(step))
-        fear_updates = [update for update in fear_updates if update is not None]
+            learners.append(self.command_fear)
+        # Each learner's draws are its own seeded stream, made here in step order wherever its update runs.
+        batches = [(learner, batch) for learner in learners if (batch := learner.pending_batch(step)) is not None]
+
+        def fear_updates() -> list[PendingUpdate]:
+            return [learner.update_on(batch) for learner, batch in batches]
+
         if is_due(step, self.config.common.fear_sync_interval):
             # The replica copies F after this step's update, and Q's targets read the copy: F first.
-            apply_updates(fear_updates)
-            fear_updates = []
+            self.wait_for_fear_updates()
+            apply_updates(fear_updates())
             self.fear_replica.copy_from(self.fear.model)
-        # Otherwise F's and Q's updates are independent: one backward and one Adam call for all.
-        self.learning.train(self.fear_replica, fear_updates)
+            self.learning.train(self.fear_replica)
+        elif self.update_thread is not None and batches:
+            self.update_thread.start(fear_updates)
+            self.learning.train(self.fear_replica)
+        else:
+            # F's and Q's updates are independent: one backward and one Adam call for all.
+            self.learning.train(self.fear_replica, fear_updates())
+
+    def wait_for_fear_updates(self) -> None:
+        """Until F's updates on the update thread (if any) are made: before F is copied, saved or read."""
+        if self.update_thread is not None:
+            self.update_thread.wait()
+
+    def close(self) -> None:
+        """Stop the update thread (its last updates made)."""
+        if self.update_thread is not None:
+            self.update_thread.close()
 
     def save(self) -> None:
         """Write agent.pt and fear.pt (atomically) into the output directory."""
+        self.wait_for_fear_updates()
         document = experiment_to_dict(self.config)
         step = self.learning.step
         command_fear = None if self.command_fear is None else self.command_fear.state_dict()
@@ -223,6 +247,7 @@ def run_training(run: SteppedRun, progress: bool) -> dict:
         bar.close()
     rates = learning.rates()
     learners.save()
+    learners.close()
     run.close()
     extra = {
         "env_id": config.env.env_id,

@@ -1,0 +1,140 @@
+"""F's updates on a second thread (``fear_update_thread``): the same learning, to the last bit, as in one call."""
+
+import dataclasses
+import threading
+from pathlib import Path
+
+import pytest
+import torch
+
+from fear_ros.config import ExperimentConfig, load_experiment
+from fear_ros.core.checkpoint import AGENT_CHECKPOINT, AGENT_FORMAT, FEAR_CHECKPOINT, FEAR_FORMAT, load_checkpoint
+from fear_ros.core.trainer import Trainer
+from fear_ros.core.update_thread import UpdateThread
+from tests.configs import CONFIG_DIR, small_atari_config
+
+
+def with_thread(config: ExperimentConfig, on: bool, **fear_changes) -> ExperimentConfig:
+    return dataclasses.replace(config, fear=dataclasses.replace(config.fear, fear_update_thread=on, **fear_changes))
+
+
+def run_both(config: ExperimentConfig, tmp_path: Path) -> tuple[Path, Path]:
+    """The same config trained with F's updates in one call with Q's, and on the update thread."""
+    runs = []
+    for on in (False, True):
+        out = tmp_path / ("thread" if on else "inline")
+        Trainer(with_thread(config, on), out).run(progress=False)
+        runs.append(out)
+    return runs[0], runs[1]
+
+
+def assert_equal_tensors(left, right, where: str = "") -> None:
+    """Nested checkpoint contents equal, tensors bit for bit."""
+    if isinstance(left, torch.Tensor):
+        assert torch.equal(left, right), where
+    elif isinstance(left, dict):
+        assert left.keys() == right.keys(), where
+        for key in left:
+            assert_equal_tensors(left[key], right[key], f"{where}/{key}")
+    elif isinstance(left, (list, tuple)):
+        assert len(left) == len(right), where
+        for index, (a, b) in enumerate(zip(left, right, strict=True)):
+            assert_equal_tensors(a, b, f"{where}/{index}")
+    else:
+        assert left == right, where
+
+
+def assert_same_learning(inline: Path, thread: Path) -> None:
+    assert (inline / "metrics.csv").read_bytes() == (thread / "metrics.csv").read_bytes()
+    fear = [load_checkpoint(run / FEAR_CHECKPOINT, FEAR_FORMAT) for run in (inline, thread)]
+    agent = [load_checkpoint(run / AGENT_CHECKPOINT, AGENT_FORMAT) for run in (inline, thread)]
+    assert_equal_tensors(fear[0]["fear"], fear[1]["fear"], "fear")
+    assert_equal_tensors(agent[0]["agent"]["q_network"], agent[1]["agent"]["q_network"], "q")
+    assert_equal_tensors(agent[0]["fear_replica"], agent[1]["fear_replica"], "replica")
+
+
+def test_cartpole_learns_bit_for_bit_the_same_with_the_update_thread(tmp_path):
+    """F(s) and F(s, u) on the thread; 1,230 steps: the last F update (off a sync step) is in flight at the end,
+    so fear.pt is only equal if the final save waited for it."""
+    config = load_experiment(CONFIG_DIR / "cartpole.yaml")
+    config = dataclasses.replace(
+        config,
+        agent=dataclasses.replace(config.agent, total_steps=1230, learning_starts=200, checkpoint_interval=500),
+        fear=dataclasses.replace(config.fear, command_fear=True, command_encoding="discrete"),
+    )
+    inline, thread = run_both(config, tmp_path)
+    assert_same_learning(inline, thread)
+    fear = load_checkpoint(thread / FEAR_CHECKPOINT, FEAR_FORMAT)
+    assert fear["fear"]["updates"] > 1000 and fear["command_fear"]["updates"] > 1000  # from the first catastrophe on
+
+
+@pytest.mark.slow
+def test_atari_learns_bit_for_bit_the_same_with_the_update_thread(tmp_path):
+    """The configuration the thread is for: the Nature CNN, F every 4 steps, RMSProp for Q."""
+    config = load_experiment(small_atari_config(tmp_path, "freeway", 230))
+    assert config.fear.fear_update_thread  # the shipped Atari configs turn it on
+    inline, thread = run_both(config, tmp_path)
+    assert_same_learning(inline, thread)
+    assert load_checkpoint(thread / FEAR_CHECKPOINT, FEAR_FORMAT)["fear"]["updates"] >= 20
+
+
+def test_updates_run_on_the_worker_one_at_a_time_in_order_and_its_errors_reach_the_caller():
+    worker = UpdateThread(torch_threads=1)
+    seen: list[tuple[int, str]] = []
+    release = threading.Event()
+
+    def first():
+        release.wait(5.0)
+        seen.append((1, threading.current_thread().name))
+        return []
+
+    worker.start(first)
+    # start() waits for the update in flight: release it from another thread, then the second runs after it.
+    threading.Timer(0.05, release.set).start()
+    worker.start(lambda: seen.append((2, threading.current_thread().name)) or [])
+    worker.wait()
+    assert [index for index, _ in seen] == [1, 2]
+    assert all(name.startswith("fear-update") for _, name in seen)
+
+    def broken():
+        raise RuntimeError("NaN in F's loss")
+
+    worker.start(broken)
+    with pytest.raises(RuntimeError, match="NaN in F's loss"):
+        worker.wait()
+    worker.wait()  # the error is raised once
+    worker.close()
+    with pytest.raises(RuntimeError):
+        worker.start(lambda: [])
+
+
+def test_a_checkpoint_waits_for_the_update_in_flight(tmp_path, monkeypatch):
+    """Saving while F's update is on the thread writes F after that update, never before it."""
+    import fear_ros.core.trainer as trainer_module
+    from fear_ros.core.fear import FearLearner
+
+    config = load_experiment(CONFIG_DIR / "cartpole.yaml")
+    config = dataclasses.replace(config, agent=dataclasses.replace(config.agent, learning_starts=10))
+    trainer = Trainer(with_thread(config, True), tmp_path)
+    events: list[str] = []
+    saving = threading.Event()
+    update_on, save_fear_checkpoint = FearLearner.update_on, trainer_module.save_fear_checkpoint
+
+    def held_update_on(self, batch):
+        saving.wait(2.0)  # held until a save starts writing, or 2 s (when the save waits, as it must)
+        events.append("update")
+        return update_on(self, batch)
+
+    def save_and_note(*args, **kwargs):
+        events.append("save")
+        saving.set()
+        return save_fear_checkpoint(*args, **kwargs)
+
+    monkeypatch.setattr(FearLearner, "update_on", held_update_on)
+    monkeypatch.setattr(trainer_module, "save_fear_checkpoint", save_and_note)
+    observation = trainer.start_episodes()
+    while trainer.learners.fear.updates == 0:
+        observation = trainer.advance(observation)
+    trainer.learners.save()
+    trainer.learners.close()
+    assert events == ["update", "save"]
