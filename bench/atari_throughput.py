@@ -24,8 +24,9 @@ process, so F trains beside the agent instead of on its core; frames/s from agen
 fear.pt, CPU seconds per node), ``if-dqn-fear-every-step`` (``fear_train_frequency`` 1: four
 fear updates per Q update, fear_ros's default before the Atari configs said otherwise), ``dqn`` (fear_ros
 with the fear model off: lambda = 0, so no F(s'), and the warm-up past the run, so no fear update; the
-states are still labelled: what fear_ros costs for SB3's arithmetic) and ``sb3``
-(``bench/sb3_dqn.py --preprocessing atari``, run in ``--sb3-python``: default ``/tmp/benchvenv/bin/python``).
+states are still labelled: what fear_ros costs for SB3's arithmetic), ``sb3``
+(``bench/sb3_dqn.py --preprocessing atari``, run in ``--sb3-python``: default ``/tmp/benchvenv/bin/python``)
+and ``sb3-two-threads`` (the same with two torch threads: SB3 on both cores, as ``if-dqn`` is).
 
 Usage::
 
@@ -68,7 +69,10 @@ FEAR_ROS_MODES: dict[str, int | None] = {
 ONE_THREAD_MODES = ("if-dqn-one-thread",)
 #: Modes run through the ROS pipeline (``fear-ros launch``) rather than the in-process trainer.
 PIPELINE_MODES = ("if-dqn-multi-process",)
-MODES = (*FEAR_ROS_MODES, "sb3")
+#: SB3 modes: their torch threads (None: the config's, one). Two threads let SB3's convolutions use both cores,
+#: as ``fear_update_thread`` lets IF-DQN use them (for F): the fair peer of that row.
+SB3_MODES: dict[str, int | None] = {"sb3": None, "sb3-two-threads": 2}
+MODES = (*FEAR_ROS_MODES, *SB3_MODES)
 RATE_KEY = "steps_per_second_after_learning_starts"
 
 
@@ -171,7 +175,7 @@ def pipeline_worker(ns: argparse.Namespace) -> int:
     return 0
 
 
-def sb3_command(args: Args, sb3_python: str, run_dir: Path) -> list[str]:
+def sb3_command(args: Args, sb3_python: str, run_dir: Path, torch_threads: int | None = None) -> list[str]:
     """bench/sb3_dqn.py with the same learner settings as the fear_ros run (no fear model)."""
     config = bench_config(args, "sb3", run_dir)
     agent, env = config.agent, config.env
@@ -193,7 +197,7 @@ def sb3_command(args: Args, sb3_python: str, run_dir: Path) -> list[str]:
         "epsilon_end": agent.epsilon_end,
         "epsilon_decay_steps": agent.epsilon_decay_steps,
         "max_grad_norm": agent.max_grad_norm,
-        "torch_threads": config.common.torch_threads,
+        "torch_threads": torch_threads or config.common.torch_threads,
         "out": run_dir / "summary.json",
     }
     command = [sb3_python, str(SB3_SCRIPT)]
@@ -205,8 +209,8 @@ def sb3_command(args: Args, sb3_python: str, run_dir: Path) -> list[str]:
 def run_once(mode: str, args: Args, sb3_python: str | None, run_dir: Path) -> dict[str, Any]:
     """One run in a child process; its frames/s and CPU ms per step after learning starts."""
     run_dir.mkdir(parents=True, exist_ok=True)
-    if mode == "sb3":
-        command = sb3_command(args, sb3_python or "", run_dir)
+    if mode in SB3_MODES:
+        command = sb3_command(args, sb3_python or "", run_dir, SB3_MODES[mode])
     else:
         command = [sys.executable, str(Path(__file__).resolve()), "--worker", mode, "--run-dir", str(run_dir)]
         command += ["--steps", str(args.steps), "--learning-starts", str(args.learning_starts)]
@@ -305,11 +309,11 @@ def main(argv: list[str] | None = None) -> int:
     if isinstance(args, argparse.Namespace):
         return worker_main(args)
     sb3_python = None
-    if "sb3" in args.modes:
+    if any(mode in SB3_MODES for mode in args.modes):
         sb3_python, note = sb3_interpreter(args.sb3_python)
         if sb3_python is None:
             print(f"sb3 left out: {note}", file=sys.stderr)
-            args.modes = [m for m in args.modes if m != "sb3"]
+            args.modes = [m for m in args.modes if m not in SB3_MODES]
     results: dict[str, list[dict[str, Any]]] = {mode: [] for mode in args.modes}
     for repeat in range(args.repeats):
         for mode in args.modes:
@@ -346,6 +350,10 @@ def target_verdict(results: dict[str, list[dict[str, Any]]]) -> str:
         f"target IF-DQN frames/s >= SB3's: {fps_ratio:.2f}x ({'met' if fps_ratio >= 1 else 'missed'}); "
         f"in CPU per env step {cpu_ratio:.2f}x ({'met' if cpu_ratio >= 1 else 'missed'})"
     )
+    two_threads_fps = median_of(results.get("sb3-two-threads", []), "frames_per_second")
+    if two_threads_fps is not None:
+        ratio = fps[0] / two_threads_fps
+        verdict += f"; against SB3 on two torch threads {ratio:.2f}x frames/s"
     pipeline_fps = median_of(results.get("if-dqn-multi-process", []), "frames_per_second")
     if pipeline_fps is not None:
         ratio = pipeline_fps / fps[1]

@@ -78,23 +78,36 @@ def test_atari_learns_bit_for_bit_the_same_with_the_update_thread(tmp_path):
     assert load_checkpoint(thread / FEAR_CHECKPOINT, FEAR_FORMAT)["fear"]["updates"] >= 20
 
 
-def test_updates_run_on_the_worker_one_at_a_time_in_order_and_its_errors_reach_the_caller():
+def test_updates_run_on_the_worker_in_order_after_the_score_that_needs_them_first(tmp_path):
     worker = UpdateThread(torch_threads=1)
-    seen: list[tuple[int, str]] = []
+    seen: list[tuple[str, str]] = []
     release = threading.Event()
 
-    def first():
-        release.wait(5.0)
-        seen.append((1, threading.current_thread().name))
-        return []
+    def updates(name: str, hold: bool = False):
+        def make():
+            if hold:
+                release.wait(5.0)
+            seen.append((name, threading.current_thread().name))
+            return []
 
-    worker.start(first)
-    # start() waits for the update in flight: release it from another thread, then the second runs after it.
+        return make
+
+    class Replica:
+        def score(self, states):
+            seen.append(("score", threading.current_thread().name))
+            return states * 2
+
+    worker.start(updates("first", hold=True))
+    assert seen == []  # queued: it goes with the next score, or a flush
+    scores = worker.score(Replica(), torch.ones(3))
+    assert torch.equal(scores(), torch.full((3,), 2.0))  # the score does not wait for the (held) update
+    # start() waits for the update in flight: release it from another thread; the second runs after it.
     threading.Timer(0.05, release.set).start()
-    worker.start(lambda: seen.append((2, threading.current_thread().name)) or [])
+    worker.start(updates("second"))
+    worker.flush()
     worker.wait()
-    assert [index for index, _ in seen] == [1, 2]
-    assert all(name.startswith("fear-update") for _, name in seen)
+    assert [name for name, _ in seen] == ["score", "first", "second"]
+    assert all(thread.startswith("fear-update") for _, thread in seen)
 
     def broken():
         raise RuntimeError("NaN in F's loss")
@@ -104,8 +117,9 @@ def test_updates_run_on_the_worker_one_at_a_time_in_order_and_its_errors_reach_t
         worker.wait()
     worker.wait()  # the error is raised once
     worker.close()
-    with pytest.raises(RuntimeError):
-        worker.start(lambda: [])
+    worker.start(updates("late"))
+    with pytest.raises(RuntimeError):  # no worker after close
+        worker.flush()
 
 
 def test_a_checkpoint_waits_for_the_update_in_flight(tmp_path, monkeypatch):

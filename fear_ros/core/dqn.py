@@ -6,6 +6,9 @@ it is the plain DQN target, so the baseline and the IF agent share every other l
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Protocol
+
 import numpy as np
 import torch
 from torch import nn
@@ -19,6 +22,13 @@ from fear_ros.core.networks import build_network
 from fear_ros.core.schedules import is_due, linear_schedule, phased_fear_factor
 from fear_ros.core.seeding import derive_seed, make_rng
 from fear_ros.records import Transition
+
+
+class FearScorer(Protocol):
+    """Computes F(s') for the Q targets somewhere else (:class:`~fear_ros.core.update_thread.UpdateThread`)."""
+
+    def score(self, model: FearModel, states: torch.Tensor) -> Callable[[], torch.Tensor]:
+        """Start ``model.score(states)``; the returned call waits for its result."""
 
 
 def intrinsic_fear_target(
@@ -116,15 +126,29 @@ class DQNAgent:
         c = self.config
         return step >= c.learning_starts and step % c.train_frequency == 0 and len(self.replay) > 0
 
-    def compute_targets(self, batch: TransitionBatch, fear_model: FearModel | None, fear_factor: float) -> torch.Tensor:
-        """y for a batch, with F(s') from ``fear_model`` evaluated now (never a stale stored score)."""
+    def compute_targets(
+        self,
+        batch: TransitionBatch,
+        fear_model: FearModel | None,
+        fear_factor: float,
+        fear_scorer: FearScorer | None = None,
+    ) -> torch.Tensor:
+        """y for a batch, with F(s') from ``fear_model`` evaluated now (never a stale stored score).
+
+        ``fear_scorer``: computes F(s') elsewhere while the target network runs here (the in-process
+        update thread); the same values.
+        """
+        fear_on = fear_model is not None and fear_factor > 0
+        scoring = fear_scorer.score(fear_model, batch.next_observations) if fear_on and fear_scorer else None
         with torch.no_grad():
             if self.config.double_dqn:
                 best = self.q_network(batch.next_observations).argmax(dim=1, keepdim=True)
                 next_values = self.target_network(batch.next_observations).gather(1, best).squeeze(1)
             else:
                 next_values = self.target_network(batch.next_observations).max(dim=1).values
-            if fear_model is not None and fear_factor > 0:
+            if scoring is not None:
+                next_fear = scoring()
+            elif fear_on:
                 next_fear = fear_model.fear_of(batch.next_observations)
             else:
                 next_fear = torch.zeros_like(next_values)
@@ -135,15 +159,18 @@ class DQNAgent:
             batch.rewards, no_bootstrap, batch.catastrophes, next_values, next_fear, self.config.gamma, fear_factor
         )
 
-    def pending_update(self, step: int, fear_model: FearModel | None) -> PendingUpdate | None:
+    def pending_update(
+        self, step: int, fear_model: FearModel | None, fear_scorer: FearScorer | None = None
+    ) -> PendingUpdate | None:
         """Env step ``step``'s (1-based) Q update, if due, for :func:`apply_updates` to make (alone or with F's).
 
-        The update is counted here; the caller makes it, then calls :meth:`sync_target`.
+        The update is counted here; the caller makes it, then calls :meth:`sync_target`. ``fear_scorer``:
+        see :meth:`compute_targets`.
         """
         if not self.wants_update(step):
             return None
         batch = self.replay.sample(self.config.batch_size, self.device)
-        targets = self.compute_targets(batch, fear_model, self.fear_factor(step))
+        targets = self.compute_targets(batch, fear_model, self.fear_factor(step), fear_scorer)
         q_taken = self.q_network(batch.observations).gather(1, batch.actions[:, None]).squeeze(1)
         self.updates += 1
         return PendingUpdate(nn.functional.smooth_l1_loss(q_taken, targets), self.optimizer, self.config.max_grad_norm)

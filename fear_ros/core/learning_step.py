@@ -25,7 +25,7 @@ import dataclasses
 from collections.abc import Callable, Hashable, Sequence
 
 from fear_ros.config import AgentConfig
-from fear_ros.core.dqn import DQNAgent
+from fear_ros.core.dqn import DQNAgent, FearScorer
 from fear_ros.core.fear import FearModel
 from fear_ros.core.gradient_step import PendingUpdate, apply_updates
 from fear_ros.core.metrics import RunRecorder, StepTimer
@@ -82,14 +82,20 @@ class LearningStep:
         )
         return self.step
 
-    def train(self, fear_model: FearModel | None, fear_updates: Sequence[PendingUpdate] = ()) -> None:
+    def train(
+        self,
+        fear_model: FearModel | None,
+        fear_updates: Sequence[PendingUpdate] = (),
+        fear_scorer: FearScorer | None = None,
+    ) -> None:
         """The current step's Q update with F = ``fear_model`` (if due), target sync, then checkpoint (if due).
 
         ``fear_updates``: the fear learners' updates of this step, not yet made (in process); they are made
         with the Q update in one backward and one optimizer call (:func:`apply_updates`: the same result as
-        making them first, as long as ``fear_model`` is not one of the models they update).
+        making them first, as long as ``fear_model`` is not one of the models they update). ``fear_scorer``:
+        where F(s') for the targets is computed, if not here (:meth:`DQNAgent.compute_targets`).
         """
-        update = self.agent.pending_update(self.step, fear_model)
+        update = self.agent.pending_update(self.step, fear_model, fear_scorer)
         apply_updates([*fear_updates, update] if update is not None else fear_updates)
         self.agent.sync_target(self.step)
         self.timer.tick(self.step)

@@ -117,9 +117,12 @@ class Learners:
             apply_updates(fear_updates())
             self.fear_replica.copy_from(self.fear.model)
             self.learning.train(self.fear_replica)
-        elif self.update_thread is not None and batches:
-            self.update_thread.start(fear_updates)
-            self.learning.train(self.fear_replica)
+        elif self.update_thread is not None:
+            # F's updates go to the thread once it has F(s') of the Q batch (the replica's: not F).
+            if batches:
+                self.update_thread.start(fear_updates)
+            self.learning.train(self.fear_replica, fear_scorer=self.update_thread)
+            self.update_thread.flush()
         else:
             # F's and Q's updates are independent: one backward and one Adam call for all.
             self.learning.train(self.fear_replica, fear_updates())
