@@ -152,3 +152,20 @@ def test_a_checkpoint_waits_for_the_update_in_flight(tmp_path, monkeypatch):
     trainer.learners.save()
     trainer.learners.close()
     assert events == ["update", "save"]
+
+
+def test_the_vector_trainer_learns_the_same_with_the_update_thread(tmp_path):
+    """Atari's GPU mode runs the vector trainer with the Atari configs, so with the thread on; CartPole, 3 envs."""
+    from fear_ros.core.vector_trainer import VectorTrainer
+
+    config = load_experiment(CONFIG_DIR / "cartpole.yaml")
+    config = dataclasses.replace(
+        config, agent=dataclasses.replace(config.agent, total_steps=900, learning_starts=150, checkpoint_interval=0)
+    )
+    runs = []
+    for on in (False, True):
+        out = tmp_path / ("thread" if on else "inline")
+        summary = VectorTrainer(with_thread(config, on), out, num_envs=3).run(progress=False)
+        assert summary["fear_updates"] > 500
+        runs.append(out)
+    assert_same_learning(*runs)
