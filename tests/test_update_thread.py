@@ -14,8 +14,8 @@ from fear_ros.core.update_thread import UpdateThread
 from tests.configs import CONFIG_DIR, small_atari_config
 
 
-def with_thread(config: ExperimentConfig, on: bool, **fear_changes) -> ExperimentConfig:
-    return dataclasses.replace(config, fear=dataclasses.replace(config.fear, fear_update_thread=on, **fear_changes))
+def with_thread(config: ExperimentConfig, on: bool) -> ExperimentConfig:
+    return dataclasses.replace(config, fear=dataclasses.replace(config.fear, fear_update_thread=on))
 
 
 def run_both(config: ExperimentConfig, tmp_path: Path) -> tuple[Path, Path]:
@@ -48,14 +48,17 @@ def assert_same_learning(inline: Path, thread: Path) -> None:
     assert (inline / "metrics.csv").read_bytes() == (thread / "metrics.csv").read_bytes()
     fear = [load_checkpoint(run / FEAR_CHECKPOINT, FEAR_FORMAT) for run in (inline, thread)]
     agent = [load_checkpoint(run / AGENT_CHECKPOINT, AGENT_FORMAT) for run in (inline, thread)]
+    assert fear[0].keys() == fear[1].keys()
     assert_equal_tensors(fear[0]["fear"], fear[1]["fear"], "fear")
+    if "command_fear" in fear[0]:
+        assert_equal_tensors(fear[0]["command_fear"], fear[1]["command_fear"], "command_fear")
     assert_equal_tensors(agent[0]["agent"]["q_network"], agent[1]["agent"]["q_network"], "q")
     assert_equal_tensors(agent[0]["fear_replica"], agent[1]["fear_replica"], "replica")
 
 
 def test_cartpole_learns_bit_for_bit_the_same_with_the_update_thread(tmp_path):
-    """F(s) and F(s, u) on the thread; 1,230 steps: the last F update (off a sync step) is in flight at the end,
-    so fear.pt is only equal if the final save waited for it."""
+    """F(s) and F(s, u) on the thread, 1,230 steps: the last F update (off a sync step) is in flight when the
+    run ends (whether a save waits for it is pinned down by the checkpoint test below)."""
     config = load_experiment(CONFIG_DIR / "cartpole.yaml")
     config = dataclasses.replace(
         config,
