@@ -13,10 +13,9 @@ from fear_ros.core.gradient_step import (
     apply_updates,
     clip_coefficient,
     clip_gradients,
-    is_plain_cpu_rmsprop,
     is_plain_fused_adam,
 )
-from fear_ros.core.networks import NatureCNN, build_mlp
+from fear_ros.core.networks import build_mlp
 
 
 def network(seed: int, outputs: int) -> nn.Module:
@@ -192,36 +191,3 @@ def test_a_loss_that_is_not_a_scalar_is_refused():
     optimizer = torch.optim.Adam(net.parameters(), lr=1e-3, fused=True)
     with pytest.raises(ValueError, match="scalar"):
         apply_updates([PendingUpdate(net(torch.randn(8, 4)).sum(dim=1), optimizer)])
-
-
-def test_rmsprop_in_slices_is_torchs_rmsprop_bit_for_bit_on_the_nature_cnn(monkeypatch):
-    """The Atari Q optimizer (alpha 0.95, eps 0.01), 12 updates from real backward passes on uint8 frames (the
-    channels-last input path), parameters larger and smaller than a slice; a small slice size makes the 6,272-long
-    conv weights span several slices with a short last one."""
-    import fear_ros.core.gradient_step as gradient_step
-
-    monkeypatch.setattr(gradient_step, "RMSPROP_CHUNK", 1000)
-    torch.manual_seed(0)
-    net = NatureCNN(4, 84, 84, 6)
-    reference = copy.deepcopy(net)
-    optimizer = torch.optim.RMSprop(net.parameters(), lr=2.5e-4, alpha=0.95, eps=0.01)
-    reference_optimizer = torch.optim.RMSprop(reference.parameters(), lr=2.5e-4, alpha=0.95, eps=0.01)
-    generator = torch.Generator().manual_seed(1)
-    for update in range(12):
-        frames = torch.randint(0, 256, (4, 4, 84, 84), dtype=torch.uint8, generator=generator)
-        apply_updates([PendingUpdate(net(frames).square().mean(), optimizer, 10.0)])
-        plain_step(reference(frames).square().mean(), reference_optimizer, 10.0)
-        assert is_plain_cpu_rmsprop(optimizer), "from the second update on, the sliced step is the one taken"
-        assert same(net, reference), f"update {update}"
-        for p, q in zip(net.parameters(), reference.parameters(), strict=True):
-            assert torch.equal(optimizer.state[p]["square_avg"], reference_optimizer.state[q]["square_avg"])
-            assert torch.equal(optimizer.state[p]["step"], reference_optimizer.state[q]["step"])
-    assert not same(net, NatureCNN(4, 84, 84, 6))
-
-
-def test_rmsprop_with_momentum_or_centered_takes_torchs_own_step():
-    net = network(0, 2)
-    for settings in ({"momentum": 0.9}, {"centered": True}, {"weight_decay": 1e-4}):
-        optimizer = torch.optim.RMSprop(net.parameters(), lr=1e-2, **settings)
-        apply_updates([PendingUpdate(q_loss(net, torch.randn(8, 4)), optimizer, 1.0)])
-        assert not is_plain_cpu_rmsprop(optimizer), settings

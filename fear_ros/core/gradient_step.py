@@ -213,9 +213,6 @@ def step_optimizers(optimizers: Sequence[torch.optim.Optimizer]) -> None:
     """
     batches: dict[tuple, tuple[list[torch.Tensor], ...]] = {}
     for optimizer in optimizers:
-        if is_plain_cpu_rmsprop(optimizer):
-            rmsprop_step_in_chunks(optimizer)
-            continue
         plan = _fused_adam_plan(optimizer)
         grads = None if plan is None else [p.grad for p in plan.parameters]
         if plan is None or any(grad is None for grad in grads):
@@ -255,68 +252,3 @@ def _initial_adam_state(state: dict, parameter: torch.Tensor) -> None:
     state["step"] = torch.zeros((), dtype=torch.float32, device=parameter.device)
     state["exp_avg"] = torch.zeros_like(parameter, memory_format=torch.preserve_format)
     state["exp_avg_sq"] = torch.zeros_like(parameter, memory_format=torch.preserve_format)
-
-
-#: Elements per slice of :func:`rmsprop_step_in_chunks`: 256 KiB of float32, so that a slice's square
-#: average, gradient, parameter and the temporary stay in a core's L2 cache across the step's five passes.
-RMSPROP_CHUNK = 1 << 16
-
-
-def is_plain_cpu_rmsprop(optimizer: torch.optim.Optimizer) -> bool:
-    """Whether :func:`rmsprop_step_in_chunks` makes ``optimizer``'s step: ``torch.optim.RMSprop`` on the CPU in
-    float32 with no momentum, centering, weight decay, maximize, foreach, capturable or differentiable, every
-    parameter with a gradient and its state already made (the first step is torch's own)."""
-    if type(optimizer) is not torch.optim.RMSprop:
-        return False
-    for group in optimizer.param_groups:
-        if (
-            group["momentum"] != 0
-            or group["centered"]
-            or group["weight_decay"] != 0
-            or group["maximize"]
-            or group["foreach"]
-            or group["capturable"]
-            or group["differentiable"]
-            or isinstance(group["lr"], torch.Tensor)
-        ):
-            return False
-        for p in group["params"]:
-            if (
-                p.grad is None
-                or p.device.type != "cpu"
-                or p.dtype != torch.float32
-                or "square_avg" not in optimizer.state[p]
-            ):
-                return False
-    return True
-
-
-@torch.no_grad()
-def rmsprop_step_in_chunks(optimizer: torch.optim.RMSprop) -> None:
-    """``optimizer.step()`` for a plain CPU RMSprop (:func:`is_plain_cpu_rmsprop`), slice by slice.
-
-    torch's single-tensor RMSprop makes five passes over each whole parameter (the square average's multiply
-    and add, a square root into a new tensor, the epsilon, the parameter's update). On the Nature CNN's 1.7 M
-    parameters that is memory-bound: 3.7 ms a step here, 2.3 ms in slices of :data:`RMSPROP_CHUNK` elements
-    (BENCHMARKS.md). The same elementwise operations on the same elements in the same order, so the same bits
-    (``tests/test_gradient_step.py``); a parameter whose tensors are not all contiguous takes them whole.
-    """
-    for group in optimizer.param_groups:
-        lr, alpha, eps = group["lr"], group["alpha"], group["eps"]
-        for param in group["params"]:
-            state = optimizer.state[param]
-            state["step"] += 1
-            square_avg, grad = state["square_avg"], param.grad
-            if param.is_contiguous() and grad.is_contiguous() and square_avg.is_contiguous():
-                slices = _slices(param.numel())
-                param, grad, square_avg = param.view(-1), grad.view(-1), square_avg.view(-1)
-            else:
-                slices = [slice(None)]
-            for part in slices:
-                part_avg, part_grad = square_avg[part], grad[part]
-                part_avg.mul_(alpha).addcmul_(part_grad, part_grad, value=1 - alpha)
-                param[part].addcdiv_(part_grad, part_avg.sqrt().add_(eps), value=-lr)
-
-
-def _slices(size: int) -> list[slice]:
-    return [slice(start, min(start + RMSPROP_CHUNK, size)) for start in range(0, size, RMSPROP_CHUNK)]
