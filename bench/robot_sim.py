@@ -10,7 +10,8 @@ replaced command withheld from F(s, u)'s D_S; the config learns them as safe). `
 the deployment bench/shield.py measures: the shield starts from a fear.pt learnt beforehand from another
 controller's driving (``--shield-fear``, e.g. bench/shield.py's phase 1, with ``--shield-threshold`` from
 ``fear-ros shield-threshold``) and keeps it (frozen), while the agent's
-own fear_node learns F(s) from scratch as IF-DQN alone does.
+own fear_node learns F(s) from scratch as IF-DQN alone does; ``if_shielded_pretrained_penalty`` adds HIRL's
+penalty on the proposed command to it.
 
     python bench/robot_sim.py --steps 4000 --seeds 0 1 2 --out bench/results/robot_sim
     python bench/robot_sim.py --steps 15000 --agents dqn if if_shielded --real-time-factor 4 --jobs 1
@@ -43,6 +44,12 @@ AGENTS = {
         {"replaced_command_penalty": 1.0},
     ),
     "if_shielded_pretrained": ("IF-DQN behind a shield trained beforehand (frozen)", SHIELD_CONFIG, True, {}),
+    "if_shielded_pretrained_penalty": (
+        "IF-DQN behind a shield trained beforehand (frozen), penalty 1 on the proposed command",
+        SHIELD_CONFIG,
+        True,
+        {"replaced_command_penalty": 1.0},
+    ),
     "if_shielded_withheld": (
         "IF-DQN behind the shield, the pairs before a replacement withheld from F(s, u)'s D_S",
         SHIELD_CONFIG,
@@ -53,13 +60,14 @@ AGENTS = {
 #: fear_node overrides per agent (the rest keep the config's).
 FEAR_OVERRIDES = {"if_shielded_withheld": {"command_fear_safe_under_shield": False}}
 #: Agents whose shield starts from ``--shield-fear`` and takes no snapshots.
-PRETRAINED_SHIELD = ("if_shielded_pretrained",)
+PRETRAINED_SHIELD = ("if_shielded_pretrained", "if_shielded_pretrained_penalty")
 COLORS = {
     "dqn": "tab:red",
     "if": "tab:blue",
     "if_shielded": "tab:green",
     "if_shielded_penalty": "tab:purple",
     "if_shielded_pretrained": "tab:olive",
+    "if_shielded_pretrained_penalty": "tab:brown",
     "if_shielded_withheld": "tab:gray",
 }
 
@@ -177,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
         help='override the agent\'s reward_rule JSON, e.g. \'{"kind": "forward_speed", "topic": "odom"}\'',
     )
     parser.add_argument("--agents", nargs="+", choices=list(AGENTS), default=["dqn", "if"])
-    parser.add_argument("--shield-fear", help="fear.pt the pretrained shield starts from (if_shielded_pretrained)")
+    parser.add_argument("--shield-fear", help="fear.pt the pretrained shield starts from (if_shielded_pretrained*)")
     parser.add_argument("--shield-threshold", type=float, help="the pretrained shield's on_threshold (off: 0.8x)")
     parser.add_argument("--out", default="bench/results/robot_sim")
     parser.add_argument("--plot-only", action="store_true", help="only redraw robot_sim.png from --out's runs")
@@ -191,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
     shield = None
     if any(name in PRETRAINED_SHIELD for name in args.agents):
         if not args.shield_fear or args.shield_threshold is None:
-            parser.error("if_shielded_pretrained needs --shield-fear and --shield-threshold")
+            parser.error("if_shielded_pretrained* need --shield-fear and --shield-threshold")
         shield = pretrained_shield(str(Path(args.shield_fear).resolve()), args.shield_threshold)
     jobs = [
         (
