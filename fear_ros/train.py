@@ -24,7 +24,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from fear_ros.core.eager_torch import skip_dynamo_in_optimizer_methods
     from fear_ros.core.trainer import Trainer  # torch import after argument errors are reported
+
+    skip_dynamo_in_optimizer_methods()
 
     try:
         config = with_overrides(load_experiment(args.config), args.steps, args.fear_factor, args.seed, args.out)

@@ -204,6 +204,7 @@ def run_nodes(
                 break
             nodes.append(factory())
             warn_unknown_parameters(nodes[-1])
+        skip_dynamo_import_if_torch_loaded()
         spin_nodes(nodes, stop_when)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -221,6 +222,15 @@ def run_nodes(
         signal.signal(signal.SIGTERM, previous_sigterm)
         signal.signal(signal.SIGINT, previous_sigint)
     return code
+
+
+def skip_dynamo_import_if_torch_loaded() -> None:
+    """A node that learns builds its optimizers once env_info arrives, without importing torch._dynamo
+    (:mod:`fear_ros.core.eager_torch`); nodes that never import torch (env_node) are left without it."""
+    if "torch" in sys.modules:
+        from fear_ros.core.eager_torch import skip_dynamo_in_optimizer_methods
+
+        skip_dynamo_in_optimizer_methods()
 
 
 def run_composed(
