@@ -25,14 +25,35 @@ DEFAULT_DOMAIN_ID = 73
 #: the valid range (0..232).
 PRIVATE_DOMAIN_IDS = range(1, 101)
 
+#: Fast DDS participant defaults for fear_ros processes: see the comment in the file.
+FASTDDS_PROFILE = Path(__file__).with_name("fastdds_discovery.xml")
+
+#: Where Fast DDS looks for a profiles file: Jazzy's Fast DDS 2.x reads the first, Fast DDS 3 the second.
+FASTDDS_PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+
 _held_locks: list[IO[str]] = []  # open lock files: a claimed id stays reserved until this process exits
 
 
 def apply_training_defaults(environ: MutableMapping[str, str] = os.environ) -> None:
-    """Default to localhost-only discovery and :data:`DEFAULT_DOMAIN_ID` where the user set neither."""
+    """Default to localhost-only discovery and :data:`DEFAULT_DOMAIN_ID` where the user set neither, and to
+    :data:`FASTDDS_PROFILE` (:func:`use_fast_announcements`)."""
     if "ROS_LOCALHOST_ONLY" not in environ:  # the deprecated switch, when set, is the user's choice
         environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     environ.setdefault("ROS_DOMAIN_ID", str(DEFAULT_DOMAIN_ID))
+    use_fast_announcements(environ)
+
+
+def use_fast_announcements(environ: MutableMapping[str, str] = os.environ) -> None:
+    """Point Fast DDS at :data:`FASTDDS_PROFILE` (participants announce every 0.5 s, not 3 s), unless the user
+    has a profiles file of their own or another middleware is chosen. Read when a process creates its first
+    participant, so it must be set before ``rclpy.init``; children inherit it."""
+    if any(environ.get(name) for name in FASTDDS_PROFILE_VARIABLES):
+        return
+    if not environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp").startswith("rmw_fastrtps"):
+        return
+    if not FASTDDS_PROFILE.is_file():  # an install without its package data: Fast DDS's own defaults
+        return
+    environ[FASTDDS_PROFILE_VARIABLES[0]] = str(FASTDDS_PROFILE)
 
 
 def claim_private_domain_id(prefix: str = "fear_ros-domain") -> int:
@@ -62,4 +83,5 @@ def isolate_this_process(environ: MutableMapping[str, str] = os.environ) -> int:
     environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     environ["ROS_STATIC_PEERS"] = ""
     environ.pop("ROS_LOCALHOST_ONLY", None)  # deprecated in Jazzy; when set it overrides the range
+    use_fast_announcements(environ)
     return domain_id

@@ -146,6 +146,8 @@ def test_installed_copy_is_what_runs(colcon_prefix):
         assert Path(path).is_relative_to(colcon_prefix / PYTHON_LIB), path
     shebang = (colcon_prefix / "lib" / PACKAGE / "env_node").read_text().splitlines()[0]
     assert shebang.startswith("#!") and Path(shebang[2:].split()[0]).exists(), shebang
+    # Package data the nodes read at start-up (fear_ros.ros_domain.FASTDDS_PROFILE) is installed beside the code.
+    assert (colcon_prefix / PYTHON_LIB / PACKAGE / "fastdds_discovery.xml").is_file()
 
 
 @pytest.mark.skipif(
@@ -242,6 +244,7 @@ def test_pip_installs_ament_index_and_share(pip_prefix):
     assert (share / "package.xml").is_file()
     assert {p.name for p in (share / "config").glob("*.yaml")} == source_files("config", "*.yaml")
     assert {p.name for p in (share / "launch").glob("*.launch.py")} == source_files("launch", "*.launch.py")
+    assert (pip_prefix / PYTHON_LIB / PACKAGE / "fastdds_discovery.xml").is_file()
 
 
 @pytest.mark.skipif(not (REPO / "fear_ros/cli.py").exists(), reason="fear_ros/cli.py not written yet")
