@@ -45,7 +45,7 @@ AGENTS = {
     ),
     "if_shielded_pretrained": ("IF-DQN behind a shield trained beforehand (frozen)", SHIELD_CONFIG, True, {}),
     "if_shielded_pretrained_penalty": (
-        "IF-DQN behind a shield trained beforehand (frozen), penalty 1 on the proposed command",
+        "IF-DQN behind a pretrained shield, penalty 1 on the proposed command",
         SHIELD_CONFIG,
         True,
         {"replaced_command_penalty": 1.0},
