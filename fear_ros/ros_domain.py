@@ -3,7 +3,9 @@
 Training defaults to localhost-only discovery on a project-specific domain id, so a run on a shared
 network neither hears nor disturbs other ROS 2 graphs (and a stray publisher elsewhere cannot feed
 it fake catastrophes). Whatever the user has set in the environment wins: a robot on another host
-needs ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET`` and its domain id, set explicitly.
+needs ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET`` and its domain id, set explicitly. With Fast DDS, fear_ros
+processes also announce themselves every 0.5 s (:data:`FASTDDS_PROFILE`), so that nodes started together
+find each other at once.
 
 Parallel runs on one machine (benchmark seeds, test sessions) each claim a private domain id with
 :func:`claim_private_domain_id`, so their identically named topics never cross.
