@@ -21,6 +21,7 @@ penalty on the proposed command to it.
 
 from __future__ import annotations
 
+import csv
 import json
 import multiprocessing
 from pathlib import Path
@@ -91,6 +92,7 @@ def run_one(
     out: Path,
     reward_rule: str | None = None,
     shield: dict | None = None,
+    penalty: float | None = None,
 ) -> dict:
     """One composed run as ``fear-ros launch --composed`` starts it (in a fresh process: rclpy inits once)."""
     from fear_ros.ros_domain import isolate_this_process
@@ -103,6 +105,8 @@ def run_one(
     agent: dict = {"checkpoint_interval": 0, **overrides}
     if reward_rule:
         agent["reward_rule"] = reward_rule
+    if penalty is not None and "replaced_command_penalty" in agent:
+        agent["replaced_command_penalty"] = penalty
     parameters = {"robot_sim_node": {"real_time_factor": real_time_factor, "seed": seed}, "agent_node": agent}
     if agent_name in FEAR_OVERRIDES:
         parameters["fear_node"] = FEAR_OVERRIDES[agent_name]
@@ -121,10 +125,32 @@ def run_one(
     return launch(request, progress=False)
 
 
+def progress_per_1000_ticks(run_dir: Path, steps: int) -> float | None:
+    """Task reward per 1,000 ticks over the episodes that ended in the last quarter of ``steps``.
+
+    The per-episode return misleads across agents: IF-DQN's episodes end at a crash (~150 ticks), a shielded
+    agent's mostly at the 1,000-tick limit, so the same driving earns it several times the return per episode.
+    """
+    returns, lengths = 0.0, 0
+    with (run_dir / "metrics.csv").open() as stream:
+        for row in csv.DictReader(stream):
+            if int(row["step"]) > 0.75 * steps:
+                returns += float(row["return"])
+                lengths += int(row["length"])
+    return 1000.0 * returns / lengths if lengths else None
+
+
 def _worker(job: tuple) -> dict:
-    agent_name, seed, fear_factor, steps, rtf, out, reward_rule, shield = job
-    summary = run_one(agent_name, seed, fear_factor, steps, rtf, Path(out), reward_rule, shield)
-    return {"agent": agent_name, "seed": seed, "fear_factor": fear_factor, **summary}
+    agent_name, seed, fear_factor, steps, rtf, out, reward_rule, shield, penalty = job
+    summary = run_one(agent_name, seed, fear_factor, steps, rtf, Path(out), reward_rule, shield, penalty)
+    progress = progress_per_1000_ticks(Path(out), steps)
+    return {
+        "agent": agent_name,
+        "seed": seed,
+        "fear_factor": fear_factor,
+        **summary,
+        "progress_per_1000_ticks_last_quarter": progress,
+    }
 
 
 def mean_spread(rows: list[dict], key: str) -> str:
@@ -136,14 +162,21 @@ def mean_spread(rows: list[dict], key: str) -> str:
 def table(results: list[dict]) -> str:
     """Markdown table: collisions and return per agent, over seeds."""
     lines = [
-        "| agent | collisions (total) | collisions, last half | mean return, last quarter | ticks/s |",
-        "|---|---|---|---|---|",
+        "| agent | collisions (total) | collisions, last half | mean return, last quarter "
+        "| reward per 1,000 ticks, last quarter | ticks/s |",
+        "|---|---|---|---|---|---|",
     ]
     for name in dict.fromkeys(r["agent"] for r in results):
         rows = [r for r in results if r["agent"] == name]
         cells = [
             mean_spread(rows, key)
-            for key in ("catastrophes", "catastrophes_last_half", "mean_return_last_quarter", "steps_per_second")
+            for key in (
+                "catastrophes",
+                "catastrophes_last_half",
+                "mean_return_last_quarter",
+                "progress_per_1000_ticks_last_quarter",
+                "steps_per_second",
+            )
         ]
         lines.append(f"| {AGENTS[name][0]} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -185,6 +218,9 @@ def main(argv: list[str] | None = None) -> int:
         help='override the agent\'s reward_rule JSON, e.g. \'{"kind": "forward_speed", "topic": "odom"}\'',
     )
     parser.add_argument("--agents", nargs="+", choices=list(AGENTS), default=["dqn", "if"])
+    parser.add_argument(
+        "--replaced-command-penalty", type=float, help="HIRL's penalty of the *_penalty agents (default: 1.0)"
+    )
     parser.add_argument("--shield-fear", help="fear.pt the pretrained shield starts from (if_shielded_pretrained*)")
     parser.add_argument("--shield-threshold", type=float, help="the pretrained shield's on_threshold (off: 0.8x)")
     parser.add_argument("--out", default="bench/results/robot_sim")
@@ -211,6 +247,7 @@ def main(argv: list[str] | None = None) -> int:
             str(out / name / f"seed{seed}"),
             args.reward_rule,
             shield if name in PRETRAINED_SHIELD else None,
+            args.replaced_command_penalty,
         )
         for seed in args.seeds
         for name in args.agents

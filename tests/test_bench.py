@@ -247,3 +247,19 @@ def test_robot_sim_pretrained_shield_is_frozen_on_its_fear_pt(monkeypatch, capsy
     with pytest.raises(SystemExit):
         robot_sim.main(["--agents", "if_shielded_pretrained", "--shield-fear", "/runs/phase1/fear.pt"])
     assert "--shield-threshold" in capsys.readouterr().err
+
+
+def test_robot_sim_progress_counts_reward_per_tick_of_the_last_quarter(monkeypatch, tmp_path) -> None:
+    """Reward per 1,000 ticks over the episodes ending after 3/4 of the run: long and short episodes alike."""
+    import importlib
+
+    monkeypatch.syspath_prepend(str(BENCH))
+    robot_sim = importlib.import_module("robot_sim")
+    (tmp_path / "metrics.csv").write_text(
+        "step,episode,return,length,catastrophes,cumulative_catastrophes,fear_factor,epsilon\n"
+        "600,1,9.0,600,1,1,1.0,0.1\n"  # before the last quarter of 1,000 steps: not counted
+        "800,2,4.0,200,1,2,1.0,0.1\n"
+        "1000,3,-1.0,200,0,2,1.0,0.1\n"
+    )
+    assert robot_sim.progress_per_1000_ticks(tmp_path, 1000) == pytest.approx(1000.0 * 3.0 / 400)
+    assert robot_sim.progress_per_1000_ticks(tmp_path, 100_000) is None  # no episode ended in the last quarter
