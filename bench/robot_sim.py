@@ -11,12 +11,15 @@ the deployment bench/shield.py measures: the shield starts from a fear.pt learnt
 controller's driving (``--shield-fear``, e.g. bench/shield.py's phase 1, with ``--shield-threshold`` from
 ``fear-ros shield-threshold``) and keeps it (frozen), while the agent's
 own fear_node learns F(s) from scratch as IF-DQN alone does; ``if_shielded_pretrained_penalty`` adds HIRL's
-penalty on the proposed command to it.
+penalty on the proposed command to it (``--replaced-command-penalty``, 1.0 unless given; size it against the task
+reward per tick, about 0.03 at full speed here: BENCHMARKS.md measured 0.1 against 1.0).
 
     python bench/robot_sim.py --steps 4000 --seeds 0 1 2 --out bench/results/robot_sim
     python bench/robot_sim.py --steps 15000 --agents dqn if if_shielded --real-time-factor 4 --jobs 1
     python bench/robot_sim.py --steps 15000 --agents if_shielded_pretrained --real-time-factor 4 --jobs 1 \
         --shield-fear bench/results/shield/phase1/fear.pt --shield-threshold 0.443
+    python bench/robot_sim.py --steps 15000 --agents if_shielded_pretrained_penalty --replaced-command-penalty 0.1 \
+        --real-time-factor 4 --jobs 3 --shield-fear bench/results/shield/phase1/fear.pt --shield-threshold 0.443
 """
 
 from __future__ import annotations
@@ -39,14 +42,14 @@ AGENTS = {
     "if": ("IF-DQN", CONFIG, True, {}),
     "if_shielded": ("IF-DQN behind the shield", SHIELD_CONFIG, True, {}),
     "if_shielded_penalty": (
-        "IF-DQN behind the shield, penalty 1 on the proposed command",
+        "IF-DQN behind the shield, HIRL's penalty on the proposed command",
         SHIELD_CONFIG,
         True,
         {"replaced_command_penalty": 1.0},
     ),
     "if_shielded_pretrained": ("IF-DQN behind a shield trained beforehand (frozen)", SHIELD_CONFIG, True, {}),
     "if_shielded_pretrained_penalty": (
-        "IF-DQN behind a pretrained shield, penalty 1 on the proposed command",
+        "IF-DQN behind a pretrained shield, HIRL's penalty on the proposed command",
         SHIELD_CONFIG,
         True,
         {"replaced_command_penalty": 1.0},

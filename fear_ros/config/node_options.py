@@ -210,7 +210,8 @@ class AgentNodeOptions(PublisherTrustOptions):
     replaced_command_penalty: float = param(
         0.0,
         "When the shield replaced the agent's command, also store (s, proposed a, r - this, s') (HIRL's "
-        "blocker; with 'proposed' its one transition gets it); 0 = none.",
+        "blocker; with 'proposed' its one transition gets it); 0 = none. Size it to a few steps' task reward: "
+        "on robot_sim 0.1 worked and 1.0 drowned the task.",
         0.0,
         1e6,
     )
