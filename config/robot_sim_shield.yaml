@@ -7,6 +7,13 @@
 # stamp_source) and fear_node's twist limits (command_max_linear_x / command_max_angular_z), so F(s, u)
 # snapshots fit the shield's replica; to start it by hand, give it the run's params.yaml
 # (ros2 run fear_ros shield_node --ros-args --params-file runs/robot_sim_shield/params.yaml).
+#
+# As shipped, the shield learns F(s, u) from scratch beside the agent (0.2x DQN's collisions). What met the
+# issue's agent target (0.07x DQN's collisions, return above IF-DQN alone; BENCHMARKS.md "HIRL's penalty sized
+# to the task reward") is a shield trained beforehand: in a copy of this file give shield_node
+# initial_fear_checkpoint (a fear.pt with F(s, u), e.g. from observe mode), command_fear_model_topic a topic
+# nobody publishes (it keeps that model) and on_threshold / off_threshold from `fear-ros shield-threshold`;
+# and agent_node replaced_command_penalty: 0.1 and fear_factor: 0.3.
 /**:
   ros__parameters:
     seed: 0
