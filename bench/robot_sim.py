@@ -131,8 +131,8 @@ def run_one(
 def progress_per_1000_ticks(run_dir: Path, steps: int) -> float | None:
     """Task reward per 1,000 ticks over the episodes that ended in the last quarter of ``steps``.
 
-    The per-episode return misleads across agents: IF-DQN's episodes end at a crash (~150 ticks), a shielded
-    agent's mostly at the 1,000-tick limit, so the same driving earns it several times the return per episode.
+    The per-episode return misleads across agents: IF-DQN's episodes end at a crash, a shielded agent's mostly
+    at the 1,000-tick limit, so the same driving earns it more return per episode.
     """
     returns, lengths = 0.0, 0
     with (run_dir / "metrics.csv").open() as stream:
