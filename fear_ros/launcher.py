@@ -10,6 +10,7 @@ For machines without ``ros2 launch``; users with a full ROS 2 install can use th
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import functools
@@ -30,6 +31,9 @@ STOP_GRACE_S = 20.0
 #: up, since they all finalise at once on the same cores (2 shields of a 2-robot fleet took over 20 s
 #: at load 13 on 2 cores, one alone 5-9 s).
 STOP_GRACE_PROCESSES = 4
+
+#: How long a node that outlived its grace gets to print its stacks before it is killed.
+STACK_DUMP_WAIT_S = 1.0
 
 #: A node's exit code for a fatal configuration or checkpoint error (node_main): respawning cannot help.
 FATAL_EXIT_CODE = 2
@@ -273,17 +277,35 @@ def _finished(node: subprocess.Popen) -> bool:
 
 def stop_processes(processes: dict[str, subprocess.Popen], grace_s: float | None = None) -> dict[str, int]:
     """SIGINT every live node (they checkpoint on the way out), then kill whatever outlives the grace
-    (default :data:`STOP_GRACE_S`, scaled up for more than :data:`STOP_GRACE_PROCESSES` live processes)."""
+    (default :data:`STOP_GRACE_S`, scaled up for more than :data:`STOP_GRACE_PROCESSES` live processes).
+
+    A node about to be killed is first asked for its threads' stacks (:data:`STACK_DUMP_SIGNAL`): they
+    go to its stderr, the run's output, so that a node hung on the way out says where."""
     live = [process for process in processes.values() if process.poll() is None]
     for process in live:
         process.send_signal(signal.SIGINT)
     if grace_s is None:
         grace_s = STOP_GRACE_S * max(1.0, len(live) / STOP_GRACE_PROCESSES)
     deadline = time.monotonic() + grace_s
-    for process in processes.values():
+    for name, process in processes.items():
         try:
             process.wait(timeout=max(deadline - time.monotonic(), 0.01))
         except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
+            _kill_with_stacks(name, process, grace_s)
     return {name: process.returncode for name, process in processes.items()}
+
+
+def _kill_with_stacks(name: str, process: subprocess.Popen, grace_s: float) -> None:
+    """Kill a node that outlived its grace, after it printed its threads' stacks."""
+    from fear_ros.nodes.node_main import STACK_DUMP_SIGNAL
+
+    print(
+        f"[fear_ros] {name} did not stop within {grace_s:.0f} s of SIGINT: its stacks follow, then it is killed",
+        file=sys.stderr,
+        flush=True,
+    )
+    process.send_signal(STACK_DUMP_SIGNAL)
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        process.wait(timeout=STACK_DUMP_WAIT_S)  # the dump is written from the signal handler: well under this
+    process.kill()
+    process.wait()

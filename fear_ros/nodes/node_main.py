@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import os
 import signal
 import sys
@@ -31,6 +32,11 @@ Options = TypeVar("Options")
 
 #: Environment variable choosing the executor: ``events`` (default) or ``single``.
 EXECUTOR_ENV = "FEAR_ROS_EXECUTOR"
+
+#: The signal on which a node prints every thread's Python stack to stderr (faulthandler: from the signal
+#: handler itself, so it works even while a thread is stuck holding the GIL). The launcher sends it to a
+#: node that outlives its grace after SIGINT, just before the kill, so that a hang leaves its trace.
+STACK_DUMP_SIGNAL = signal.SIGUSR1
 
 #: The longest a stop waits for the nodes to drain (records in flight labelled, acknowledged).
 #: Well inside the launcher's grace before SIGKILL, and only reached when a peer is stuck.
@@ -190,6 +196,7 @@ def run_nodes(
         print(f"[fear_ros] fatal: parameter file not found: {', '.join(missing)}", file=sys.stderr)
         return 2
     apply_training_defaults()
+    faulthandler.register(STACK_DUMP_SIGNAL, all_threads=True)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     StopRequest.requested = False
     StopRequest.signum = 0
