@@ -270,8 +270,11 @@ def test_two_robots_teach_one_fear_node_and_both_shields_use_its_snapshots(tmp_p
     assert all(step < min(both) or step == max(steps["robot1"] | steps["robot2"]) for step in differing), steps
     learned = sorted(step for step in steps["robot1"] & steps["robot2"] if step > 0)
     assert len(learned) >= 3 and all(step % 100 == 0 for step in learned), learned
+    # F(s, u) learns every crash F(s) has a window for: the pair before a crash after a stale gap is missing too
+    # (at load 12 here: 37 of 41 caught, 37 windows, 37 F(s, u) crashes).
     command_fear = payload["command_fear"]["buffers"]["counts"]
-    assert command_fear["catastrophes"] >= caught - 2 and command_fear["danger"] >= 5 * (caught - 2), command_fear
+    assert command_fear["catastrophes"] == len(windows), (command_fear, len(windows), caught)
+    assert command_fear["danger"] >= 5 * len(windows), command_fear
 
 
 @pytest.mark.slow
