@@ -20,6 +20,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 from fear_ros.run_plan import RunPlan, RunRequest, plan_run
@@ -43,18 +44,29 @@ _PR_SET_PDEATHSIG = 1
 _LIBC = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True) if sys.platform == "linux" else None
 
 
-def _die_with_launcher(launcher_pid: int) -> None:
-    """In the child, before exec: SIGTERM when the launcher dies, even by SIGKILL (a timeout, the OOM
-    killer). Otherwise its nodes would go on as orphans, training and publishing into the next run's graph."""
+def _prepare_node_process(launcher_pid: int) -> None:
+    """In the child, before exec: the stop signals at their defaults, and SIGTERM when the launcher dies.
+
+    An ignored signal stays ignored through exec, so a launcher started with SIGINT ignored (``nohup``, a
+    script's ``fear-ros launch … &``) would hand that on: a node still importing when the run stopped never
+    heard the SIGINT, ran on and was killed at the end of the grace. The death signal (Linux), even when the
+    launcher is SIGKILLed (a timeout, the OOM killer): otherwise its nodes would go on as orphans, training
+    and publishing into the next run's graph.
+    """
+    for stop_signal in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(stop_signal, signal.SIG_DFL)
+    if _LIBC is None:
+        return
     _LIBC.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
     if os.getppid() != launcher_pid:  # it died between fork and prctl: no signal will come
         os._exit(128 + signal.SIGTERM)
 
 
 def start_node(command: list[str]) -> subprocess.Popen:
-    """One node process, in the launcher's environment, that does not outlive the launcher (on Linux)."""
-    guard = functools.partial(_die_with_launcher, os.getpid()) if _LIBC else None
-    return subprocess.Popen(command, env=os.environ.copy(), preexec_fn=guard)
+    """One node process, in the launcher's environment, that hears the launcher's stop signals and does
+    not outlive it (on Linux)."""
+    prepare = functools.partial(_prepare_node_process, os.getpid())
+    return subprocess.Popen(command, env=os.environ.copy(), preexec_fn=prepare)
 
 
 class Interrupted(RuntimeError):
@@ -296,16 +308,26 @@ def stop_processes(processes: dict[str, subprocess.Popen], grace_s: float | None
 
 
 def _kill_with_stacks(name: str, process: subprocess.Popen, grace_s: float) -> None:
-    """Kill a node that outlived its grace, after it printed its threads' stacks."""
+    """Kill a node that outlived its grace, after it printed its threads' stacks (if it got as far as
+    :func:`~fear_ros.nodes.node_main.run_nodes`, which registers the dump: before that the signal would kill it)."""
     from fear_ros.nodes.node_main import STACK_DUMP_SIGNAL
 
-    print(
-        f"[fear_ros] {name} did not stop within {grace_s:.0f} s of SIGINT: its stacks follow, then it is killed",
-        file=sys.stderr,
-        flush=True,
-    )
-    process.send_signal(STACK_DUMP_SIGNAL)
-    with contextlib.suppress(subprocess.TimeoutExpired):
-        process.wait(timeout=STACK_DUMP_WAIT_S)  # the dump is written from the signal handler: well under this
+    dumps = _catches(process.pid, STACK_DUMP_SIGNAL)
+    then = "its stacks follow, then it is killed" if dumps else "killed"
+    print(f"[fear_ros] {name} did not stop within {grace_s:.0f} s of SIGINT: {then}", file=sys.stderr, flush=True)
+    if dumps:
+        process.send_signal(STACK_DUMP_SIGNAL)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            process.wait(timeout=STACK_DUMP_WAIT_S)  # written from the signal handler: well under this
     process.kill()
     process.wait()
+
+
+def _catches(pid: int, signum: int) -> bool:
+    """Whether process ``pid`` has a handler for ``signum`` (Linux: its /proc status; elsewhere False)."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    caught = next((line.split()[1] for line in status.splitlines() if line.startswith("SigCgt:")), "0")
+    return bool(int(caught, 16) >> (signum - 1) & 1)
