@@ -19,7 +19,10 @@ Measured per mode:
   observation published (both stamped by their publishers: what the fear node adds), and *probe* =
   danger received by the probe − observation published (end to end, one more cross-process hop); the
   table and the targets take the records from the one of env step ``learning_starts`` on (after learning
-  starts, as issue 14 states them), results.json also all records and the second half.
+  starts, as issue 14 states them), results.json also all records and the second half. The probe also
+  hears ``episode_event`` (same sequence numbers), so the records after learning starts are split too:
+  *mid-episode* (an ordinary step, the message path) and *episode edges* (a reset or an episode's last
+  record, which also carry the env's reset and the labelling of a window); ``latency.csv`` has the event.
 
 Usage::
 
@@ -306,11 +309,13 @@ class LatencyProbe:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-        from std_msgs.msg import Float32
+        from rclpy.serialization import deserialize_message
+        from std_msgs.msg import Float32, UInt8
 
         from fear_ros import topics
 
         self.rclpy = rclpy
+        self.deserialize, self.event_type = deserialize_message, UInt8
         self.context = rclpy.Context()
         rclpy.init(context=self.context, args=["fear_ros_bench_probe"])
         self.node = rclpy.create_node("fear_ros_bench_probe", context=self.context)
@@ -323,8 +328,10 @@ class LatencyProbe:
         )
         self.observations: dict[int, int] = {}
         self.dangers: dict[int, tuple[int, int]] = {}
+        self.events: dict[int, int] = {}
         self.node.create_subscription(observation_type, topics.OBSERVATION, self._on_observation, qos, raw=True)
         self.node.create_subscription(Float32, topics.DANGER, self._on_danger, qos, raw=True)
+        self.node.create_subscription(UInt8, topics.EPISODE_EVENT, self._on_event, qos, raw=True)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._stop = threading.Event()
@@ -337,6 +344,9 @@ class LatencyProbe:
     def _on_danger(self, msg: bytes, info: dict) -> None:
         self.dangers[info["publication_sequence_number"]] = (info["source_timestamp"], info["received_timestamp"])
 
+    def _on_event(self, msg: bytes, info: dict) -> None:
+        self.events[info["publication_sequence_number"]] = self.deserialize(msg, self.event_type).data
+
     def _spin(self) -> None:
         while not self._stop.is_set() and self.context.ok():
             self.executor.spin_once(timeout_sec=0.05)
@@ -345,13 +355,19 @@ class LatencyProbe:
         """Forget what was seen (between runs)."""
         self.observations.clear()
         self.dangers.clear()
+        self.events.clear()
 
     def result(self, csv_path: Path | None = None, first_learning_record: int | None = None) -> dict[str, Any]:
         """Latency percentiles in ms over the paired records: all, the second half (steady state) and, given
-        ``first_learning_record``, the records from there on (after learning starts: the issue's figure).
+        ``first_learning_record``, the records from there on (after learning starts: the issue's figure), those
+        also split into mid-episode records and episode edges: a reset (published right after the previous
+        episode's last record) or an episode's last record (a catastrophe's labels a danger window).
 
-        With ``csv_path``, every pair is also written there (sequence number, pipeline ms, probe ms).
+        With ``csv_path``, every pair is also written there (sequence number, pipeline ms, probe ms, event;
+        -1 where the probe missed the record's episode_event).
         """
+        from fear_ros.records import StepEvent
+
         pairs = sorted(n for n in self.dangers if n in self.observations)
         out: dict[str, Any] = {
             "observations": len(self.observations),
@@ -362,23 +378,29 @@ class LatencyProbe:
             return out
         pipeline = np.array([self.dangers[n][0] - self.observations[n] for n in pairs]) / 1e6
         probe = np.array([self.dangers[n][1] - self.observations[n] for n in pairs]) / 1e6
+        events = np.array([self.events.get(n, -1) for n in pairs])
         if csv_path is not None:
-            table = np.column_stack([pairs, pipeline, probe])
+            table = np.column_stack([pairs, pipeline, probe, events])
             np.savetxt(
                 csv_path,
                 table,
-                fmt=["%d", "%.4f", "%.4f"],
+                fmt=["%d", "%.4f", "%.4f", "%d"],
                 delimiter=",",
-                header="record,pipeline_ms,probe_ms",
+                header="record,pipeline_ms,probe_ms,event",
                 comments="",
             )
         half = len(pairs) // 2
         learning = np.asarray(pairs) >= (first_learning_record or 0)
+        edge = np.isin(events, [StepEvent.RESET, StepEvent.TERMINATED, StepEvent.TRUNCATED])
         for name, values in (("pipeline", pipeline), ("probe", probe)):
             parts = [("all", values), ("second_half", values[half:])]
             if first_learning_record is not None and learning.any():
                 parts.append(("after_learning_starts", values[learning]))
+                parts.append(("mid_episode", values[learning & (events == StepEvent.STEP)]))
+                parts.append(("episode_edges", values[learning & edge]))
             for part, chunk in parts:
+                if not chunk.size:
+                    continue
                 out[f"{name}_{part}"] = {
                     "p50_ms": float(np.percentile(chunk, 50)),
                     "p99_ms": float(np.percentile(chunk, 99)),
@@ -640,7 +662,32 @@ def tables(rows: dict[str, dict[str, Any]], sb3_note: str) -> str:
         "wall s",
     ]
     proc_header = ["mode", "process", "peak RSS MiB", "CPU s", "CPU % of one core"]
-    return _common.markdown_table(header, main_rows) + "\n\n" + _common.markdown_table(proc_header, process_rows)
+    tables = [_common.markdown_table(header, main_rows), _common.markdown_table(proc_header, process_rows)]
+    kind_rows = latency_by_kind_rows(rows)
+    if kind_rows:
+        kind_header = ["mode", "records", "n", "pipeline p50 / p99 ms", "probe p50 / p99 ms"]
+        tables.append(_common.markdown_table(kind_header, kind_rows))
+    return "\n\n".join(tables)
+
+
+def latency_by_kind_rows(rows: dict[str, dict[str, Any]]) -> list[list[Any]]:
+    """Danger latency after learning starts, mid-episode records apart from episode edges (one row each)."""
+    out = []
+    for mode, row in rows.items():
+        latency = row.get("latency", {})
+        for part, label in (("mid_episode", "mid-episode"), ("episode_edges", "episode edges")):
+            pipeline, probe = latency.get(f"pipeline_{part}"), latency.get(f"probe_{part}")
+            if pipeline and probe:
+                out.append(
+                    [
+                        mode,
+                        label,
+                        pipeline["n"],
+                        f"{pipeline['p50_ms']:.2f} / {pipeline['p99_ms']:.2f}",
+                        f"{probe['p50_ms']:.2f} / {probe['p99_ms']:.2f}",
+                    ]
+                )
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:

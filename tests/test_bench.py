@@ -101,6 +101,12 @@ def test_throughput_quick(tmp_path: Path) -> None:
         assert latency["paired"] > 0
         for kind in ("pipeline_all", "probe_all"):
             assert {"p50_ms", "p99_ms", "n"} <= set(latency[kind])
+        # The records after learning starts, split by the probe's episode_event: every one is mid-episode or an edge.
+        n = {
+            part: latency[f"pipeline_{part}"]["n"] for part in ("after_learning_starts", "mid_episode", "episode_edges")
+        }
+        assert n["mid_episode"] > n["episode_edges"] > 0, n
+        assert n["mid_episode"] + n["episode_edges"] == n["after_learning_starts"], n
     assert all(isinstance(modes[m]["catastrophes"], int) for m in ("in-process", "composed", "multi-process"))
     if results["sb3"]["python"] is None:
         assert "sb3" not in modes and "not run" in results["table"]
@@ -113,6 +119,7 @@ def test_throughput_quick(tmp_path: Path) -> None:
         "multi_process_danger_p99_ms_probe",
     }
     assert "| multi-process |" in (out / "throughput.md").read_text()
+    assert "| composed | mid-episode |" in (out / "throughput.md").read_text()
 
 
 def assert_atari_results(out: Path, mode: str, game: str, steps: int) -> dict:
