@@ -65,7 +65,7 @@ def _prepare_node_process(launcher_pid: int) -> None:
 def start_node(command: list[str]) -> subprocess.Popen:
     """One node process, in the launcher's environment, that hears the launcher's stop signals and does
     not outlive it (on Linux)."""
-    prepare = functools.partial(_prepare_node_process, os.getpid())
+    prepare = functools.partial(_prepare_node_process, os.getpid()) if os.name == "posix" else None  # Windows: none
     return subprocess.Popen(command, env=os.environ.copy(), preexec_fn=prepare)
 
 
@@ -312,7 +312,7 @@ def _kill_with_stacks(name: str, process: subprocess.Popen, grace_s: float) -> N
     :func:`~fear_ros.nodes.node_main.run_nodes`, which registers the dump: before that the signal would kill it)."""
     from fear_ros.nodes.node_main import STACK_DUMP_SIGNAL
 
-    dumps = _catches(process.pid, STACK_DUMP_SIGNAL)
+    dumps = STACK_DUMP_SIGNAL is not None and _catches(process.pid, STACK_DUMP_SIGNAL)
     then = "its stacks follow, then it is killed" if dumps else "killed"
     print(f"[fear_ros] {name} did not stop within {grace_s:.0f} s of SIGINT: {then}", file=sys.stderr, flush=True)
     if dumps:

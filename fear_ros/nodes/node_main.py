@@ -36,7 +36,8 @@ EXECUTOR_ENV = "FEAR_ROS_EXECUTOR"
 #: The signal on which a node prints every thread's Python stack to stderr (faulthandler: from the signal
 #: handler itself, so it works even while a thread is stuck holding the GIL). The launcher sends it to a
 #: node that outlives its grace after SIGINT, just before the kill, so that a hang leaves its trace.
-STACK_DUMP_SIGNAL = signal.SIGUSR1
+#: None where there is no SIGUSR1 (Windows).
+STACK_DUMP_SIGNAL = getattr(signal, "SIGUSR1", None)
 
 #: The longest a stop waits for the nodes to drain (records in flight labelled, acknowledged).
 #: Well inside the launcher's grace before SIGKILL, and only reached when a peer is stuck.
@@ -196,7 +197,8 @@ def run_nodes(
         print(f"[fear_ros] fatal: parameter file not found: {', '.join(missing)}", file=sys.stderr)
         return 2
     apply_training_defaults()
-    faulthandler.register(STACK_DUMP_SIGNAL, all_threads=True)
+    if STACK_DUMP_SIGNAL is not None:
+        faulthandler.register(STACK_DUMP_SIGNAL, all_threads=True)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     StopRequest.requested = False
     StopRequest.signum = 0
