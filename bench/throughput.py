@@ -315,7 +315,6 @@ class LatencyProbe:
         from fear_ros import topics
 
         self.rclpy = rclpy
-        self.deserialize, self.event_type = deserialize_message, UInt8
         self.context = rclpy.Context()
         rclpy.init(context=self.context, args=["fear_ros_bench_probe"])
         self.node = rclpy.create_node("fear_ros_bench_probe", context=self.context)
@@ -331,7 +330,11 @@ class LatencyProbe:
         self.events: dict[int, int] = {}
         self.node.create_subscription(observation_type, topics.OBSERVATION, self._on_observation, qos, raw=True)
         self.node.create_subscription(Float32, topics.DANGER, self._on_danger, qos, raw=True)
-        self.node.create_subscription(UInt8, topics.EPISODE_EVENT, self._on_event, qos, raw=True)
+
+        def on_event(msg: bytes, info: dict) -> None:
+            self.events[info["publication_sequence_number"]] = deserialize_message(msg, UInt8).data
+
+        self.node.create_subscription(UInt8, topics.EPISODE_EVENT, on_event, qos, raw=True)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._stop = threading.Event()
@@ -343,9 +346,6 @@ class LatencyProbe:
 
     def _on_danger(self, msg: bytes, info: dict) -> None:
         self.dangers[info["publication_sequence_number"]] = (info["source_timestamp"], info["received_timestamp"])
-
-    def _on_event(self, msg: bytes, info: dict) -> None:
-        self.events[info["publication_sequence_number"]] = self.deserialize(msg, self.event_type).data
 
     def _spin(self) -> None:
         while not self._stop.is_set() and self.context.ok():

@@ -40,12 +40,17 @@ raise SystemExit(run_nodes([HungOnTheWayOut], ["hung_node"]))
 """
 
 
-def wait_for(path: Path, process: subprocess.Popen, what: Path | None = None) -> None:
-    deadline = time.monotonic() + 60
-    while not path.exists():
-        details = what.read_text() if what else ""
-        assert process.poll() is None and time.monotonic() < deadline, details
-        time.sleep(0.05)
+def stop_once_ready(name: str, node: subprocess.Popen, ready: Path, grace_s: float, output: Path | None = None):
+    """Wait until ``node`` touched ``ready``, then stop it as the launcher does; it never outlives the test."""
+    try:
+        deadline = time.monotonic() + 60
+        while not ready.exists():
+            assert node.poll() is None and time.monotonic() < deadline, output.read_text() if output else ""
+            time.sleep(0.05)
+        return stop_processes({name: node}, grace_s=grace_s)
+    finally:
+        node.kill()
+        node.wait()
 
 
 def test_a_starting_node_hears_sigint_when_the_launcher_was_started_with_it_ignored(tmp_path):
@@ -55,12 +60,7 @@ def test_a_starting_node_hears_sigint_when_the_launcher_was_started_with_it_igno
         node = start_node([sys.executable, "-c", STARTING_NODE, str(ready)])
     finally:
         signal.signal(signal.SIGINT, previous)
-    try:
-        wait_for(ready, node)
-        codes = stop_processes({"starting_node": node}, grace_s=20.0)
-    finally:
-        node.kill()
-        node.wait()
+    codes = stop_once_ready("starting_node", node, ready, grace_s=20.0)
     assert codes == {"starting_node": -signal.SIGINT}  # Python's KeyboardInterrupt, not the kill after the grace
 
 
@@ -69,12 +69,7 @@ def test_a_node_hung_on_the_way_out_prints_its_stacks_before_the_launcher_kills_
     script.write_text(HUNG_NODE)
     with node_stderr.open("w") as stderr:
         node = subprocess.Popen([sys.executable, str(script), str(ready)], env=ros_env, stderr=stderr)
-    try:
-        wait_for(ready, node, node_stderr)
-        codes = stop_processes({"hung_node": node}, grace_s=2.0)
-    finally:
-        node.kill()
-        node.wait()
+    codes = stop_once_ready("hung_node", node, ready, grace_s=2.0, output=node_stderr)
     assert codes == {"hung_node": -signal.SIGKILL}
     assert "hung_node did not stop within 2 s of SIGINT: its stacks follow" in capfd.readouterr().err
     stacks = node_stderr.read_text()
@@ -85,11 +80,6 @@ def test_a_process_that_cannot_dump_its_stacks_is_killed_without_the_dump_signal
     ready = tmp_path / "ready"
     deaf = "import signal; signal.signal(signal.SIGINT, signal.SIG_IGN); " + STARTING_NODE  # no faulthandler
     node = start_node([sys.executable, "-c", deaf, str(ready)])
-    try:
-        wait_for(ready, node)
-        codes = stop_processes({"deaf_node": node}, grace_s=1.0)
-    finally:
-        node.kill()
-        node.wait()
+    codes = stop_once_ready("deaf_node", node, ready, grace_s=1.0)
     assert codes == {"deaf_node": -signal.SIGKILL}  # not -SIGUSR1: the dump signal would have killed it first
     assert "deaf_node did not stop within 1 s of SIGINT: killed" in capfd.readouterr().err
