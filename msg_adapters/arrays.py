@@ -228,6 +228,27 @@ def cast_exactly(values: np.ndarray, dtype: np.dtype) -> np.ndarray:
         raise MessageRejected("range", f"values do not fit {dtype}") from error
 
 
+#: Doubles of this magnitude or more round to infinity as float32 (half an ulp above float32's largest).
+FLOAT32_OVERFLOW = 2.0**128 - 2.0**103
+
+
+def float32_fields(values: dict[str, float], fields: Sequence[str], what: str) -> np.ndarray:
+    """``values[name]`` for each of ``fields``, in order, as a float32 vector.
+
+    Rejects NaN/inf (``"nan"``, naming the fields) and values that would become infinities as float32
+    (``"range"``). Checked in Python, one numpy call in all: a message's few fields are converted on
+    every message, where each numpy call costs tens of microseconds after an idle gap.
+    """
+    out = [values[name] for name in fields]
+    bad = [name for name, value in zip(fields, out, strict=True) if not math.isfinite(value)]
+    if bad:
+        raise MessageRejected("nan", f"{what} field(s) {bad} are not finite")
+    huge = [name for name, value in zip(fields, out, strict=True) if abs(value) >= FLOAT32_OVERFLOW]
+    if huge:
+        raise MessageRejected("range", f"{what} field(s) {huge} overflow float32")
+    return np.array(out, dtype=np.float32)
+
+
 def require_finite(values: np.ndarray, what: str) -> None:
     """Reject float ``values`` holding NaN or infinity (``"nan"``); other dtypes always pass."""
     if values.dtype.kind != "f":

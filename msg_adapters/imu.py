@@ -15,13 +15,12 @@ Missing estimates (REP 145)
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import numpy as np
 from sensor_msgs.msg import Imu
 
-from msg_adapters.arrays import cast_exactly
+from msg_adapters.arrays import float32_fields
 from msg_adapters.errors import MessageRejected, require_type
 from msg_adapters.odometry import (
     ANGULAR_VELOCITY_FIELDS,
@@ -75,8 +74,4 @@ class ImuAdapter:
             else:
                 vector = getattr(msg, group)
                 values.update(zip(names, (vector.x, vector.y, vector.z), strict=True))
-        out = np.array([values[name] for name in self.fields], dtype=np.float64)
-        if not np.isfinite(out).all():
-            bad = [name for name, value in zip(self.fields, out, strict=True) if not math.isfinite(value)]
-            raise MessageRejected("nan", f"Imu field(s) {bad} are not finite")
-        return cast_exactly(out, np.dtype(np.float32))
+        return float32_fields(values, self.fields, "Imu")

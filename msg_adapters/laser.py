@@ -16,13 +16,16 @@ Downsampling (:func:`to_array`)
     it lies in ``[range_min / range_max, 1]``.
 
 Speed
-    ``ranges`` is read with ``np.frombuffer`` (no copy of the message); cleaning makes the one copy.
+    ``ranges`` is read with ``np.frombuffer`` (no copy of the message). :func:`to_array` cleans only the
+    sector minima (the same values: see the comment there), four numpy calls per scan, each of which costs
+    tens of microseconds after an idle gap; :func:`clean_ranges` copies every beam once.
     :func:`from_ranges` assigns ``array.array('f', ...)``, which the generated setter keeps.
 """
 
 from __future__ import annotations
 
 import array
+import functools
 import math
 
 import numpy as np
@@ -42,13 +45,25 @@ def to_array(msg: LaserScan, num_beams: int) -> np.ndarray:
     """
     if isinstance(num_beams, bool) or not isinstance(num_beams, (int, np.integer)) or num_beams < 1:
         raise MessageRejected("size", f"num_beams must be a positive integer, got {num_beams!r}")
-    ranges = clean_ranges(msg)
-    if ranges.size < num_beams:
-        raise MessageRejected("size", f"scan has {ranges.size} beams, fewer than the {num_beams} asked for")
-    starts = np.arange(num_beams, dtype=np.intp) * ranges.size // num_beams  # strictly increasing
-    sectors = np.minimum.reduceat(ranges, starts)
-    sectors /= np.float32(msg.range_max)
+    raw, range_min, range_max = _checked_ranges(msg)
+    if raw.size < num_beams:
+        raise MessageRejected("size", f"scan has {raw.size} beams, fewer than the {num_beams} asked for")
+    # The minimum of clipped beams is the clipped minimum, so only the sector minima are cleaned: fmin skips
+    # NaN (any valid beam in the sector wins), a sector of NaN only stays NaN and fmin with range_max turns
+    # it (and +inf) into range_max; fmax turns -inf into range_min. Same values as cleaning every beam first.
+    sectors = np.fmin.reduceat(raw, _sector_starts(raw.size, int(num_beams)))
+    np.fmin(sectors, np.float32(range_max), out=sectors)
+    np.fmax(sectors, np.float32(range_min), out=sectors)
+    sectors /= np.float32(range_max)
     return sectors
+
+
+@functools.lru_cache(maxsize=64)
+def _sector_starts(size: int, num_beams: int) -> np.ndarray:
+    """First beam index of each of ``num_beams`` sectors of a ``size``-beam scan (strictly increasing)."""
+    starts = np.arange(num_beams, dtype=np.intp) * size // num_beams
+    starts.setflags(write=False)
+    return starts
 
 
 def min_range(msg: LaserScan) -> float:
@@ -62,14 +77,7 @@ def min_range(msg: LaserScan) -> float:
 
 def clean_ranges(msg: LaserScan) -> np.ndarray:
     """All beams in metres as a new float32 array, special values replaced as the module docstring says."""
-    require_type(msg, LaserScan)
-    range_min, range_max = _range_limits(msg)
-    data = msg.ranges
-    if not isinstance(data, array.array) or data.typecode != "f":
-        raise MessageRejected("dtype", "LaserScan.ranges must be array.array('f')")
-    raw = np.frombuffer(data, dtype=np.float32)
-    if raw.size == 0:
-        raise MessageRejected("size", "empty scan (no ranges)")
+    raw, range_min, range_max = _checked_ranges(msg)
     cleaned = np.nan_to_num(raw, nan=range_max, posinf=range_max, neginf=range_min)
     np.clip(cleaned, np.float32(range_min), np.float32(range_max), out=cleaned)
     return cleaned
@@ -128,6 +136,20 @@ class LaserScanAdapter:
     def to_array(self, msg: LaserScan) -> np.ndarray:
         """See :func:`to_array`."""
         return to_array(msg, self.num_beams)
+
+
+def _checked_ranges(msg: LaserScan) -> tuple[np.ndarray, float, float]:
+    """``msg.ranges`` as a read-only float32 view (no copy), ``range_min``, ``range_max``; rejects another
+    type, inconsistent limits, another encoding or an empty scan."""
+    require_type(msg, LaserScan)
+    range_min, range_max = _range_limits(msg)
+    data = msg.ranges
+    if not isinstance(data, array.array) or data.typecode != "f":
+        raise MessageRejected("dtype", "LaserScan.ranges must be array.array('f')")
+    raw = np.frombuffer(data, dtype=np.float32)
+    if raw.size == 0:
+        raise MessageRejected("size", "empty scan (no ranges)")
+    return raw, range_min, range_max
 
 
 def _range_limits(msg: LaserScan) -> tuple[float, float]:

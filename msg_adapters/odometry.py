@@ -22,7 +22,7 @@ from geometry_msgs.msg import Quaternion
 from nav_msgs.msg import Odometry
 from std_msgs.msg import Header
 
-from msg_adapters.arrays import cast_exactly
+from msg_adapters.arrays import float32_fields
 from msg_adapters.errors import MessageRejected, require_type
 
 #: Orientation as Euler angles (and yaw as a unit vector), shared with :mod:`msg_adapters.imu`.
@@ -88,6 +88,7 @@ class OdometryAdapter:
     def __init__(self, fields: Sequence[str]) -> None:
         self.fields = check_fields(fields, FIELDS, "Odometry")
         self._orientation = [name for name in self.fields if name in ORIENTATION_FIELDS + QUATERNION_FIELDS]
+        self._direct = [name for name in self.fields if name not in self._orientation]
         self._getters: dict[str, Callable[[Odometry], float]] = {
             "x": lambda msg: msg.pose.pose.position.x,
             "y": lambda msg: msg.pose.pose.position.y,
@@ -113,13 +114,9 @@ class OdometryAdapter:
         """
         require_type(msg, Odometry)
         values = oriented_values(msg.pose.pose.orientation, self._orientation) if self._orientation else {}
-        out = np.array(
-            [values[name] if name in values else self._getters[name](msg) for name in self.fields], dtype=np.float64
-        )
-        if not np.isfinite(out).all():
-            bad = [name for name, value in zip(self.fields, out, strict=True) if not math.isfinite(value)]
-            raise MessageRejected("nan", f"Odometry field(s) {bad} are not finite")
-        return cast_exactly(out, np.dtype(np.float32))
+        for name in self._direct:
+            values[name] = self._getters[name](msg)
+        return float32_fields(values, self.fields, "Odometry")
 
 
 def from_planar_pose(

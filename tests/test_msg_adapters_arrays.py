@@ -9,7 +9,16 @@ import pytest
 from sensor_msgs.msg import Image
 from std_msgs import msg as std_msgs
 
-from msg_adapters.arrays import flat_parameters_to_msg, from_array, msg_to_flat_parameters, require_finite, to_array
+from msg_adapters import MessageRejected
+from msg_adapters.arrays import (
+    FLOAT32_OVERFLOW,
+    flat_parameters_to_msg,
+    float32_fields,
+    from_array,
+    msg_to_flat_parameters,
+    require_finite,
+    to_array,
+)
 from tests.messages import (
     assert_data_kept_by_checked_setter,
     assert_read_only_view_unless_copied,
@@ -219,3 +228,17 @@ def test_fear_model_snapshot_loads_into_a_twin() -> None:
     target.load_flat_parameters(parameters)
     np.testing.assert_array_equal(target.flat_parameters(), source.flat_parameters())
     assert step == 7
+
+
+def test_float32_fields_reject_what_float32_cannot_hold_exactly_as_numpy_would() -> None:
+    # The boundary is numpy's own: the largest double that does not round to inf as float32 is kept.
+    below = np.nextafter(FLOAT32_OVERFLOW, 0.0)
+    assert np.isfinite(np.float64(below).astype(np.float32))
+    with np.errstate(over="ignore"):
+        assert np.isinf(np.float64(FLOAT32_OVERFLOW).astype(np.float32))
+    out = float32_fields({"a": below, "b": -1.5}, ["b", "a"], "Test")
+    assert out.dtype == np.float32 and out.tolist() == [-1.5, float(np.float32(below))]
+    for bad, kind in ((FLOAT32_OVERFLOW, "range"), (-FLOAT32_OVERFLOW, "range"), (np.inf, "nan"), (np.nan, "nan")):
+        with pytest.raises(MessageRejected, match=r"\['a'\]") as caught:
+            float32_fields({"a": bad, "b": 0.0}, ["b", "a"], "Test")
+        assert caught.value.kind == kind

@@ -56,6 +56,22 @@ def test_a_valid_beam_overrides_nan_in_its_sector() -> None:
     np.testing.assert_allclose(to_array(scan([NAN, 1.0, NAN, NAN]), 2), [0.25, 1.0], rtol=1e-6)
 
 
+def test_sector_minima_equal_cleaning_every_beam_first() -> None:
+    # to_array cleans only the sector minima; the reference cleans every beam, then takes the minima.
+    rng = np.random.default_rng(0)
+    specials = np.array([INF, -INF, NAN, 0.01, 50.0], dtype=np.float32)
+    for _ in range(300):
+        size = int(rng.integers(1, 400))
+        ranges = rng.uniform(0.0, 6.0, size).astype(np.float32)
+        hit = rng.random(size) < rng.choice([0.0, 0.3, 0.9, 1.0])
+        ranges[hit] = rng.choice(specials, int(hit.sum()))
+        msg = scan(ranges.tolist(), range_min=float(rng.uniform(0.0, 0.5)), range_max=float(rng.uniform(1.0, 8.0)))
+        num_beams = int(rng.integers(1, size + 1))
+        starts = np.arange(num_beams) * size // num_beams
+        expected = np.minimum.reduceat(clean_ranges(msg), starts) / np.float32(msg.range_max)
+        np.testing.assert_array_equal(to_array(msg, num_beams), expected)
+
+
 def test_min_range_for_catastrophe_rules() -> None:
     assert min_range(scan([1.0, 0.3, INF, NAN])) == pytest.approx(0.3)
     assert min_range(scan([1.0, -INF])) == pytest.approx(0.1)  # too close: range_min

@@ -83,3 +83,14 @@ def test_nan_and_zero_quaternions_are_rejected() -> None:
     with pytest.raises(MessageRejected) as caught:
         from_planar_pose(math.nan, 0.0, 0.0)
     assert caught.value.kind == "nan"
+
+
+def test_values_beyond_float32_are_rejected_and_the_largest_float32_is_kept() -> None:
+    largest = float(np.finfo(np.float32).max)
+    msg = from_planar_pose(0.0, 0.0, 0.0)
+    msg.twist.twist.linear.x = largest
+    assert OdometryAdapter(["vx"]).to_array(msg)[0] == np.float32(largest)
+    msg.twist.twist.angular.z = -1e39
+    with pytest.raises(MessageRejected, match=r"\['vyaw'\]") as caught:
+        OdometryAdapter(["vx", "vyaw"]).to_array(msg)
+    assert caught.value.kind == "range"
