@@ -22,6 +22,11 @@ alone, no ROS, back to back.
 *multi-process*: shield_node in its own process (``python -m fear_ros.nodes.shield_node``, what
 ``ros2 run fear_ros shield_node`` runs), the probe here; both over DDS on localhost.
 
+Each timed request also records when the last state tick before its reply came, relative to it (before or while
+it was in flight: which of the two timers runs first in their shared expiry differs from run to run): the results
+and the table give the requests sent on a tick (``ON_TICK_S``: the shield takes and decodes that state before the
+request or before its reply reaches the probe) and the others apart, so the state's share is read from one run.
+
 F(s, u) comes from a fear.pt (``--fear``; bench/shield.py's phase 1 writes one).
 
     python bench/shield_latency.py --fear bench/results/shield/phase1/fear.pt --requests 2000 --floor
@@ -31,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import math
 import os
 import subprocess
 import sys
@@ -52,6 +58,11 @@ REQUESTS = ((0.25, 0.0), (0.0, 1.5), (0.25, 0.0), (0.0, -1.5))
 WARMUP_REPLIES = 50
 #: A request unanswered for this long is counted lost and the next one goes out.
 LOST_AFTER_S = 1.0
+#: A request sent at most this long after the probe published a scan and an odometry message, or with one
+#: published while it was in flight, is "on a state tick": the shield takes and decodes that state before the
+#: request, or before its reply reaches the probe (10 Hz state and 50 Hz requests start together, so one request
+#: in five goes out on a tick).
+ON_TICK_S = 0.001
 #: What one round measures, in this order; ``--floor`` adds FLOOR_DEPLOYMENTS.
 DEPLOYMENTS = ("decision only", "composed", "multi-process")
 FLOOR_DEPLOYMENTS = ("relay", "relay, multi-process", "decision only, at --rate")
@@ -152,12 +163,16 @@ def make_probe(requests: int, rate_hz: float):
             self.skipped = 0
             self.lost = 0
             self.pending: tuple[float, tuple[float, float]] | None = None
+            #: Per timed request: seconds from it to the last state tick before its reply (negative: before it).
+            self.state_offsets_s: list[float] = []
+            self.state_tick_at = -math.inf
             # Built once and restamped per tick: the probe must not spend its own time simulating a world.
             self.state_messages = fixed_state(self.get_clock().now().to_msg())
             self.create_timer(0.1, self._publish_state)
             self.create_timer(1.0 / rate_hz, self._publish_request)
 
         def _publish_state(self) -> None:
+            self.state_tick_at = time.perf_counter()
             stamp = self.get_clock().now().to_msg()
             for msg in self.state_messages.values():
                 msg.header.stamp = stamp
@@ -189,6 +204,7 @@ def make_probe(requests: int, rate_hz: float):
             if self.replies <= WARMUP_REPLIES:
                 return
             self.latencies_s.append(arrived - sent_at)
+            self.state_offsets_s.append(self.state_tick_at - sent_at)
             self.replaced += (msg.linear.x, msg.angular.z) != requested
             if len(self.latencies_s) >= requests:
                 self.finished = True
@@ -205,6 +221,17 @@ def _percentiles(latencies_s: list[float]) -> dict[str, float]:
         "max_ms": float(ms.max()),
         "mean_ms": float(ms.mean()),
     }
+
+
+def by_state_tick(latencies_s: list[float], state_offsets_s: list[float]) -> dict[str, Any]:
+    """The requests sent on a state tick (see ON_TICK_S) and the others, apart: their share and percentiles
+    (the slow ones are the first kind: the state is taken and decoded on the way)."""
+    latencies, offsets = np.asarray(latencies_s), np.asarray(state_offsets_s)
+    on_tick = offsets > -ON_TICK_S
+    split: dict[str, Any] = {"on_tick_share": float(on_tick.mean())}
+    for name, chosen in (("on_tick", on_tick), ("between_ticks", ~on_tick)):
+        split[name] = _percentiles(latencies[chosen].tolist()) if chosen.any() else None
+    return split
 
 
 def measure(deployment: str, params: Path, requests: int, rate_hz: float) -> dict[str, Any]:
@@ -258,7 +285,9 @@ def measure(deployment: str, params: Path, requests: int, rate_hz: float) -> dic
         "load_average_before": list(load_before),
         "load_average_after": list(os.getloadavg()),
         **_percentiles(node.latencies_s),
+        "by_state_tick": by_state_tick(node.latencies_s, node.state_offsets_s),
         "latencies_ms": np.round(np.asarray(node.latencies_s) * 1e3, 4).tolist(),
+        "state_offset_ms": np.round(np.asarray(node.state_offsets_s) * 1e3, 4).tolist(),
     }
 
 
@@ -313,6 +342,18 @@ def _worker(job: tuple) -> dict[str, Any]:
     if deployment == "decision only, at --rate":
         return measure_decision(params, requests, 1.0 / rate_hz)
     return measure(*job)
+
+
+def _tick_columns(result: dict[str, Any]) -> tuple[str, str]:
+    """The table's on-tick and between-ticks cells ("–" for the decision alone, which has no state ticks)."""
+    split = result.get("by_state_tick")
+    if split is None:
+        return "–", "–"
+
+    def cell(part: dict[str, float] | None) -> str:
+        return "–" if part is None else f"{part['p50_ms']:.2f} / {part['p99_ms']:.2f}"
+
+    return f"{split['on_tick_share']:.2f}: {cell(split['on_tick'])}", cell(split["between_ticks"])
 
 
 def plot(results: list[dict[str, Any]], path: Path) -> None:
@@ -381,6 +422,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['p90_ms']:.2f}",
             f"{r['p99_ms']:.2f}",
             f"{r['max_ms']:.2f}",
+            *_tick_columns(r),
             f"{r['replaced_share']:.2f}",
             " / ".join(f"{v:.1f}" for v in r["load_average_before"]),
         )
@@ -395,6 +437,8 @@ def main(argv: list[str] | None = None) -> int:
         "p90 ms",
         "p99 ms",
         "max ms",
+        "on a state tick: share, p50 / p99 ms",
+        "between ticks: p50 / p99 ms",
         "replaced",
         "load 1/5/15",
     )

@@ -75,6 +75,14 @@ def test_shield_bench_smoke(tmp_path: Path) -> None:
     for result in by_name.values():
         assert result["requests_timed"] == 40 and len(result["latencies_ms"]) == 40
         assert 0.0 < result["p50_ms"] <= result["p99_ms"] <= result["max_ms"]
+    for name in ("composed", "multi-process"):
+        split, result = by_name[name]["by_state_tick"], by_name[name]
+        # A 10 Hz state ticks at most 100 ms before a request's reply, and not after the reply.
+        offsets = zip(result["state_offset_ms"], result["latencies_ms"], strict=True)
+        assert len(result["state_offset_ms"]) == 40 and all(-101 <= t <= reply for t, reply in offsets)
+        # 10 Hz state, 50 Hz requests from one start: about one request in five goes out on a tick.
+        assert 0.05 <= split["on_tick_share"] <= 0.5
+        assert split["on_tick"]["p50_ms"] > 0 and split["between_ticks"]["p50_ms"] > 0
     # Over DDS a reply cannot come faster than the decision that makes it.
     assert by_name["composed"]["p50_ms"] > by_name["decision only"]["p50_ms"]
     assert set(latency["targets_met"]) == {"composed", "multi-process"}
