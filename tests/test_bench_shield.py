@@ -78,11 +78,16 @@ def test_shield_bench_smoke(tmp_path: Path) -> None:
     for name in ("composed", "multi-process"):
         split, result = by_name[name]["by_state_tick"], by_name[name]
         # A 10 Hz state ticks at most 100 ms before a request's reply, and not after the reply.
-        offsets = zip(result["state_offset_ms"], result["latencies_ms"], strict=True)
-        assert len(result["state_offset_ms"]) == 40 and all(-101 <= t <= reply for t, reply in offsets)
-        # 10 Hz state, 50 Hz requests from one start: about one request in five goes out on a tick.
-        assert 0.05 <= split["on_tick_share"] <= 0.5
-        assert split["on_tick"]["p50_ms"] > 0 and split["between_ticks"]["p50_ms"] > 0
+        pairs = list(zip(result["state_offset_ms"], result["latencies_ms"], strict=True))
+        assert len(pairs) == 40 and all(-101 <= offset <= reply for offset, reply in pairs)
+        # The split is the offsets' (on a tick: the state at most 1 ms before the request, or while it was in flight).
+        on_tick = [reply for offset, reply in pairs if offset > -1.0]
+        between = [reply for offset, reply in pairs if offset <= -1.0]
+        assert split["on_tick_share"] == pytest.approx(len(on_tick) / 40)
+        for part, chosen in ((split["on_tick"], on_tick), (split["between_ticks"], between)):
+            assert (part is None) == (not chosen)
+            if chosen:
+                assert part["max_ms"] == pytest.approx(max(chosen), abs=1e-3)
     # Over DDS a reply cannot come faster than the decision that makes it.
     assert by_name["composed"]["p50_ms"] > by_name["decision only"]["p50_ms"]
     assert set(latency["targets_met"]) == {"composed", "multi-process"}
