@@ -38,6 +38,7 @@ import array
 import math
 import re
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -56,7 +57,7 @@ from std_msgs.msg import (
     UInt64MultiArray,
 )
 
-from msg_adapters.errors import MessageRejected
+from msg_adapters.errors import MessageRejected, ros_type_name
 
 ArrayMessage = (
     Float32MultiArray
@@ -84,6 +85,9 @@ _ELEMENTS: dict[type, tuple[str, np.dtype]] = {
     UInt32MultiArray: ("I", np.dtype(np.uint32)),
     UInt64MultiArray: ("Q", np.dtype(np.uint64)),
 }
+
+#: The same, by ROS type name: a message decoded from bytes has rosbags' class, not rclpy's.
+_ELEMENTS_BY_NAME = {ros_type_name(msg_type): element for msg_type, element in _ELEMENTS.items()}
 
 _UINT32_MAX = 2**32 - 1
 PARAMETERS_LABEL_PREFIX = "fear_parameters"
@@ -128,11 +132,8 @@ def to_array(
     non-finite values unless ``allow_nan`` (``"nan"``). Returns a read-only view of ``msg.data``, or
     an owned writable copy when ``copy`` is true.
     """
-    typecode, dtype = _element_type(type(msg))
-    data = msg.data
-    if not isinstance(data, array.array) or data.typecode != typecode:
-        raise MessageRejected("dtype", f"{type(msg).__name__}.data must be array.array({typecode!r})")
-    values = _shaped(np.frombuffer(data, dtype=dtype), msg.layout, expected_shape)
+    typecode, _ = _element_type(type(msg))
+    values = _shaped(number_view(msg.data, typecode, f"{type(msg).__name__}.data"), msg.layout, expected_shape)
     if not allow_nan:
         require_finite(values, "array")
     if copy:
@@ -263,9 +264,22 @@ def require_finite(values: np.ndarray, what: str) -> None:
         raise MessageRejected("nan", f"{what} has {bad.size} non-finite values (first at flat index {bad[0]})")
 
 
+def number_view(data: Any, typecode: str, what: str) -> np.ndarray:
+    """A message's number array as a 1-D numpy view, no copy; ``"dtype"`` unless of ``typecode``'s type.
+
+    rclpy's generated classes hold ``array.array(typecode)``; messages decoded from bytes
+    (:mod:`msg_adapters.serialized`) hold a 1-D ndarray of the same element type.
+    """
+    if isinstance(data, array.array) and data.typecode == typecode:
+        return np.frombuffer(data, dtype=typecode)
+    if isinstance(data, np.ndarray) and data.ndim == 1 and data.dtype == np.dtype(typecode):
+        return data
+    raise MessageRejected("dtype", f"{what} must be array.array({typecode!r})")
+
+
 def _element_type(msg_type: type) -> tuple[str, np.dtype]:
     try:
-        return _ELEMENTS[msg_type]
+        return _ELEMENTS_BY_NAME[ros_type_name(msg_type)]
     except KeyError:
         raise MessageRejected("type", f"not a supported numeric MultiArray message: {msg_type.__name__}") from None
 

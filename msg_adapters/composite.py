@@ -45,8 +45,8 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Image, Imu, JointState, LaserScan
 from std_msgs.msg import Bool, Float32, Float32MultiArray
 
-from msg_adapters import arrays, image
-from msg_adapters.errors import MessageRejected
+from msg_adapters import arrays, image, serialized
+from msg_adapters.errors import MessageRejected, is_message_of
 from msg_adapters.imu import ImuAdapter
 from msg_adapters.joint_state import JointStateAdapter
 from msg_adapters.laser import LaserScanAdapter
@@ -247,7 +247,7 @@ class CompositeState:
         part = self.parts.get(topic)
         if part is None:
             return False
-        if type(msg) is not part.msg_type:
+        if not is_message_of(msg, part.msg_type):
             raise MessageRejected("type", f"'{topic}' carries {type_name(part.msg_type)}, got {type(msg).__name__}")
         values = part.adapter.to_array(msg)
         stamp = int(stamp_ns)
@@ -258,6 +258,14 @@ class CompositeState:
             stamp = stamp if header is None else header
         self._readings[topic] = _Reading(values, stamp)
         return True
+
+    def update_serialized(self, topic: str, raw: bytes, stamp_ns: int) -> bool:
+        """:meth:`update` with ``topic``'s message as CDR bytes (a raw subscription's), decoded by
+        :mod:`.serialized` without building rclpy's message; bytes that do not decode are ``"layout"``."""
+        part = self.parts.get(topic)
+        if part is None:
+            return False
+        return self.update(topic, serialized.decode(raw, part.msg_type), stamp_ns)
 
     def stale_topics(self, now_ns: int, max_age_ns: int) -> list[str]:
         """Parts with no reading or one older than ``max_age_ns`` at ``now_ns``, in configuration order."""

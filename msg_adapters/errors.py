@@ -39,8 +39,28 @@ class MessageRejected(ValueError):
         return f"MessageRejected(kind={self.kind!r}, message={self.message!r})"
 
 
+def ros_type_name(msg_type: type) -> str:
+    """``pkg/msg/Name`` of a generated rclpy message class, or of rosbags' dataclass for that type."""
+    decoded = getattr(msg_type, "__msgtype__", None)  # rosbags' classes carry their ROS name
+    if decoded is not None:
+        return decoded
+    return f"{msg_type.__module__.partition('.')[0]}/msg/{msg_type.__name__}"
+
+
+def is_message_of(msg: object, *expected: type) -> bool:
+    """``msg`` is an instance of one of ``expected``, or :mod:`msg_adapters.serialized` decoded it as one.
+
+    The adapters read both alike: a decoded message has the generated class's field names, with numpy
+    arrays where rclpy has ``array.array`` (:func:`msg_adapters.arrays.number_view`).
+    """
+    if isinstance(msg, expected):
+        return True
+    decoded = getattr(type(msg), "__msgtype__", None)
+    return decoded is not None and any(decoded == ros_type_name(cls) for cls in expected)
+
+
 def require_type(msg: object, *expected: type) -> None:
-    """Reject ``msg`` unless it is an instance of one of ``expected`` (kind ``"type"``)."""
-    if not isinstance(msg, expected):
+    """Reject ``msg`` unless :func:`is_message_of` one of ``expected`` (kind ``"type"``)."""
+    if not is_message_of(msg, *expected):
         names = " or ".join(cls.__name__ for cls in expected)
         raise MessageRejected("type", f"expected {names}, got {type(msg).__name__}")

@@ -35,8 +35,8 @@ import numpy.typing as npt
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
-from msg_adapters.arrays import numeric_array
-from msg_adapters.errors import MessageRejected
+from msg_adapters.arrays import number_view, numeric_array
+from msg_adapters.errors import MessageRejected, is_message_of
 
 # Named encodings from sensor_msgs/image_encodings.hpp: element dtype and channel count.
 _NAMED_ENCODINGS: dict[str, tuple[np.dtype, int]] = {
@@ -129,14 +129,13 @@ def to_array(
     round-trips. Rejects unsupported encodings (``"encoding"``) and a ``step``, data length or shape
     that does not add up (``"size"``).
     """
-    if type(msg) is not Image:
+    if not is_message_of(msg, Image):
         raise MessageRejected("type", f"expected sensor_msgs/Image, got {type(msg).__name__}")
     dtype, channels = encoding_layout(msg.encoding)
-    height, width, step, data = msg.height, msg.width, msg.step, msg.data
+    height, width, step = msg.height, msg.width, msg.step
     if not all(isinstance(value, int) and value >= 0 for value in (height, width, step)):
         raise MessageRejected("size", f"height, width, step must be non-negative integers: {height} {width} {step}")
-    if not isinstance(data, array.array) or data.typecode != "B":
-        raise MessageRejected("dtype", "Image.data must be array.array('B')")
+    data = number_view(msg.data, "B", "Image.data")
     row_bytes = width * channels * dtype.itemsize
     if step != row_bytes:
         raise MessageRejected(

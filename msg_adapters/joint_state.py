@@ -27,7 +27,7 @@ import numpy.typing as npt
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 
-from msg_adapters.arrays import numeric_array, require_finite
+from msg_adapters.arrays import number_view, numeric_array, require_finite
 from msg_adapters.errors import MessageRejected, require_type
 from msg_adapters.odometry import check_fields
 
@@ -63,13 +63,11 @@ class JointStateAdapter:
         index = self._index(tuple(msg.name))
         out = np.empty((len(self.fields), len(self.names)), dtype=np.float32)
         for row, field in enumerate(self.fields):
-            data = getattr(msg, field)
-            if not isinstance(data, array.array) or data.typecode != "d":
-                raise MessageRejected("dtype", f"JointState.{field} must be array.array('d')")
+            data = number_view(getattr(msg, field), "d", f"JointState.{field}")
             if len(data) != len(msg.name):
                 what = "empty (not provided)" if len(data) == 0 else f"{len(data)} long"
                 raise MessageRejected("size", f"JointState.{field} is {what}, but {len(msg.name)} joints are named")
-            out[row] = np.frombuffer(data, dtype=np.float64)[index]
+            out[row] = data[index]
         require_finite(out, "JointState")
         return out.reshape(-1)
 

@@ -33,7 +33,7 @@ import numpy.typing as npt
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Header
 
-from msg_adapters.arrays import numeric_array
+from msg_adapters.arrays import number_view, numeric_array
 from msg_adapters.errors import MessageRejected, require_type
 
 
@@ -143,10 +143,7 @@ def _checked_ranges(msg: LaserScan) -> tuple[np.ndarray, float, float]:
     type, inconsistent limits, another encoding or an empty scan."""
     require_type(msg, LaserScan)
     range_min, range_max = _range_limits(msg)
-    data = msg.ranges
-    if not isinstance(data, array.array) or data.typecode != "f":
-        raise MessageRejected("dtype", "LaserScan.ranges must be array.array('f')")
-    raw = np.frombuffer(data, dtype=np.float32)
+    raw = number_view(msg.ranges, "f", "LaserScan.ranges")
     if raw.size == 0:
         raise MessageRejected("size", "empty scan (no ranges)")
     return raw, range_min, range_max

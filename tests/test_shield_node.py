@@ -28,6 +28,7 @@ from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.serialization import serialize_message
 from std_msgs.msg import Float32MultiArray, Int32, String, UInt8MultiArray
 from std_srvs.srv import SetBool
 
@@ -687,10 +688,15 @@ def test_fuzzed_input_on_every_subscription_is_rejected_counted_and_never_acted_
         (twist(1e30), "range"),
         (twist(0.0, -50.0), "range"),
     ]
+    # The state topics are raw subscriptions: their callbacks get the bytes off the wire.
+    nan_state = serialize_message(from_array(np.array([math.nan], np.float32)))
     bad_states = [
-        (Twist(), "type"),
-        (from_array(np.array([math.nan], np.float32)), "nan"),
-        (from_array(np.zeros(3, np.float32)), "size"),
+        (Twist(), "type"),  # not bytes at all
+        (serialize_message(from_array(np.array([math.nan], np.float32))), "nan"),
+        (serialize_message(from_array(np.zeros(3, np.float32))), "size"),
+        (nan_state[: len(nan_state) - 6], "layout"),  # truncated
+        (b"\x00\x01\x00\x00" + bytes(rng.integers(200, 256, 40, dtype=np.uint8)), "layout"),  # garbage lengths
+        (b"\x07\x07" + nan_state[2:], "layout"),  # not a CDR encapsulation
     ]
     wrong_size = flat_parameters_to_msg(np.ones(good.size + 1, np.float32), 10**6, shield.replica.fingerprint)
     bad_snapshots = [

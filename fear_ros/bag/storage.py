@@ -52,10 +52,10 @@ from typing import Any
 import yaml
 from rosbags.interfaces import Connection, Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
 from fear_ros.config import BAG_CHUNK_BYTES, BAG_FLUSH_INTERVAL_S, BAG_STORAGES
+from msg_adapters.serialized import jazzy_typestore
 
 #: ``custom_data`` key of the per-topic publication sequence runs.
 SEQUENCE_KEY = "fear_ros.sequence_ranges"
@@ -76,17 +76,6 @@ _EXTENSIONS = {"mcap": "mcap", "sqlite3": "db3"}
 
 class BagError(RuntimeError):
     """A bag cannot be created, written or read as asked."""
-
-
-_TYPESTORE: Typestore | None = None
-
-
-def jazzy_typestore() -> Typestore:
-    """The ROS 2 Jazzy message definitions (for each connection's msgdef and type hash)."""
-    global _TYPESTORE
-    if _TYPESTORE is None:
-        _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
-    return _TYPESTORE
 
 
 class SequenceRanges:

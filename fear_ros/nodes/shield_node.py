@@ -198,8 +198,10 @@ class ShieldNode(FearRosNode, LifecycleNode):
         )
         if self.twist_mode:
             for topic, msg_type in self.state.topics.items():
+                # raw: the state is decoded without rclpy's Python message, which costs more than the shield's
+                # decision (msg_adapters/serialized.py), and a command queued behind a state message waits for it.
                 self.entities.append(
-                    self.create_subscription(msg_type, topic, self._state_callback(topic), ROBOT_INPUT_QOS)
+                    self.create_subscription(msg_type, topic, self._state_callback(topic), ROBOT_INPUT_QOS, raw=True)
                 )
         else:
             self.records = RecordSubscriber(self, self.rejections, self._on_env_info, self._on_record)
@@ -289,9 +291,9 @@ class ShieldNode(FearRosNode, LifecycleNode):
     # --- input -----------------------------------------------------------------------------------
 
     def _state_callback(self, topic: str):
-        def callback(msg: Any) -> None:
+        def callback(raw: bytes) -> None:
             try:
-                self.state.update(topic, msg, self.get_clock().now().nanoseconds)
+                self.state.update_serialized(topic, raw, self.get_clock().now().nanoseconds)
             except MessageRejected as err:
                 self.rejections.reject(topic, err.kind, str(err))
 
