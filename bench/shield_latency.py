@@ -2,7 +2,8 @@
 
 A probe node plays robot and controller: it publishes a fixed state stream (robot_sim's 360-beam scan
 and odometry of one pose, 0.35 m in front of the central box, facing it, stamped with the current time)
-at 10 Hz and one Twist request per ``--rate`` period, cycling forward / left / right turns, and times
+at 10 Hz (serialized once, restamped in place: a robot's drivers do not publish from the shield's executor) and
+one Twist request per ``--rate`` period, cycling forward / left / right turns, and times
 each request until the shield's reply arrives (``time.perf_counter`` on both sides, same process). One
 request is in flight at a time: a period whose previous reply has not arrived is skipped (counted). Every
 request is scored with all its candidates in one batch (``core.shield.Shield._score``); facing the box,
@@ -38,6 +39,7 @@ import argparse
 import functools
 import math
 import os
+import struct
 import subprocess
 import sys
 import time
@@ -66,6 +68,9 @@ ON_TICK_S = 0.001
 #: What one round measures, in this order; ``--floor`` adds FLOOR_DEPLOYMENTS.
 DEPLOYMENTS = ("decision only", "composed", "multi-process")
 FLOOR_DEPLOYMENTS = ("relay", "relay, multi-process", "decision only, at --rate")
+#: A header stamp in little-endian CDR (sec int32, nanosec uint32), right after the 4-byte encapsulation.
+HEADER_STAMP = struct.Struct("<iI")
+CDR_LITTLE_ENDIAN = b"\x00\x01"
 #: The first argument that makes this script the relay node of "relay, multi-process" (its own process).
 SERVE_RELAY = "--serve-relay"
 
@@ -119,6 +124,17 @@ def fixed_state(stamp: Any) -> dict[str, Any]:
     return {"scan": scan, "odom": odom}
 
 
+def restamped(serialized: bytearray, stamp_ns: int) -> bytes:
+    """A serialized message whose first field is a std_msgs/Header (a scan, an odometry), stamped ``stamp_ns``.
+
+    Little-endian CDR: 4 bytes of encapsulation, then the header's ``stamp.sec`` (int32) and ``stamp.nanosec``.
+    """
+    if bytes(serialized[:2]) != CDR_LITTLE_ENDIAN:
+        raise ValueError(f"not little-endian CDR: {bytes(serialized[:4])!r}")
+    HEADER_STAMP.pack_into(serialized, 4, *divmod(stamp_ns, 1_000_000_000))
+    return bytes(serialized)
+
+
 def make_relay():
     """The relay node (built after rclpy.init): cmd_vel_in -> cmd_vel_out, unchanged, with the shield's QoS."""
     from geometry_msgs.msg import Twist
@@ -142,6 +158,7 @@ def make_probe(requests: int, rate_hz: float):
     from geometry_msgs.msg import Twist
     from nav_msgs.msg import Odometry
     from rclpy.qos import qos_profile_sensor_data
+    from rclpy.serialization import serialize_message
     from sensor_msgs.msg import LaserScan
 
     from fear_ros.nodes.node_main import FearRosNode
@@ -166,18 +183,21 @@ def make_probe(requests: int, rate_hz: float):
             #: Per timed request: seconds from it to the last state tick before its reply (negative: before it).
             self.state_offsets_s: list[float] = []
             self.state_tick_at = -math.inf
-            # Built once and restamped per tick: the probe must not spend its own time simulating a world.
-            self.state_messages = fixed_state(self.get_clock().now().to_msg())
+            # Serialized once and restamped in place per tick: the probe plays the robot's drivers, which do not
+            # run in the shield's executor. Building and converting rclpy messages here (0.7 ms a tick) would be
+            # the bench's own cost, charged to every reply queued behind it in a composed run.
+            self.state_bytes = {
+                topic: bytearray(serialize_message(msg))
+                for topic, msg in fixed_state(self.get_clock().now().to_msg()).items()
+            }
             self.create_timer(0.1, self._publish_state)
             self.create_timer(1.0 / rate_hz, self._publish_request)
 
         def _publish_state(self) -> None:
             self.state_tick_at = time.perf_counter()
-            stamp = self.get_clock().now().to_msg()
-            for msg in self.state_messages.values():
-                msg.header.stamp = stamp
-            self.scan_publisher.publish(self.state_messages["scan"])
-            self.odom_publisher.publish(self.state_messages["odom"])
+            now_ns = self.get_clock().now().nanoseconds
+            self.scan_publisher.publish(restamped(self.state_bytes["scan"], now_ns))
+            self.odom_publisher.publish(restamped(self.state_bytes["odom"], now_ns))
 
         def _publish_request(self) -> None:
             # One request in flight at a time, so each reply is its request's: a late reply is never

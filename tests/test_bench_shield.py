@@ -91,3 +91,24 @@ def test_shield_bench_smoke(tmp_path: Path) -> None:
     # Over DDS a reply cannot come faster than the decision that makes it.
     assert by_name["composed"]["p50_ms"] > by_name["decision only"]["p50_ms"]
     assert set(latency["targets_met"]) == {"composed", "multi-process"}
+
+
+def test_the_probes_restamped_state_is_its_state_message_with_the_new_stamp(monkeypatch) -> None:
+    """The latency probe publishes its scan and odometry serialized once, restamped in the bytes per tick."""
+    from builtin_interfaces.msg import Time
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    monkeypatch.syspath_prepend(str(ROOT / "bench"))
+    import shield_latency
+
+    messages = shield_latency.fixed_state(Time(sec=1, nanosec=2))
+    assert set(messages) == {"scan", "odom"}
+    for msg in messages.values():
+        serialized = bytearray(serialize_message(msg))
+        received = deserialize_message(shield_latency.restamped(serialized, 7_000_000_123), type(msg))
+        assert (received.header.stamp.sec, received.header.stamp.nanosec) == (7, 123)
+        msg.header.stamp = Time(sec=7, nanosec=123)
+        # Compared as bytes: == fails on float32 fields, which hold unrounded floats until serialized.
+        assert serialize_message(received) == serialize_message(msg)
+    with pytest.raises(ValueError, match="little-endian"):
+        shield_latency.restamped(bytearray(b"\x00\x00" + bytes(serialized[2:])), 0)
