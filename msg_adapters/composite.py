@@ -26,6 +26,11 @@ State (:class:`CompositeState`, config key ``state_topics``)
     returns ``None`` while any part is missing or older than the staleness limit, so an agent never
     acts on stale data. A stamp in the future (clock skew) counts as fresh.
 
+A part's message may also come as CDR bytes (an rclpy ``raw=True`` subscription's):
+:meth:`CompositeState.update_serialized` decodes them at once (:mod:`.serialized`: the same values and
+rejections as rclpy's message), :meth:`CompositeState.receive_serialized` keeps the newest per topic for
+:meth:`CompositeState.read_received` to decode when the state is needed.
+
 The robot's catastrophe and reward rules, and the interface that joins them with this state and
 the twist table, live with the rule language (:mod:`fear_ros.rules`).
 
@@ -204,6 +209,12 @@ class _Reading:
     stamp_ns: int
 
 
+@dataclass
+class _Unread:
+    raw: bytes
+    stamp_ns: int
+
+
 class CompositeState:
     """The latest array of each configured topic, concatenated into one state vector when all are fresh."""
 
@@ -224,6 +235,9 @@ class CompositeState:
         self.size = offset
         self.stamp_source = stamp_source
         self._readings: dict[str, _Reading] = {}
+        self._unread: dict[str, _Unread] = {}
+        #: Serialized messages replaced by a newer one of their topic before :meth:`read_received` read them.
+        self.unread_replaced = 0
 
     @classmethod
     def from_config(cls, config: str | Sequence[Mapping[str, Any]], stamp_source: str = "receive") -> CompositeState:
@@ -267,6 +281,38 @@ class CompositeState:
             return False
         return self.update(topic, serialized.decode(raw, part.msg_type), stamp_ns)
 
+    def receive_serialized(self, topic: str, raw: bytes, stamp_ns: int) -> bool:
+        """Keep ``raw`` (CDR bytes) as ``topic``'s newest message, received at ``stamp_ns``, to be decoded by
+        :meth:`read_received`; ``False`` if not a part, ``"type"`` unless bytes.
+
+        For a reader that needs the state less often than it arrives (the shield, once per command): it decodes
+        only the messages it uses, and a message's decode never delays what runs right after its arrival. An
+        unread message of the same topic is replaced (counted in :attr:`unread_replaced`).
+        """
+        if topic not in self.parts:
+            return False
+        if not isinstance(raw, (bytes, bytearray, memoryview)):
+            raise MessageRejected("type", f"'{topic}': expected serialized bytes, got {type(raw).__name__}")
+        if topic in self._unread:
+            self.unread_replaced += 1
+        self._unread[topic] = _Unread(bytes(raw), int(stamp_ns))
+        return True
+
+    def read_received(self) -> list[tuple[str, MessageRejected]]:
+        """Decode every unread message into its part's reading (:meth:`update_serialized`); the rejections.
+
+        A rejected message leaves the previous reading in place, as in :meth:`update`: the state then ages
+        from that reading's stamp, so bad input ends in staleness, never in a reading made of it.
+        """
+        unread, self._unread = self._unread, {}
+        rejected = []
+        for topic, message in unread.items():
+            try:
+                self.update_serialized(topic, message.raw, message.stamp_ns)
+            except MessageRejected as err:
+                rejected.append((topic, err))
+        return rejected
+
     def stale_topics(self, now_ns: int, max_age_ns: int) -> list[str]:
         """Parts with no reading or one older than ``max_age_ns`` at ``now_ns``, in configuration order."""
         return [
@@ -290,6 +336,7 @@ class CompositeState:
     def clear(self) -> None:
         """Forget every reading (after a reset, so no pre-reset data reaches the new episode)."""
         self._readings.clear()
+        self._unread.clear()
 
 
 # --- config helpers ---------------------------------------------------------------------------------

@@ -20,6 +20,7 @@ from std_msgs.msg import Float32MultiArray, Header, MultiArrayDimension
 
 from msg_adapters import MessageRejected
 from msg_adapters.composite import CompositeState
+from msg_adapters.odometry import from_planar_pose
 from msg_adapters.serialized import decode
 from tests.messages import stamp, through_rclpy
 
@@ -167,3 +168,33 @@ def random_scan_of(beams: int) -> LaserScan:
     msg = LaserScan(header=Header(frame_id="laser"), range_min=0.1, range_max=3.5)
     msg.ranges = array.array("f", np.linspace(0.2, 3.0, beams, dtype=np.float32))
     return msg
+
+
+def test_received_bytes_are_read_when_asked_the_newest_per_topic_and_a_bad_one_leaves_the_reading():
+    """receive_serialized keeps bytes (the shield's subscriptions), read_received decodes them (its commands)."""
+    state = CompositeState.from_config(PARTS[:2])
+    older, newer = random_scan_of(360), random_scan_of(24)
+    odom = from_planar_pose(0.5, -1.0, 0.3, 0.2, -0.4)
+    assert state.receive_serialized("scan", serialize_message(older), 1)
+    assert state.receive_serialized("scan", serialize_message(newer), 2)  # replaces the unread one
+    assert state.receive_serialized("odom", serialize_message(odom), 3)
+    assert state.unread_replaced == 1
+    assert state.stale_topics(3, 10) == ["scan", "odom"], "nothing is decoded before it is read"
+    assert state.read_received() == []
+    typed = CompositeState.from_config(PARTS[:2])
+    typed.update("scan", through_rclpy(newer), 2)
+    typed.update("odom", through_rclpy(odom), 3)
+    assert np.array_equal(state.latest(3, 10), typed.latest(3, 10)) and state.oldest_stamp_ns() == 2
+
+    state.receive_serialized("scan", serialize_message(older)[:-9], 50)
+    assert [(topic, err.kind) for topic, err in state.read_received()] == [("scan", "layout")]
+    assert state._readings["scan"].stamp_ns == 2, "the last good reading stays, and ages"
+    assert state.stale_topics(103, 100) == ["scan"] and state.latest(103, 100) is None
+    with pytest.raises(MessageRejected) as caught:
+        state.receive_serialized("scan", newer, 60)  # a message object, not bytes: refused on receipt
+    assert caught.value.kind == "type"
+    assert not state.receive_serialized("not_a_part", serialize_message(newer), 70)
+
+    state.receive_serialized("scan", serialize_message(newer), 80)
+    state.clear()  # a reset drops unread bytes too
+    assert state.read_received() == [] and state.latest(80, 10**9) is None

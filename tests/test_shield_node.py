@@ -714,6 +714,7 @@ def test_fuzzed_input_on_every_subscription_is_rejected_counted_and_never_acted_
     for index in rng.permutation(len(cases) * 3):
         resolved, topic, msg, kind = cases[index % len(cases)]
         callbacks[resolved](msg)
+        shield._read_state()  # what the next command or control tick does with the bytes received
         expected[(topic, kind)] += 1
     assert dict(shield.rejections.counts) == dict(expected)
     assert len(log.warnings) == len(expected), "one log line per (topic, kind)"

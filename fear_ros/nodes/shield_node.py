@@ -6,6 +6,9 @@ F(s, u) at the latest state (an action: in the state of env_node's record it ans
 ``step_record``) and publishes it unchanged on ``cmd_vel_out`` / ``action_out`` when its
 danger is low, else the nearest safe candidate (:mod:`fear_ros.core.shield`, which holds the whole
 rule: hysteresis, modes, fail-safes). This file only turns messages into ``Shield.step`` calls.
+State messages (twist types) are kept as they came off the wire and decoded when a command or the
+control tick needs the state: a robot's 50 Hz odometry costs one decode per command, not per message
+(``state_messages_unread`` on /diagnostics counts the ones never read).
 
 A managed node, as Nav2 users expect: *configure* builds the model, subscriptions and publishers;
 *activate* starts publishing; *deactivate* publishes nothing (one zero twist on the way out, so the
@@ -198,8 +201,9 @@ class ShieldNode(FearRosNode, LifecycleNode):
         )
         if self.twist_mode:
             for topic, msg_type in self.state.topics.items():
-                # raw: the state is decoded without rclpy's Python message, which costs more than the shield's
-                # decision (msg_adapters/serialized.py), and a command queued behind a state message waits for it.
+                # raw: the bytes are kept and decoded when a command or the control tick needs the state
+                # (_read_state), without rclpy's Python message (msg_adapters/serialized.py). In one executor a
+                # reply queued behind a state message waits for that message's callback: now a few microseconds.
                 self.entities.append(
                     self.create_subscription(msg_type, topic, self._state_callback(topic), ROBOT_INPUT_QOS, raw=True)
                 )
@@ -293,11 +297,16 @@ class ShieldNode(FearRosNode, LifecycleNode):
     def _state_callback(self, topic: str):
         def callback(raw: bytes) -> None:
             try:
-                self.state.update_serialized(topic, raw, self.get_clock().now().nanoseconds)
+                self.state.receive_serialized(topic, raw, self.get_clock().now().nanoseconds)
             except MessageRejected as err:
                 self.rejections.reject(topic, err.kind, str(err))
 
         return callback
+
+    def _read_state(self) -> None:
+        """Decode the state messages received since the last read; count the rejected ones."""
+        for topic, err in self.state.read_received():
+            self.rejections.reject(topic, err.kind, str(err))
 
     def _on_env_info(self, info: EnvInfo) -> None:
         size = int(np.prod(info.observation_shape))
@@ -421,6 +430,7 @@ class ShieldNode(FearRosNode, LifecycleNode):
         self.last_command, self.last_command_ns = request, now_ns
         if self.stamped:
             self.last_stamped_header = msg.header
+        self._read_state()
         self._decide(now_ns, msg, self.state.latest(now_ns, 2**62), self.state.oldest_stamp_ns())
 
     def _on_control_tick(self) -> None:
@@ -433,6 +443,8 @@ class ShieldNode(FearRosNode, LifecycleNode):
         if self.unsent is not None and self.output.get_subscription_count() > 0:
             self.output.publish(self.unsent)
             self.unsent = None
+        if self.twist_mode:
+            self._read_state()  # so bad state input is counted within a tick, commands or not
         if not (self.active and self.enabled and self.twist_mode) or self.mode is ShieldMode.OBSERVE:
             return
         now_ns = self.get_clock().now().nanoseconds
@@ -526,6 +538,7 @@ class ShieldNode(FearRosNode, LifecycleNode):
             "engagements": counters.engagements,
             "stale": fail_safe[Reason.FAIL_SAFE_STALE_STATE] + fail_safe[Reason.FAIL_SAFE_MISSING_STATE],
             "dropped_actions": self.pairing.dropped_actions,
+            "state_messages_unread": self.state.unread_replaced,
             **self.counts,
         }
         for reason in Reason:
