@@ -274,7 +274,9 @@ def number_view(data: Any, typecode: str, what: str) -> np.ndarray:
         return np.frombuffer(data, dtype=typecode)
     if isinstance(data, np.ndarray) and data.ndim == 1 and data.dtype == np.dtype(typecode):
         return data
-    raise MessageRejected("dtype", f"{what} must be array.array({typecode!r})")
+    raise MessageRejected(
+        "dtype", f"{what} must be array.array({typecode!r}) (decoded: a 1-D {np.dtype(typecode)} array)"
+    )
 
 
 def _element_type(msg_type: type) -> tuple[str, np.dtype]:
