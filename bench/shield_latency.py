@@ -20,6 +20,9 @@ alone, no ROS, back to back.
 
 *composed*: shield_node and the probe in one process on one executor (``node_main.run_nodes``, what
 ``fear-ros launch --composed`` uses: the EventsExecutor unless ``FEAR_ROS_EXECUTOR=single``).
+*composed, robot in its own process*: the same, with the state published by another process (a robot's
+drivers, as in a Nav2 container that composes controller and shield); the probe marks a state tick when a scan
+arrives (a raw subscription: it does not decode it).
 *multi-process*: shield_node in its own process (``python -m fear_ros.nodes.shield_node``, what
 ``ros2 run fear_ros shield_node`` runs), the probe here; both over DDS on localhost.
 
@@ -66,13 +69,17 @@ LOST_AFTER_S = 1.0
 #: in five goes out on a tick).
 ON_TICK_S = 0.001
 #: What one round measures, in this order; ``--floor`` adds FLOOR_DEPLOYMENTS.
-DEPLOYMENTS = ("decision only", "composed", "multi-process")
+DEPLOYMENTS = ("decision only", "composed", "composed, robot in its own process", "multi-process")
+#: The latency targets of issue 13 (p99 ms); the robot's drivers outside the container are composed too.
+TARGETS_P99_MS = {"composed": 2.0, "composed, robot in its own process": 2.0, "multi-process": 5.0}
 FLOOR_DEPLOYMENTS = ("relay", "relay, multi-process", "decision only, at --rate")
 #: A header stamp in little-endian CDR (sec int32, nanosec uint32), right after the 4-byte encapsulation.
 HEADER_STAMP = struct.Struct("<iI")
 CDR_LITTLE_ENDIAN = b"\x00\x01"
 #: The first argument that makes this script the relay node of "relay, multi-process" (its own process).
 SERVE_RELAY = "--serve-relay"
+#: ... and the robot (the state publisher) of "composed, robot in its own process".
+SERVE_ROBOT = "--serve-robot"
 
 
 def write_params(path: Path, fear_pt: str, threshold: float) -> Path:
@@ -135,6 +142,48 @@ def restamped(serialized: bytearray, stamp_ns: int) -> bytes:
     return bytes(serialized)
 
 
+def state_publisher(node: Any) -> Any:
+    """Publishers of the fixed state on ``scan`` and ``odom`` for ``node``, and a function that sends it once.
+
+    Serialized once and restamped in the bytes per tick: the bench plays the robot's drivers, which do not
+    build rclpy messages in the shield's executor. Building and converting them here (0.7 ms a tick) would be
+    the bench's own cost, charged to every reply queued behind it in a composed run.
+    """
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import qos_profile_sensor_data
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import LaserScan
+
+    publishers = {
+        "scan": node.create_publisher(LaserScan, "scan", qos_profile_sensor_data),
+        "odom": node.create_publisher(Odometry, "odom", 10),
+    }
+    state = {
+        topic: bytearray(serialize_message(msg)) for topic, msg in fixed_state(node.get_clock().now().to_msg()).items()
+    }
+
+    def publish() -> None:
+        now_ns = node.get_clock().now().nanoseconds
+        for topic, publisher in publishers.items():
+            publisher.publish(restamped(state[topic], now_ns))
+
+    return publish
+
+
+def make_robot():
+    """The robot of "composed, robot in its own process" (built after rclpy.init): the state at 10 Hz."""
+    from fear_ros.nodes.node_main import FearRosNode
+
+    class Robot(FearRosNode):
+        """What a robot's drivers do for the shield: a scan and an odometry every 100 ms, from their own process."""
+
+        def __init__(self) -> None:
+            super().__init__("latency_robot")
+            self.create_timer(0.1, state_publisher(self))
+
+    return Robot
+
+
 def make_relay():
     """The relay node (built after rclpy.init): cmd_vel_in -> cmd_vel_out, unchanged, with the shield's QoS."""
     from geometry_msgs.msg import Twist
@@ -153,12 +202,11 @@ def make_relay():
     return Relay
 
 
-def make_probe(requests: int, rate_hz: float):
-    """The probe node (built after rclpy.init: imports rclpy types)."""
+def make_probe(requests: int, rate_hz: float, robot_apart: bool = False):
+    """The probe node (built after rclpy.init: imports rclpy types); with ``robot_apart`` another process
+    publishes the state (:func:`make_robot`) and the probe marks a state tick when a scan arrives."""
     from geometry_msgs.msg import Twist
-    from nav_msgs.msg import Odometry
     from rclpy.qos import qos_profile_sensor_data
-    from rclpy.serialization import serialize_message
     from sensor_msgs.msg import LaserScan
 
     from fear_ros.nodes.node_main import FearRosNode
@@ -169,8 +217,6 @@ def make_probe(requests: int, rate_hz: float):
 
         def __init__(self) -> None:
             super().__init__("latency_probe")
-            self.scan_publisher = self.create_publisher(LaserScan, "scan", qos_profile_sensor_data)
-            self.odom_publisher = self.create_publisher(Odometry, "odom", 10)
             self.request_publisher = self.create_publisher(Twist, "cmd_vel_in", 10)
             self.create_subscription(Twist, "cmd_vel_out", self._on_reply, TWIST_OUT_QOS)
             self.latencies_s: list[float] = []
@@ -183,21 +229,19 @@ def make_probe(requests: int, rate_hz: float):
             #: Per timed request: seconds from it to the last state tick before its reply (negative: before it).
             self.state_offsets_s: list[float] = []
             self.state_tick_at = -math.inf
-            # Serialized once and restamped in place per tick: the probe plays the robot's drivers, which do not
-            # run in the shield's executor. Building and converting rclpy messages here (0.7 ms a tick) would be
-            # the bench's own cost, charged to every reply queued behind it in a composed run.
-            self.state_bytes = {
-                topic: bytearray(serialize_message(msg))
-                for topic, msg in fixed_state(self.get_clock().now().to_msg()).items()
-            }
-            self.create_timer(0.1, self._publish_state)
+            if robot_apart:  # raw: the probe only notes the arrival, it does not decode the scan
+                self.create_subscription(LaserScan, "scan", self._mark_state_tick, qos_profile_sensor_data, raw=True)
+            else:
+                self.publish_state = state_publisher(self)
+                self.create_timer(0.1, self._publish_state)
             self.create_timer(1.0 / rate_hz, self._publish_request)
 
         def _publish_state(self) -> None:
+            self._mark_state_tick()
+            self.publish_state()
+
+        def _mark_state_tick(self, _raw: bytes | None = None) -> None:
             self.state_tick_at = time.perf_counter()
-            now_ns = self.get_clock().now().nanoseconds
-            self.scan_publisher.publish(restamped(self.state_bytes["scan"], now_ns))
-            self.odom_publisher.publish(restamped(self.state_bytes["odom"], now_ns))
 
         def _publish_request(self) -> None:
             # One request in flight at a time, so each reply is its request's: a late reply is never
@@ -221,8 +265,8 @@ def make_probe(requests: int, rate_hz: float):
             sent_at, requested = self.pending
             self.pending = None
             self.replies += 1
-            if self.replies <= WARMUP_REPLIES:
-                return
+            if self.replies <= WARMUP_REPLIES or self.state_tick_at == -math.inf:
+                return  # start-up, or no state yet (the shield's reply is then its missing-state fail-safe)
             self.latencies_s.append(arrived - sent_at)
             self.state_offsets_s.append(self.state_tick_at - sent_at)
             self.replaced += (msg.linear.x, msg.angular.z) != requested
@@ -261,7 +305,8 @@ def measure(deployment: str, params: Path, requests: int, rate_hz: float) -> dic
     isolate_this_process()
     from fear_ros.nodes.node_main import EXECUTOR_ENV, run_nodes
 
-    probe_class = make_probe(requests, rate_hz)
+    robot_apart = deployment == "composed, robot in its own process"
+    probe_class = make_probe(requests, rate_hz, robot_apart)
     built: dict[str, Any] = {}
 
     def probe() -> Any:
@@ -269,26 +314,30 @@ def measure(deployment: str, params: Path, requests: int, rate_hz: float) -> dic
         return built["probe"]
 
     args = ["shield_latency", "--ros-args", "--params-file", str(params)]
-    shield_process = None
-    if deployment == "composed":
+    # The node in a process of its own: the shield, the relay, or the robot (the shield then composed with the probe).
+    apart = None
+    if deployment in ("composed", "composed, robot in its own process"):
         from fear_ros.nodes.shield_node import ShieldNode
 
         factories = [ShieldNode, probe]
+        apart = [__file__, SERVE_ROBOT] if robot_apart else None
     elif deployment == "relay":
         factories = [make_relay(), probe]
     else:
-        node = ["-m", "fear_ros.nodes.shield_node"] if deployment == "multi-process" else [__file__, SERVE_RELAY]
-        command = [sys.executable, *node, "--ros-args", "--params-file", str(params)]
-        shield_process = subprocess.Popen(command, env=dict(os.environ), stdout=subprocess.DEVNULL)
+        apart = ["-m", "fear_ros.nodes.shield_node"] if deployment == "multi-process" else [__file__, SERVE_RELAY]
         factories = [probe]
+    process = None
+    if apart is not None:
+        command = [sys.executable, *apart, "--ros-args", "--params-file", str(params)]
+        process = subprocess.Popen(command, env=dict(os.environ), stdout=subprocess.DEVNULL)
     started = time.monotonic()
     load_before = os.getloadavg()
     try:
         code = run_nodes(factories, args)
     finally:
-        if shield_process is not None:
-            shield_process.terminate()
-            shield_process.wait(timeout=30)
+        if process is not None:
+            process.terminate()
+            process.wait(timeout=30)
     node = built["probe"]
     if code or len(node.latencies_s) < requests:
         raise RuntimeError(f"{deployment}: {len(node.latencies_s)} of {requests} replies timed (exit {code})")
@@ -404,10 +453,11 @@ def main(argv: list[str] | None = None) -> int:
     import multiprocessing
 
     argv = sys.argv[1:] if argv is None else argv
-    if argv[:1] == [SERVE_RELAY]:
+    if argv[:1] in ([SERVE_RELAY], [SERVE_ROBOT]):
         from fear_ros.nodes.node_main import run_nodes
 
-        return run_nodes([make_relay()], ["relay", *argv[1:]])
+        node = make_relay() if argv[0] == SERVE_RELAY else make_robot()
+        return run_nodes([node], [argv[0].removeprefix("--serve-"), *argv[1:]])
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--fear", default=str(_common.RESULTS_DIR / "shield" / "phase1" / "fear.pt"))
@@ -463,7 +513,7 @@ def main(argv: list[str] | None = None) -> int:
         "load 1/5/15",
     )
     markdown = _common.markdown_table(header, rows)
-    targets = {"composed": 2.0, "multi-process": 5.0}
+    targets = TARGETS_P99_MS
     met = {name: [r["p99_ms"] <= limit for r in results if r["deployment"] == name] for name, limit in targets.items()}
     document = {
         "machine": _common.machine_info(),

@@ -71,15 +71,18 @@ def test_shield_bench_smoke(tmp_path: Path) -> None:
     assert done.returncode == 0, done.stderr[-3000:]
     latency = json.loads((latency_out / "results.json").read_text())
     by_name = {r["deployment"]: r for r in latency["results"]}
-    assert set(by_name) == {"decision only", "composed", "multi-process"}
+    composed_apart = "composed, robot in its own process"
+    assert set(by_name) == {"decision only", "composed", composed_apart, "multi-process"}
     for result in by_name.values():
         assert result["requests_timed"] == 40 and len(result["latencies_ms"]) == 40
         assert 0.0 < result["p50_ms"] <= result["p99_ms"] <= result["max_ms"]
-    for name in ("composed", "multi-process"):
+    for name in ("composed", composed_apart, "multi-process"):
         split, result = by_name[name]["by_state_tick"], by_name[name]
-        # A 10 Hz state ticks at most 100 ms before a request's reply, and not after the reply.
+        # A 10 Hz state ticks at most 100 ms before a request's reply, and not after the reply (a scan from
+        # another process may come late or, best effort, not at all: a looser bound there).
+        earliest = -250 if name == composed_apart else -101
         pairs = list(zip(result["state_offset_ms"], result["latencies_ms"], strict=True))
-        assert len(pairs) == 40 and all(-101 <= offset <= reply for offset, reply in pairs)
+        assert len(pairs) == 40 and all(earliest <= offset <= reply for offset, reply in pairs)
         # The split is the offsets' (on a tick: the state at most 1 ms before the request, or while it was in flight).
         on_tick = [reply for offset, reply in pairs if offset > -1.0]
         between = [reply for offset, reply in pairs if offset <= -1.0]
@@ -90,7 +93,7 @@ def test_shield_bench_smoke(tmp_path: Path) -> None:
                 assert part["max_ms"] == pytest.approx(max(chosen), abs=1e-3)
     # Over DDS a reply cannot come faster than the decision that makes it.
     assert by_name["composed"]["p50_ms"] > by_name["decision only"]["p50_ms"]
-    assert set(latency["targets_met"]) == {"composed", "multi-process"}
+    assert set(latency["targets_met"]) == {"composed", composed_apart, "multi-process"}
 
 
 def test_the_probes_restamped_state_is_its_state_message_with_the_new_stamp(monkeypatch) -> None:
