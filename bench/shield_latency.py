@@ -2,8 +2,8 @@
 
 A probe node plays robot and controller: it publishes a fixed state stream (robot_sim's 360-beam scan
 and odometry of one pose, 0.35 m in front of the central box, facing it, stamped with the current time)
-at 10 Hz (serialized once, restamped in place: a robot's drivers do not publish from the shield's executor) and
-one Twist request per ``--rate`` period, cycling forward / left / right turns, and times
+at 10 Hz (serialized once and restamped in the bytes: a robot's drivers build no rclpy messages in the shield's
+executor) and one Twist request per ``--rate`` period, cycling forward / left / right turns, and times
 each request until the shield's reply arrives (``time.perf_counter`` on both sides, same process). One
 request is in flight at a time: a period whose previous reply has not arrived is skipped (counted). Every
 request is scored with all its candidates in one batch (``core.shield.Shield._score``); facing the box,
@@ -70,7 +70,7 @@ LOST_AFTER_S = 1.0
 ON_TICK_S = 0.001
 #: What one round measures, in this order; ``--floor`` adds FLOOR_DEPLOYMENTS.
 DEPLOYMENTS = ("decision only", "composed", "composed, robot in its own process", "multi-process")
-#: The latency targets of issue 13 (p99 ms); the robot's drivers outside the container are composed too.
+#: The latency targets of issue 13 (p99 ms); the Nav2 layout (the robot in its own process) is composed too.
 TARGETS_P99_MS = {"composed": 2.0, "composed, robot in its own process": 2.0, "multi-process": 5.0}
 FLOOR_DEPLOYMENTS = ("relay", "relay, multi-process", "decision only, at --rate")
 #: A header stamp in little-endian CDR (sec int32, nanosec uint32), right after the 4-byte encapsulation.
