@@ -281,6 +281,11 @@ class CompositeState:
             return False
         return self.update(topic, serialized.decode(raw, part.msg_type), stamp_ns)
 
+    def prepare_serialized(self) -> None:
+        """Build every part's decoder now (:func:`.serialized.prepare`), so the first read is not the slow one."""
+        for part in self.parts.values():
+            serialized.prepare(part.msg_type)
+
     def receive_serialized(self, topic: str, raw: bytes, stamp_ns: int) -> bool:
         """Keep ``raw`` (CDR bytes) as ``topic``'s newest message, received at ``stamp_ns``, to be decoded by
         :meth:`read_received`; ``False`` if not a part, ``"type"`` unless bytes.

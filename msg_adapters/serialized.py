@@ -33,6 +33,12 @@ def jazzy_typestore() -> Typestore:
     return get_typestore(Stores.ROS2_JAZZY)
 
 
+def prepare(msg_type: type) -> None:
+    """Build the typestore and ``msg_type``'s generated deserializer now: the first :func:`decode` of a type
+    otherwise pays both (~120 ms for the typestore, 10-20 ms per type on these machines)."""
+    jazzy_typestore().get_msgdef(ros_type_name(msg_type))
+
+
 def decode(raw: Any, msg_type: type) -> Any:
     """``raw`` CDR bytes as a message of ``msg_type`` (rosbags' dataclass); bytes that do not decode are ``"layout"``.
 

@@ -20,8 +20,9 @@ from std_msgs.msg import Float32MultiArray, Header, MultiArrayDimension
 
 from msg_adapters import MessageRejected
 from msg_adapters.composite import CompositeState
+from msg_adapters.errors import ros_type_name
 from msg_adapters.odometry import from_planar_pose
-from msg_adapters.serialized import decode
+from msg_adapters.serialized import decode, jazzy_typestore
 from tests.messages import stamp, through_rclpy
 
 PARTS = [
@@ -198,3 +199,13 @@ def test_received_bytes_are_read_when_asked_the_newest_per_topic_and_a_bad_one_l
     state.receive_serialized("scan", serialize_message(newer), 80)
     state.clear()  # a reset drops unread bytes too
     assert state.read_received() == [] and state.latest(80, 10**9) is None
+
+
+def test_prepare_builds_every_parts_decoder_before_the_first_message():
+    """The shield prepares at configure: the typestore and generated deserializers are not built in a reply."""
+    state = CompositeState.from_config(PARTS)
+    names = {ros_type_name(part.msg_type) for part in state.parts.values()}
+    jazzy_typestore.cache_clear()  # a fresh typestore: earlier tests' decodes must not count
+    assert not names & set(jazzy_typestore().cache)
+    state.prepare_serialized()
+    assert names <= set(jazzy_typestore().cache)

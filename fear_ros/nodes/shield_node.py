@@ -200,6 +200,7 @@ class ShieldNode(FearRosNode, LifecycleNode):
             )
         )
         if self.twist_mode:
+            self.state.prepare_serialized()  # here, not in the first command's reply
             for topic, msg_type in self.state.topics.items():
                 # raw: the bytes are kept and decoded when a command or the control tick needs the state
                 # (_read_state), without rclpy's Python message (msg_adapters/serialized.py). In one executor a
