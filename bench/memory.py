@@ -12,8 +12,9 @@ Two layouts of the same classes: ``stacked`` (``share_frames=False``: every s an
 (4, 84, 84) array, the layout before frame sharing) and ``shared`` (each frame once, the default for
 image stacks). A full stacked replay needs ~22.6 GB, more than this machine has, so both layouts are
 measured side by side at a small size (interleaved rounds) and the stacked figure is scaled to the
-full size; the shared layout is also measured at full size. The full shared replay is then saved with
-``fear_ros.core.checkpoint.save_checkpoint`` to time the save and measure its peak memory.
+full size; the shared layout is also measured at full size. The full shared replay and the full fear
+buffers are then saved with ``fear_ros.core.checkpoint.save_checkpoint`` and loaded back, to time both
+and measure the peak memory of each.
 
     python bench/memory.py                   # full sizes: about 5 minutes on 2 cores
     python bench/memory.py --quick           # small sizes only (the smoke test)
@@ -28,7 +29,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -89,6 +90,12 @@ def resident_bytes(field: str = "VmRSS") -> int:
     raise RuntimeError(f"{field} not in /proc/self/status")
 
 
+def reset_peak() -> None:
+    """Start ``VmHWM`` afresh from the current resident memory (Linux ``clear_refs`` 5): the next peak read is
+    the next step's own, not the fill's or the save's before it."""
+    Path("/proc/self/clear_refs").write_text("5")
+
+
 def fill_replay(job: dict[str, Any]) -> dict[str, Any]:
     """A replay of ``capacity`` filled (and wrapped by 2 %) with synthetic transitions."""
     import torch
@@ -129,22 +136,28 @@ def fill_replay(job: dict[str, Any]) -> dict[str, Any]:
         "frames": None if replay.frame_store is None else replay.frame_store.in_use(),
     }
     if job.get("checkpoint"):
-        result.update(measure_checkpoint(replay.state_dict(), job["out"]))
+        result.update(measure_checkpoint(replay.state_dict, job["out"]))
     return result
 
 
-def measure_checkpoint(state: dict[str, Any], out: str) -> dict[str, Any]:
-    """Save ``state`` with save_checkpoint and read it back: the file's size, the times and the peak memory."""
+def measure_checkpoint(state_dict: Callable[[], dict[str, Any]], out: str) -> dict[str, Any]:
+    """Save ``state_dict()`` with save_checkpoint and read it back: the file's size, the times and the peak memory.
+
+    The save's peak counts building the state as well: the fear buffers' ``state_dict`` stacks their states.
+    """
     from fear_ros.core.checkpoint import load_checkpoint, save_checkpoint
 
     with tempfile.TemporaryDirectory(dir=out) as directory:
         path = Path(directory) / "buffers.pt"
+        reset_peak()
         rss, started = resident_bytes(), time.perf_counter()
+        state = state_dict()
         save_checkpoint(path, state)
         del state
         save_s, peak = time.perf_counter() - started, resident_bytes("VmHWM")
         size = path.stat().st_size
-        started = time.perf_counter()
+        reset_peak()
+        load_rss, started = resident_bytes(), time.perf_counter()
         loaded = load_checkpoint(path)
         load_s, load_peak = time.perf_counter() - started, resident_bytes("VmHWM")
         del loaded
@@ -154,6 +167,7 @@ def measure_checkpoint(state: dict[str, Any], out: str) -> dict[str, Any]:
         "checkpoint_load_s": load_s,
         "checkpoint_rss": rss,
         "checkpoint_save_peak": peak,
+        "checkpoint_load_rss": load_rss,
         "checkpoint_load_peak": load_peak,
     }
 
@@ -202,7 +216,7 @@ def fill_fear_buffers(job: dict[str, Any]) -> dict[str, Any]:
         else buffers.safe.states.store.in_use() / len(buffers.safe),
     }
     if job.get("checkpoint"):
-        result.update(measure_checkpoint(buffers.state_dict(), job["out"]))
+        result.update(measure_checkpoint(buffers.state_dict, job["out"]))
     return result
 
 
@@ -264,22 +278,26 @@ def summarise(reports: list[dict[str, Any]], full: dict[str, int]) -> dict[str, 
             )
             file_each = median(small, "checkpoint_file_bytes") / small[0]["stored"]
             save_each = float(np.median([per_item(r, "checkpoint_save_peak", "checkpoint_rss") for r in small]))
+            load_each = float(np.median([per_item(r, "checkpoint_load_peak", "checkpoint_load_rss") for r in small]))
             row = [
                 what,
                 layout,
                 f"{file_each / 1e3:.2f}",
                 f"{save_each / 1e3:.2f}",
+                f"{load_each / 1e3:.2f}",
                 f"{file_each * full[what] / GIB:.2f}",
+                f"{save_each * full[what] / GIB:.2f}",
+                f"{load_each * full[what] / GIB:.2f}",
             ]
-            row.append(f"{save_each * full[what] / GIB:.2f}")
             if measured is not None and "checkpoint_file_bytes" in measured:
                 row += [
                     f"{measured['checkpoint_file_bytes'] / GIB:.2f}",
                     f"{(measured['checkpoint_save_peak'] - measured['checkpoint_rss']) / GIB:.2f}",
+                    f"{(measured['checkpoint_load_peak'] - measured['checkpoint_load_rss']) / GIB:.2f}",
                     f"{measured['checkpoint_save_s']:.0f} / {measured['checkpoint_load_s']:.0f}",
                 ]
             else:
-                row += ["", "", ""]
+                row += ["", "", "", ""]
             checkpoint_rows.append(row)
     summary = {
         layout: {"replay_gib": totals[("replay", layout)] / GIB, "fear_gib": totals[("fear", layout)] / GIB}
@@ -303,10 +321,13 @@ def summarise(reports: list[dict[str, Any]], full: dict[str, int]) -> dict[str, 
         "layout",
         "file kB per item",
         "save peak kB per item",
+        "load peak kB per item",
         "file at full size (GiB, scaled)",
         "save peak at full size (GiB, scaled)",
+        "load peak at full size (GiB, scaled)",
         "file (GiB, measured)",
         "save peak (GiB, measured)",
+        "load peak (GiB, measured)",
         "save / load s",
     ]
     return {
@@ -368,7 +389,9 @@ def main(argv: list[str] | None = None) -> int:
         print("full size, shared layout:", flush=True)
         full_replay = {**replay_job, "capacity": config.agent.replay_capacity, "full": True}
         reports.append(run_worker({**full_replay, "layout": "shared", "checkpoint": True, "out": str(args.out)}))
-        reports.append(run_worker({**full_fear, "layout": "shared", "full": True}))
+        reports.append(
+            run_worker({**full_fear, "layout": "shared", "full": True, "checkpoint": True, "out": str(args.out)})
+        )
     summary = summarise(reports, full_items)
     results = {
         "command": "python bench/" + " ".join([Path(__file__).name, *(argv if argv is not None else sys.argv[1:])]),

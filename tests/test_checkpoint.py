@@ -104,3 +104,46 @@ def test_agent_checkpoint_carries_the_run_counters(tmp_path):
 def test_malformed_run_counters_are_a_clear_error(tmp_path, counts):
     with pytest.raises(CheckpointError, match="'counts' must map counter names to non-negative integers"):
         checkpoint_counts({"counts": counts}, tmp_path / "agent.pt")
+
+
+def test_the_file_is_the_magic_the_bodys_sha256_and_a_torch_archive(tmp_path):
+    import hashlib
+    import io
+
+    path = save_checkpoint(tmp_path / "c.pt", {"step": 5, "x": torch.arange(3)})
+    data = path.read_bytes()
+    header = len(MAGIC) + hashlib.sha256().digest_size
+    assert data[: len(MAGIC)] == MAGIC and data[len(MAGIC) : header] == hashlib.sha256(data[header:]).digest()
+    assert torch.load(io.BytesIO(data[header:]), weights_only=True)["step"] == 5
+    # A file written whole, as before the body was streamed, reads the same.
+    body = io.BytesIO()
+    torch.save({"step": 6}, body)
+    (tmp_path / "old.pt").write_bytes(MAGIC + hashlib.sha256(body.getvalue()).digest() + body.getvalue())
+    assert load_checkpoint(tmp_path / "old.pt")["step"] == 6
+
+
+def test_save_and_load_never_hold_the_checkpoint_as_bytes(tmp_path):
+    """The body streams from the tensors to the file and back (a full Atari replay is 2.7 GiB)."""
+    import tracemalloc
+
+    frames = torch.zeros(64 * 2**20, dtype=torch.uint8)  # torch's own memory: not traced
+    tracemalloc.start()
+    try:
+        path = save_checkpoint(tmp_path / "c.pt", {"frames": frames})
+        _, save_peak = tracemalloc.get_traced_memory()
+        tracemalloc.reset_peak()
+        loaded = load_checkpoint(path)
+        _, load_peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert torch.equal(loaded["frames"], frames)
+    # Python-side memory stays far below the 64 MiB file: a chunk buffer, not a copy of the body.
+    assert save_peak < 8 * 2**20 and load_peak < 8 * 2**20, (save_peak, load_peak)
+
+
+def test_a_save_that_fails_midway_keeps_the_previous_checkpoint(tmp_path):
+    path = save_checkpoint(tmp_path / "c.pt", {"step": 1, "x": torch.ones(1000)})
+    with pytest.raises(Exception):  # noqa: B017 - whatever torch.save raises for an unpicklable value
+        save_checkpoint(path, {"step": 2, "x": torch.ones(1000), "bad": lambda: None})
+    assert load_checkpoint(path)["step"] == 1
+    assert [p.name for p in tmp_path.iterdir()] == ["c.pt"]

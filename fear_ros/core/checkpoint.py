@@ -4,6 +4,11 @@ File layout: ``MAGIC`` (8 bytes, the container version in its last byte), the SH
 (32 bytes), then the body, a ``torch.save`` archive of plain tensors, numbers, strings and dicts.
 A file is written to a temporary name, fsynced and renamed, and its directory fsynced, so a crash
 leaves either the previous checkpoint or the new one, never half of one.
+
+The body streams both ways: ``torch.save`` writes it to the file through a hash, and ``torch.load``
+reads it from the file once a first pass has checked its hash. A checkpoint is never held in memory
+as bytes. A full Atari replay is 2.7 GiB of frames, and holding it as bytes cost 2x that on save and
+3x on load (BENCHMARKS.md, Atari buffers).
 """
 
 from __future__ import annotations
@@ -13,21 +18,25 @@ import hashlib
 import io
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 #: First bytes of every fear_ros checkpoint; the last byte is the container version.
 MAGIC = b"FEARROS\x01"
 _DIGEST_SIZE = hashlib.sha256().digest_size
+_HEADER_SIZE = len(MAGIC) + _DIGEST_SIZE
+#: Bytes per read while a checkpoint's hash is checked.
+_HASH_CHUNK = 1 << 20
 
 
 class CheckpointError(RuntimeError):
     """A checkpoint is missing, truncated, corrupt or from an incompatible configuration."""
 
 
-def write_durably(path: str | Path, data: bytes) -> Path:
-    """Replace ``path`` by ``data`` atomically (temporary file, fsync, rename, fsync of the directory)."""
+def write_durably(path: str | Path, write: Callable[[BinaryIO], None]) -> Path:
+    """Replace ``path`` by what ``write`` writes to the stream it is given, atomically (temporary file, fsync,
+    rename, fsync of the directory)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     # A writer killed mid-write (SIGKILL, power cut) leaves its temporary behind; one process writes
@@ -37,7 +46,7 @@ def write_durably(path: str | Path, data: bytes) -> Path:
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(handle, "wb") as stream:
-            stream.write(data)
+            write(stream)
             stream.flush()
             os.fsync(stream.fileno())
         os.replace(temporary, path)
@@ -57,14 +66,65 @@ def fsync_directory(directory: Path) -> None:
         os.close(descriptor)
 
 
+class _HashingWriter:
+    """A stream's ``write`` that also hashes what passes: ``torch.save`` writes the body through it."""
+
+    def __init__(self, stream: BinaryIO) -> None:
+        self.stream = stream
+        self.hash = hashlib.sha256()
+
+    def write(self, data: bytes | memoryview) -> int:
+        self.hash.update(data)  # torch hands each tensor's memory over as a memoryview: no copy here either
+        return self.stream.write(data)
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+
+class _BodyReader:
+    """The body of an open checkpoint as a file of its own: ``torch.load`` reads the archive's offsets from its
+    first byte, which comes after the header here."""
+
+    def __init__(self, stream: BinaryIO, start: int) -> None:
+        self.stream = stream
+        self.start = start
+
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        if whence == io.SEEK_SET:
+            offset += self.start
+        return self.stream.seek(offset, whence) - self.start
+
+    def tell(self) -> int:
+        return self.stream.tell() - self.start
+
+    def read(self, size: int = -1) -> bytes:
+        return self.stream.read(size)
+
+    def readinto(self, buffer: bytearray | memoryview) -> int:
+        return self.stream.readinto(buffer)  # torch reads each tensor straight into its storage
+
+
 def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
     """Write ``payload`` to ``path`` atomically: a crash mid-write never destroys the previous checkpoint."""
     import torch  # here, not at the top: env_node imports CheckpointError and needs no torch
 
-    body = io.BytesIO()
-    torch.save(payload, body)
-    data = body.getvalue()
-    return write_durably(path, MAGIC + hashlib.sha256(data).digest() + data)
+    def write(stream: BinaryIO) -> None:
+        stream.write(MAGIC + bytes(_DIGEST_SIZE))  # the digest is known once the body is written
+        body = _HashingWriter(stream)
+        torch.save(payload, body)
+        stream.seek(len(MAGIC))
+        stream.write(body.hash.digest())
+
+    return write_durably(path, write)
+
+
+def _digest_of_rest(stream: BinaryIO) -> bytes:
+    """SHA-256 of the stream from where it is to its end, read a chunk at a time."""
+    digest, chunk = hashlib.sha256(), bytearray(_HASH_CHUNK)
+    view = memoryview(chunk)
+    while size := stream.readinto(chunk):
+        digest.update(view[:size])
+    return digest.digest()
 
 
 def load_checkpoint(path: str | Path, expected_format: str | None = None) -> dict[str, Any]:
@@ -76,23 +136,24 @@ def load_checkpoint(path: str | Path, expected_format: str | None = None) -> dic
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"no checkpoint at {path}")
-    data = path.read_bytes()
-    header_size = len(MAGIC) + _DIGEST_SIZE
-    if data[: len(MAGIC) - 1] != MAGIC[:-1]:
-        raise CheckpointError(f"checkpoint {path} is unreadable (not a fear_ros checkpoint)")
-    if data[: len(MAGIC)] != MAGIC:
-        raise CheckpointError(
-            f"checkpoint {path} has container version {data[len(MAGIC) - 1]}, this fear_ros reads {MAGIC[-1]}"
-        )
-    body = data[header_size:]
-    if len(data) < header_size or hashlib.sha256(body).digest() != data[len(MAGIC) : header_size]:
-        raise CheckpointError(f"checkpoint {path} is unreadable (checksum mismatch: truncated or corrupt)")
-    import torch
+    # One open file for both passes: a checkpoint renamed over this one meanwhile cannot mix into what is read.
+    with path.open("rb") as stream:
+        header = stream.read(_HEADER_SIZE)
+        if header[: len(MAGIC) - 1] != MAGIC[:-1]:
+            raise CheckpointError(f"checkpoint {path} is unreadable (not a fear_ros checkpoint)")
+        if header[: len(MAGIC)] != MAGIC:
+            raise CheckpointError(
+                f"checkpoint {path} has container version {header[len(MAGIC) - 1]}, this fear_ros reads {MAGIC[-1]}"
+            )
+        if len(header) < _HEADER_SIZE or _digest_of_rest(stream) != header[len(MAGIC) :]:
+            raise CheckpointError(f"checkpoint {path} is unreadable (checksum mismatch: truncated or corrupt)")
+        import torch
 
-    try:
-        payload = torch.load(io.BytesIO(body), map_location="cpu", weights_only=True)
-    except Exception as err:  # torch raises many types for foreign content
-        raise CheckpointError(f"checkpoint {path} is unreadable ({type(err).__name__}: {err})") from None
+        stream.seek(_HEADER_SIZE)
+        try:
+            payload = torch.load(_BodyReader(stream, _HEADER_SIZE), map_location="cpu", weights_only=True)
+        except Exception as err:  # torch raises many types for foreign content
+            raise CheckpointError(f"checkpoint {path} is unreadable ({type(err).__name__}: {err})") from None
     if not isinstance(payload, dict):
         raise CheckpointError(f"checkpoint {path} does not hold a dict")
     if expected_format is not None and payload.get("format") != expected_format:
