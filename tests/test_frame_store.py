@@ -12,7 +12,7 @@ import pytest
 import torch
 from gymnasium.wrappers import FrameStackObservation
 
-from fear_ros.core.buffers import FearBuffers, ReplayBuffer, StateBuffer
+from fear_ros.core.buffers import FearBuffers, ReplayBuffer, StateBuffer, stored_states
 from fear_ros.core.frame_store import FrameStacks, FrameStore, FrameStoreFull
 from fear_ros.records import Transition
 
@@ -237,6 +237,49 @@ def test_state_buffer_of_frames_keeps_and_samples_what_the_stacked_one_does(poli
     copy.load_state_dict(round_trip(shared.state_dict()))
     assert np.array_equal(copy.contents(), stacked.contents())
     assert copy.states.store.in_use() == shared.states.store.in_use()
+
+
+@pytest.mark.parametrize("policy", ["fifo", "reservoir"])
+def test_a_state_buffer_of_frames_saves_each_frame_once_and_continues_exactly(policy):
+    states = [t.observation for t in transitions(300)]
+    original = StateBuffer(50, STACK, "uint8", policy, seed=3)
+    for state in states[:200]:
+        original.add(state)
+    saved = round_trip(original.state_dict())
+    # fear.pt holds the frames once (a FIFO window of consecutive states: about one frame a state), not stacks.
+    assert "states" not in saved and len(saved["frames"]) == original.states.store.high_water
+    if policy == "fifo":
+        assert len(saved["frames"]) <= 50 * (1 + 1 / 9) + 8
+    assert np.array_equal(stored_states(saved), original.contents())
+    copy = StateBuffer(50, STACK, "uint8", policy, seed=0)
+    copy.load_state_dict(saved)
+    for state in states[200:]:
+        original.add(state)
+        copy.add(state)
+    assert np.array_equal(copy.contents(), original.contents())
+    assert copy.states.store.in_use() == original.states.store.in_use()
+    assert np.array_equal(copy.sample(20, np.random.default_rng(4)), original.sample(20, np.random.default_rng(4)))
+
+
+def test_a_compact_state_buffer_loads_into_another_capacity_or_layout_and_stacks_load_compactly():
+    states = [t.observation for t in transitions(120)]
+    shared = StateBuffer(40, STACK, "uint8", "fifo", seed=0)
+    stacked = StateBuffer(40, STACK, "uint8", "fifo", seed=0, share_frames=False)
+    for state in states:
+        shared.add(state)
+        stacked.add(state)
+    smaller = StateBuffer(10, STACK, "uint8", "fifo", seed=0)
+    smaller.load_state_dict(round_trip(shared.state_dict()))
+    assert np.array_equal(smaller.contents(), shared.contents()[-10:])  # the last rows, as stacked files load
+    as_arrays = StateBuffer(40, STACK, "uint8", "fifo", seed=0, share_frames=False)
+    as_arrays.load_state_dict(round_trip(shared.state_dict()))
+    assert np.array_equal(as_arrays.contents(), stacked.contents())
+    from_stacks = StateBuffer(40, STACK, "uint8", "fifo", seed=0)  # a fear.pt written before the compact form
+    from_stacks.load_state_dict(round_trip(stacked.state_dict()))
+    assert np.array_equal(from_stacks.contents(), shared.contents())
+    assert from_stacks.states.store.in_use() == shared.states.store.in_use()
+    with pytest.raises(ValueError, match="frames of shape"):
+        StateBuffer(40, (4, 8, 8), "uint8", "fifo", seed=0).load_state_dict(round_trip(shared.state_dict()))
 
 
 def test_fear_buffers_label_frame_stacks_as_they_label_arrays():

@@ -11,6 +11,7 @@ import psutil
 import pytest
 
 from fear_ros.config import load_experiment
+from fear_ros.core.buffers import stored_states
 from fear_ros.core.checkpoint import AGENT_CHECKPOINT, FEAR_CHECKPOINT, load_checkpoint
 from fear_ros.core.trainer import Trainer
 from fear_ros.launcher import STOP_GRACE_S, launch
@@ -47,7 +48,7 @@ def test_atari_pipeline_short_run(tmp_path):
     summary = launch(RunRequest(str(config_path), str(tmp_path / "out")), progress=False)
     assert summary["steps"] == 150 and summary["q_updates"] > 0 and summary["stale_syncs"] == 0
     fear = load_checkpoint(tmp_path / "out" / FEAR_CHECKPOINT)
-    assert fear["fear"]["buffers"]["safe"]["states"].shape[1:] == (4, 84, 84)
+    assert stored_states(fear["fear"]["buffers"]["safe"]).shape[1:] == (4, 84, 84)
 
 
 def wait_for_episode_ending_after(metrics_path: Path, step: int, timeout_s: float) -> bool:

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from fear_ros.config import BagInput, ConfigError, ExperimentConfig, experiment_from_dict
+from fear_ros.core.buffers import stored_states
 from fear_ros.core.calibration import calibration_report
 from fear_ros.core.checkpoint import COMMAND_FEAR_KEY, FEAR_FORMAT, CheckpointError, load_checkpoint, restoring_from
 from fear_ros.core.command_fear import CommandEncoding, CommandFearLearner
@@ -32,8 +33,8 @@ def load_learners(path: str | Path) -> tuple[ExperimentConfig, FearLearner, Comm
     payload = load_checkpoint(path, FEAR_FORMAT)
     config = experiment_from_dict(payload["config"])
     with restoring_from(path):
-        holdout = payload["fear"]["buffers"]["danger_holdout"]["states"]
-        shape, dtype = tuple(holdout.shape[1:]), str(holdout.numpy().dtype)
+        holdout = stored_states(payload["fear"]["buffers"]["danger_holdout"])
+        shape, dtype = tuple(holdout.shape[1:]), str(holdout.dtype)
         fear = FearLearner(config.common, config.fear, shape, dtype, _CPU)
         fear.load_state_dict(payload["fear"])
         command = None

@@ -313,20 +313,38 @@ class StateBuffer:
         return self.states[: self.size]
 
     def state_dict(self) -> dict:
-        """The stored states as stacks (the format of fear.pt, which readers inspect), counters and RNG."""
-        states = self.contents()
-        return {
-            # contents() of frame stacks is already a fresh array: copying it again would double a large save.
-            "states": torch.from_numpy(states.copy() if isinstance(self.states, np.ndarray) else states),
+        """The stored states, counters and RNG. Arrays as ``states``; frame stacks compactly, as the frame store's
+        ``frames`` (sharing memory with the buffer, as the replay's do: save before the next :meth:`add`) and each
+        state's ``state_frames`` slots. Readers that want the stacks call :func:`stored_states`."""
+        state: dict = {
             "size": self.size,
             "seen": self.seen,
             "position": self.position,
             "policy": self.policy,
             "rng": self.rng.bit_generator.state,
         }
+        if isinstance(self.states, FrameStacks):
+            store = self.states.store
+            state["frames"] = torch.from_numpy(store.frames[: store.high_water])
+            state["state_frames"] = torch.from_numpy(self.states.slots[: self.size].copy())
+            state["capacity"] = self.capacity
+        else:
+            state["states"] = torch.from_numpy(self.states[: self.size].copy())
+        return state
 
     def load_state_dict(self, state: dict) -> None:
-        states = state["states"].numpy()
+        """Restore :meth:`state_dict` output, in either form (stacked fear.pt files of earlier versions too)."""
+        compact = "frames" in state and isinstance(self.states, FrameStacks) and int(state["capacity"]) == self.capacity
+        if compact:
+            keep = self._load_frames(state["frames"].numpy(), state["state_frames"].numpy())
+        else:
+            keep = self._load_stacked(stored_states(state))
+        self.size = keep
+        self.seen = int(state["seen"])
+        self.position = int(state["position"]) % self.capacity if keep == self.capacity else keep % self.capacity
+        self.rng.bit_generator.state = state["rng"]
+
+    def _load_stacked(self, states: np.ndarray) -> int:
         if states.shape[1:] != self.states.shape[1:]:
             raise ValueError(f"checkpoint states have shape {states.shape[1:]}, expected {self.states.shape[1:]}")
         # A smaller capacity keeps the newest states (never fails a restart over a config change).
@@ -334,10 +352,32 @@ class StateBuffer:
         if isinstance(self.states, FrameStacks):
             self.states.release_all()
         self.states[:keep] = states[len(states) - keep :]
-        self.size = keep
-        self.seen = int(state["seen"])
-        self.position = int(state["position"]) % self.capacity if keep == self.capacity else keep % self.capacity
-        self.rng.bit_generator.state = state["rng"]
+        return keep
+
+    def _load_frames(self, frames: np.ndarray, slots: np.ndarray) -> int:
+        """The same capacity: every state back in its row, its frames into the store as they were."""
+        assert isinstance(self.states, FrameStacks)
+        stacks = self.states
+        if frames.shape[1:] != stacks.stack_shape[1:] or slots.shape[1:] != stacks.slots.shape[1:]:
+            raise ValueError(
+                f"checkpoint states are stacks of {slots.shape[1:]} frames of shape {frames.shape[1:]}, "
+                f"expected {stacks.stack_shape}"
+            )
+        if len(slots) > self.capacity:
+            raise ValueError(f"checkpoint holds {len(slots)} states, capacity is {self.capacity}")
+        stacks.occupied[:] = False
+        stacks.occupied[: len(slots)] = True
+        stacks.slots[: len(slots)] = slots
+        stacks.store.restore(frames, [slots])
+        return len(slots)
+
+
+def stored_states(state: dict) -> np.ndarray:
+    """The states of a :meth:`StateBuffer.state_dict` (a fear.pt buffer) as one array, whichever form it was saved in:
+    ``states`` as they are, frame stacks rebuilt from their ``frames`` and ``state_frames``."""
+    if "frames" in state:
+        return state["frames"].numpy()[state["state_frames"].numpy()]
+    return state["states"].numpy()
 
 
 class SegmentLabeller:
