@@ -11,7 +11,7 @@ from fear_ros.bag.records import read_bag
 from fear_ros.bag.synthetic import rollout, write_pipeline_bag
 from fear_ros.cli import main
 from fear_ros.config import load_experiment
-from fear_ros.nodes.bag_env_node import replay_schedule
+from fear_ros.nodes.bag_env_node import REALTIME_GRACE_S, realtime_replay_over, replay_schedule
 from fear_ros.records import StepEvent, StepRecord
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "adventure_seeker.yaml"
@@ -67,6 +67,13 @@ def test_realtime_replay_keeps_the_recorded_pace(seeker, tmp_path):
     code = main(["replay", str(bag), "--realtime", "--fear-checkpoint", str(checkpoint), "-o", str(tmp_path)])
     assert code == 0
     assert len(read_csv(tmp_path / "danger.csv")) >= 0.9 * len(read_bag(bag).records)
+
+
+def test_a_realtime_replay_waits_for_scores_that_keep_coming():
+    # A busy machine's fear_node still scoring the burst of the last records: not over while scores come.
+    assert not realtime_replay_over(380, 400, quiet_s=0.5)
+    assert realtime_replay_over(400, 400, quiet_s=0.0)
+    assert realtime_replay_over(380, 400, quiet_s=REALTIME_GRACE_S + 0.1)  # lost ones are not waited for forever
 
 
 def test_a_gap_in_the_recording_ends_the_replayed_episode_unlabelled():

@@ -44,10 +44,17 @@ from fear_ros.nodes.record_publisher import RecordPublisher
 from fear_ros.qos import DANGER_QOS
 from fear_ros.records import EnvInfo, StepEvent, StepRecord
 
-#: Seconds realtime replay waits after the last record for its danger scores.
+#: Seconds realtime replay waits for the next danger score once every record is out: it ends when all are
+#: scored, or when none came for this long (a busy machine's fear_node still catching up is waited for).
 REALTIME_GRACE_S = 2.0
 #: fear_warmup_steps that keep fear_node from training during an evaluation replay (its maximum).
 FROZEN_WARMUP_STEPS = 100_000_000
+
+
+def realtime_replay_over(scored: int, published: int, quiet_s: float) -> bool:
+    """Once every record is out: over when each has its danger score, or none came for ``REALTIME_GRACE_S``
+    (``quiet_s``: since the last score or the last record, whichever came later)."""
+    return scored >= published or quiet_s > REALTIME_GRACE_S
 
 
 def replay_schedule(records: list[StepRecord]) -> list[StepRecord]:
@@ -95,6 +102,7 @@ class BagEnvNode(FearRosNode):
         self.dangers: list[float] = []
         self.started_at: float | None = None
         self.done_at: float | None = None
+        self.last_danger_at = 0.0
         self.start_timer = self.create_timer(0.05, self._start_when_subscribed)
         self.realtime_timer = None
         self.create_timer(1.0, self._publish_diagnostics)
@@ -131,8 +139,8 @@ class BagEnvNode(FearRosNode):
         elapsed_ns = (time.monotonic() - self.started_at) * 1e9 * self.options.rate
         while self.published < len(self.schedule) and self.schedule[self.published].stamp_ns - first <= elapsed_ns:
             self._publish_next()
-        if self.done_at is not None and (
-            len(self.dangers) >= len(self.schedule) or time.monotonic() - self.done_at > REALTIME_GRACE_S
+        if self.done_at is not None and realtime_replay_over(
+            len(self.dangers), len(self.schedule), time.monotonic() - max(self.done_at, self.last_danger_at)
         ):
             self.finished = True
 
@@ -147,6 +155,7 @@ class BagEnvNode(FearRosNode):
             self.rejections.reject(topics.DANGER, "range", f"danger score {danger} outside [0, 1]")
             return
         self.dangers.append(danger)
+        self.last_danger_at = time.monotonic()
         if self.options.mode != "lockstep":
             return
         if self.published < len(self.schedule):
