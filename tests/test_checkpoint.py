@@ -20,6 +20,17 @@ def test_round_trip_is_atomic(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["c.pt"]  # no temporary left behind
 
 
+def test_a_checkpoint_gets_the_mode_of_any_new_file(tmp_path):
+    import os
+
+    umask = os.umask(0o027)
+    try:
+        path = save_checkpoint(tmp_path / "c.pt", {"step": 1})
+    finally:
+        os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o640  # not mkstemp's 0600: a shield under another account reads it
+
+
 def test_temporaries_of_killed_writers_do_not_pile_up(tmp_path):
     for name in (".c.pt.dead1.tmp", ".c.pt.dead2.tmp"):  # left by writers SIGKILLed mid-write
         (tmp_path / name).write_bytes(b"half a checkpoint")

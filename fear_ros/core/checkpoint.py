@@ -45,6 +45,9 @@ def write_durably(path: str | Path, write: Callable[[BinaryIO], None]) -> Path:
         stale.unlink(missing_ok=True)
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        # mkstemp makes the file 0600; a checkpoint gets the mode of any other new file (a shield run by another
+        # user account loads the fear.pt that training wrote).
+        os.chmod(temporary, _new_file_mode())
         with os.fdopen(handle, "wb") as stream:
             write(stream)
             stream.flush()
@@ -55,6 +58,17 @@ def write_durably(path: str | Path, write: Callable[[BinaryIO], None]) -> Path:
         raise
     fsync_directory(path.parent)
     return path
+
+
+def _new_file_mode() -> int:
+    """The mode ``open`` gives a new file here (0o666 less the umask), read without setting the umask (Linux)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return 0o666 & ~int(line.split()[1], 8)
+    except OSError:
+        pass
+    return 0o644
 
 
 def fsync_directory(directory: Path) -> None:
