@@ -143,7 +143,8 @@ def fill_replay(job: dict[str, Any]) -> dict[str, Any]:
 def measure_checkpoint(state_dict: Callable[[], dict[str, Any]], out: str) -> dict[str, Any]:
     """Save ``state_dict()`` with save_checkpoint and read it back: the file's size, the times and the peak memory.
 
-    The save's peak counts building the state as well: the fear buffers' ``state_dict`` stacks their states.
+    The save's peak counts building the state as well: the stacked layout's ``state_dict`` copies its arrays
+    (the shared layout's hands over views of its frames).
     """
     from fear_ros.core.checkpoint import load_checkpoint, save_checkpoint
 
