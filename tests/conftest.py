@@ -34,8 +34,22 @@ SUBREAPER = sys.platform == "linux" and (
 )
 
 
+#: Helpers multiprocessing starts once and keeps for the whole session; they ignore SIGTERM, so stopping one
+#: cost the 10-s SIGKILL wait after every test whose code used a spawn context (AsyncVectorEnv, a process pool).
+_SESSION_HELPERS = (b"multiprocessing.resource_tracker", b"multiprocessing.forkserver")
+
+
+def _is_session_helper(pid: int) -> bool:
+    try:
+        command = open(f"/proc/{pid}/cmdline", "rb").read()
+    except OSError:
+        return False
+    return any(helper in command for helper in _SESSION_HELPERS)
+
+
 def _children() -> set[int]:
-    """This process's running children (orphans adopted as subreaper among them; zombies left out)."""
+    """This process's running children (orphans adopted as subreaper among them; zombies and multiprocessing's
+    session helpers left out)."""
     pids: set[int] = set()
     for task in os.listdir("/proc/self/task"):
         try:
@@ -48,7 +62,7 @@ def _children() -> set[int]:
             state = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
         except OSError:
             continue
-        if state != "Z":  # an exited child waits for its Popen to read its exit code: not ours to reap
+        if state != "Z" and not _is_session_helper(pid):  # an exited child waits for its Popen to reap it
             running.add(pid)
     return running
 
