@@ -180,8 +180,10 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
     """Train one agent (in a worker process) and return its summary plus wall time."""
     start = time.perf_counter()
     if spec.source == "in-process":
+        from fear_ros.core.eager_torch import skip_dynamo_in_optimizer_methods
         from fear_ros.core.trainer import Trainer
 
+        skip_dynamo_in_optimizer_methods()  # as `python -m fear_ros.train` does: ~1.5 s of start-up per run
         summary = Trainer(build_config(spec), spec.out).run(progress=False)
     else:
         summary = run_pipeline(spec)

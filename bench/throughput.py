@@ -146,8 +146,10 @@ def worker_main(mode: str, config_path: Path, run_dir: Path, fear_sync: str = "p
     from fear_ros.config import load_experiment
 
     if mode == "in-process":
+        from fear_ros.core.eager_torch import skip_dynamo_in_optimizer_methods
         from fear_ros.core.trainer import Trainer
 
+        skip_dynamo_in_optimizer_methods()  # as `python -m fear_ros.train` does (start-up only: not in the rates)
         trainer = Trainer(load_experiment(config_path), run_dir, source="in-process")
         timer = trainer.learners.learning.timer = CpuClock(trainer.learners.learning.timer)
         trainer.run(progress=False)
