@@ -22,9 +22,12 @@ pytestmark = pytest.mark.slow  # make test-fast skips this module
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = sorted((REPO / "config").glob("*.yaml"))
-#: Real-time configs tick at 10 Hz of sim time: enough ticks that the first few (before the first
-#: scan arrives) cannot make 5 %.
-STEPS = {"robot_sim.yaml": 120, "robot_sim_shield.yaml": 120, "robot_sim_observe.yaml": 60, "robot_sim_fleet.yaml": 60}
+#: Real-time configs tick at 10 Hz of sim time, as shipped (real_time_factor 1): 6 s of ticks. The ticks
+#: before the first scan count as waiting, not stale, so 60 are enough for the stale-share check.
+REALTIME_STEPS = 60
+STEPS = dict.fromkeys(
+    ("robot_sim.yaml", "robot_sim_shield.yaml", "robot_sim_observe.yaml", "robot_sim_fleet.yaml"), REALTIME_STEPS
+)
 DEFAULT_STEPS = 40
 RUN_TIMEOUT_S = 240
 #: Upper bound on the share of stale ticks in a real-time run.

@@ -295,8 +295,8 @@ def test_rclpy_reads_the_overrides_in_a_namespace(launch_file, tmp_path):
 # --- the launch file's leg of the entry-point matrix: its nodes, started as launch_ros starts them ----
 
 CONFIGS = sorted((REPO / "config").glob("*.yaml"))
-#: Enough real-time ticks that the few before the first scan cannot make 5 % (see test_entry_points).
-STEPS = {"robot_sim.yaml": 120}
+#: Real-time ticks for the stale-share check, as in test_entry_points (6 s at 10 Hz).
+STEPS = {"robot_sim.yaml": 60}
 EXPECTED_NODES = {
     "robot_sim.yaml": {"robot_sim_node", "fear_node", "agent_node"},
     "robot_sim_shield.yaml": {"robot_sim_node", "fear_node", "shield_node", "agent_node"},
