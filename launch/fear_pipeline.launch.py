@@ -23,7 +23,7 @@ import sys
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, OpaqueFunction, RegisterEventHandler, Shutdown
+from launch.actions import DeclareLaunchArgument, LogInfo, OpaqueFunction, RegisterEventHandler, Shutdown
 from launch.event_handlers import OnProcessExit
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
@@ -130,7 +130,9 @@ def launch_nodes(context, *args, **kwargs):
         for label, node in nodes.items()
         if label not in KEEP_RUNNING_WITHOUT
     ]
-    return [*nodes.values(), *handlers]
+    # What fear-ros launch prints before starting (a numbered folder, the catastrophe rule it picked, wiring).
+    notes = [LogInfo(msg=f"[fear_ros] {note}") for note in plan.notes]
+    return [*notes, *nodes.values(), *handlers]
 
 
 def generate_launch_description():

@@ -101,6 +101,10 @@ class Shutdown(Recorded):
     pass
 
 
+class LogInfo(Recorded):
+    pass
+
+
 def stub_modules(share_directory: Path) -> dict[str, types.ModuleType]:
     def module(name: str, **attributes) -> types.ModuleType:
         mod = types.ModuleType(name)
@@ -116,6 +120,7 @@ def stub_modules(share_directory: Path) -> dict[str, types.ModuleType]:
         "launch.actions": module(
             "launch.actions",
             DeclareLaunchArgument=DeclareLaunchArgument,
+            LogInfo=LogInfo,
             OpaqueFunction=OpaqueFunction,
             RegisterEventHandler=RegisterEventHandler,
             Shutdown=Shutdown,
@@ -221,6 +226,22 @@ def test_three_nodes_of_fear_ros_on_the_run_parameter_file(launch_file, tmp_path
     assert section(document, "/**/agent_node")["output_dir"] == str(run_dir)
     assert section(document, "/**/fear_node")["output_dir"] == str(run_dir)  # results share one folder
     assert "output_dir" not in section(document, "/**/env_node")  # env_node declares no such parameter
+
+
+def test_the_plans_notes_are_logged_before_the_nodes_start(launch_file, tmp_path):
+    """What fear-ros launch prints, e.g. that a folder holding a run is not written over but numbered."""
+    config = str(REPO / "config" / "cartpole.yaml")
+    (tmp_path / "runs" / "cartpole").mkdir(parents=True)
+    (tmp_path / "runs" / "cartpole" / "agent.pt").write_bytes(b"stands for a checkpoint")
+    _, actions = run_launch(launch_file, config=config)
+    first_node = next(i for i, action in enumerate(actions) if isinstance(action, Node))
+    notes = [action.kwargs["msg"] for action in actions[:first_node] if isinstance(action, LogInfo)]
+    numbered = tmp_path / "runs" / "cartpole_2"
+    assert f"[fear_ros] runs/cartpole holds a run already: this one goes to {numbered}" in notes
+    assert not any(isinstance(action, LogInfo) for action in actions[first_node:])
+    assert section(params_of(nodes_by_executable(actions)["agent_node"]), "/**/agent_node")["output_dir"] == str(
+        numbered
+    )
 
 
 def test_any_node_exit_shuts_the_launch_down_agent_included(launch_file):
