@@ -220,8 +220,9 @@ def plan_run(request: RunRequest) -> RunPlan:
         )
     output_dir = _output_dir(request, experiment)
     notes = [rules_note] if rules_note else []
-    if request.output_dir is None and not request.resume and output_dir != Path(experiment.agent.output_dir).resolve():
-        notes.append(f"{Path(experiment.agent.output_dir)} holds a run already: this one goes to {output_dir}")
+    configured = Path(configured_output_dir(experiment))
+    if request.output_dir is None and not request.resume and output_dir != configured.resolve():
+        notes.append(f"{configured} holds a run already: this one goes to {output_dir}")
     bag_path = None
     if request.record:
         bag_path = Path(request.record).resolve()
@@ -327,6 +328,13 @@ def holds_run(folder: Path) -> bool:
     return any((folder / name).exists() for name in RUN_FILES)
 
 
+def configured_output_dir(experiment: ExperimentConfig) -> str:
+    """The config's own folder for the run: agent_node's, or in observe mode (no agent) fear_node's."""
+    if experiment.fear_node.learn_from == "observe":
+        return experiment.fear_node.output_dir
+    return experiment.agent.output_dir
+
+
 def _output_dir(request: RunRequest, experiment: ExperimentConfig) -> Path:
     """The run's folder: checked writable; a folder holding a run is numbered, refused, or continued."""
     if request.resume:
@@ -341,7 +349,7 @@ def _output_dir(request: RunRequest, experiment: ExperimentConfig) -> Path:
                 "continues it, --overwrite (overwrite:=true) starts over there, or choose another folder"
             )
     else:
-        folder = base = Path(experiment.agent.output_dir).resolve()
+        folder = base = Path(configured_output_dir(experiment)).resolve()
         number = 2
         while holds_run(folder) and not request.overwrite:  # as rl-baselines3-zoo numbers its runs
             folder = base.with_name(f"{base.name}_{number}")

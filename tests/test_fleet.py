@@ -111,6 +111,20 @@ def test_the_observe_config_runs_a_fleet_without_shields(tmp_path):
     assert plan.experiment.fear_node.observe_ticks == 50
 
 
+@pytest.mark.parametrize("name", ["robot_sim_observe.yaml", "robot_sim_fleet.yaml"])
+def test_an_observe_config_runs_in_its_fear_nodes_folder_numbered_when_it_holds_a_run(name, tmp_path, monkeypatch):
+    """No agent_node section: the config's folder is fear_node's output_dir (it was agent_node's default)."""
+    monkeypatch.chdir(tmp_path)
+    folder = tmp_path / "runs" / name.removesuffix(".yaml")
+    plan = plan_run(RunRequest(str(REPO / "config" / name)))
+    assert plan.output_dir == folder and plan.experiment.fear_node.output_dir == str(folder)
+    plan.write()
+    (folder / "fear.pt").write_bytes(b"stands for a checkpoint")
+    again = plan_run(RunRequest(str(REPO / "config" / name)))
+    assert again.output_dir == folder.with_name(folder.name + "_2")
+    assert f"runs/{folder.name} holds a run already: this one goes to {again.output_dir}" in again.notes
+
+
 @pytest.mark.parametrize(
     "config, request_fields, message",
     [
