@@ -5,8 +5,8 @@
 #
 # fear-ros launch (and the launch file) give shield_node the state agent_node learns in (state_topics,
 # stamp_source) and fear_node's twist limits (command_max_linear_x / command_max_angular_z), so F(s, u)
-# snapshots fit the shield's replica; to start it by hand, give it the run's params.yaml
-# (ros2 run fear_ros shield_node --ros-args --params-file runs/robot_sim_shield/params.yaml).
+# snapshots fit the shield's replica. To start the nodes by hand, `fear-ros launch config/robot_sim_shield.yaml
+# --plan-only` writes that completed params.yaml and prints each node's `ros2 run` line.
 #
 # As shipped, the shield learns F(s, u) from scratch beside the agent (0.2x DQN's collisions). What met the
 # issue's agent target (0.07x DQN's collisions, return above IF-DQN alone; BENCHMARKS.md "HIRL's penalty sized

@@ -10,12 +10,17 @@ model on held-out windows and picks the shield's threshold for a target recall.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import shlex
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from fear_ros.config import ConfigError
+
+if TYPE_CHECKING:
+    from fear_ros.run_plan import RunRequest
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -52,6 +57,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="N robots in namespaces robot1..robotN: lockstep env nodes feeding one fear node and one learner, "
         "or with an observe config (config/robot_sim_fleet.yaml) N robots, controllers and shields, one fear node",
+    )
+    launch.add_argument(
+        "--plan-only",
+        action="store_true",
+        help="write the run's parameter files and print the ros2 run command of each node; start nothing",
     )
     launch.add_argument(
         "--respawn",
@@ -168,6 +178,8 @@ def _launch(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         namespace=args.namespace,
     )
+    if args.plan_only:
+        return _print_plan(request)
     try:
         summary = launch(request, progress=not args.no_progress)
     except Interrupted as stop:
@@ -178,6 +190,22 @@ def _launch(args: argparse.Namespace) -> int:
         return stop.exit_code
     print(json.dumps(summary, indent=2))
     _print_results(summary)
+    return 0
+
+
+def _print_plan(request: RunRequest) -> int:
+    """The run's parameter files written, and one ``ros2 run`` line per node: the run, started by hand."""
+    from fear_ros.run_plan import PACKAGE, plan_run
+
+    if request.composed or request.respawn:
+        raise ConfigError("--plan-only prints the nodes' ros2 run commands: not with --composed or --respawn")
+    plan = plan_run(dataclasses.replace(request, source="ros2 run"))
+    plan.write()
+    for note in plan.notes:
+        print(f"[fear_ros] {note}", file=sys.stderr)
+    for spec in plan.nodes:
+        print(shlex.join(["ros2", "run", PACKAGE, spec.executable, *spec.ros_args()]))
+    print(f"# {plan.final_node} ends the run; results in {plan.output_dir}", file=sys.stderr)
     return 0
 
 
@@ -205,8 +233,6 @@ def _record(args: argparse.Namespace) -> int:
 
 
 def _fear_from_bag(args: argparse.Namespace) -> int:
-    import dataclasses
-
     from fear_ros.bag.offline import load_config, train_fear_from_bags
 
     config = load_config(args.config)

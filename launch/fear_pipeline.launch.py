@@ -39,7 +39,8 @@ ARGUMENTS = {
     "the run's own <output_dir>/experiment.yaml).",
     "namespace": "Namespace of the whole pipeline and its topics, e.g. robot1.",
     "output_dir": "Folder for metrics.csv, summary.json, curves.png, agent.pt and fear.pt (empty: the config's "
-    "agent_node output_dir, relative to the current directory, numbered _2, _3 when it holds a run).",
+    "agent_node output_dir, in observe mode fear_node's, relative to the current directory, numbered _2, _3 when "
+    "it holds a run).",
     "seed": "Override the experiment seed.",
     "fear_factor": "Override lambda; 0 is the DQN baseline.",
     "total_steps": "Override total_steps.",

@@ -10,13 +10,15 @@ from __future__ import annotations
 
 import json
 import re
+import shlex
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from fear_ros.run_plan import RunRequest, plan_run
+from fear_ros import cli
+from fear_ros.run_plan import NODE_ENTRY_POINTS, RunRequest, plan_run
 
 pytestmark = pytest.mark.slow  # make test-fast skips this module
 
@@ -75,3 +77,46 @@ def test_fear_ros_launch_runs_every_shipped_config(config, composed, tmp_path, r
     assert started == expected, output[-3000:]
     check_run(config, out, output)
     assert f"results: {out}/summary.json" in result.stdout
+
+
+def ros2_run_command(line: str) -> list[str]:
+    """What ``ros2 run fear_ros <executable> ARGS`` executes: the executable's console script, with ARGS."""
+    ros2, run, package, executable, *args = shlex.split(line)
+    assert (ros2, run, package) == ("ros2", "run", "fear_ros"), line
+    return [sys.executable, "-m", NODE_ENTRY_POINTS[executable].split(":")[0], *args]
+
+
+def plan_only(config: Path, out: Path, capsys, *options: str) -> list[str]:
+    """``fear-ros launch CONFIG --out OUT --plan-only``'s ros2 run lines (exit code 0 checked)."""
+    assert cli.main(["launch", str(config), "--out", str(out), "--plan-only", *options]) == 0
+    return capsys.readouterr().out.splitlines()
+
+
+@pytest.mark.parametrize("config", CONFIGS, ids=[c.stem for c in CONFIGS])
+def test_plan_only_prints_a_ros2_run_line_per_planned_node(config, tmp_path, capsys):
+    out = tmp_path / "run"
+    lines = plan_only(config, out, capsys)
+    plan = plan_run(RunRequest(str(config), str(out), overwrite=True))
+    assert [ros2_run_command(line)[2:] for line in lines] == [[spec.module, *spec.ros_args()] for spec in plan.nodes]
+    assert all(path.is_file() for path in plan.files)  # written: the lines' --params-file paths exist
+    assert not any((out / name).exists() for name in ("summary.json", "agent.pt", "fear.pt"))  # nothing ran
+
+
+@pytest.mark.parametrize("option", [["--composed"], ["--respawn"]])
+def test_plan_only_refuses_what_only_a_launcher_does(option, tmp_path, capsys):
+    assert cli.main(["launch", str(CONFIGS[0]), "--out", str(tmp_path / "run"), "--plan-only", *option]) == 2
+    assert "--plan-only prints the nodes' ros2 run commands" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
+def test_the_shield_config_runs_from_its_ros2_run_lines(tmp_path, capsys, processes):
+    """The shipped config/robot_sim_shield.yaml leaves the shield's state to the plan: --plan-only writes it
+    into the run's parameter file, and the nodes started by hand, one ros2 run line each, run the experiment."""
+    config, out = REPO / "config" / "robot_sim_shield.yaml", tmp_path / "run"
+    lines = plan_only(config, out, capsys, "--steps", str(steps_for(config)))
+    started = {shlex.split(line)[3]: processes(ros2_run_command(line)) for line in lines}
+    assert set(started) == {"robot_sim_node", "fear_node", "shield_node", "agent_node"}
+    assert started["agent_node"].wait(timeout=RUN_TIMEOUT_S) == 0
+    assert all(process.poll() is None for name, process in started.items() if name != "agent_node"), "a node died"
+    summary = check_run(config, out, "")
+    assert summary["source"] == "ros2 run"
