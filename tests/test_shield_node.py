@@ -29,6 +29,8 @@ from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.serialization import serialize_message
+from rclpy.time import Time
+from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float32MultiArray, Int32, String, UInt8MultiArray
 from std_srvs.srv import SetBool
 
@@ -371,6 +373,35 @@ def test_no_command_for_cmd_timeout_s_sends_the_safe_command_at_the_control_rate
     # A fresh request is shielded again at once (timer stops may still be on their way: wait for it).
     cmd.publish(twist(*HALF))
     ros.spin_until(lambda: pair(ros.outputs[-1]) == HALF)
+
+
+def test_on_sim_time_a_command_before_the_first_clock_is_dropped_not_aged(make_ros):
+    """A fleet's shield can hear its controller before /clock runs. Stamped at time 0, that command looked seconds
+    old once the clock jumped to the simulation's time, and the first control tick sent a spurious timeout stop."""
+    ros = make_ros(use_sim_time=True, cmd_timeout_s=0.5, control_rate_hz=20.0)
+    shield = ros.start()
+    ros.publish_model(hand_made_model())
+    ros.spin_until(lambda: shield.model_ready)
+    cmd = ros.command_publisher()
+    cmd.publish(twist(*HALF))
+    ros.spin_until(lambda: shield.counts["before_clock_drops"] == 1)
+    clock = ros.node("simulator").create_publisher(Clock, "/clock", 10)
+    ros.spin_until(lambda: clock.get_subscription_count() >= 1)
+
+    def advance(seconds: float) -> None:  # the shield's 20 Hz control timer fires on each step of the clock
+        clock.publish(Clock(clock=Time(seconds=seconds).to_msg()))
+        ros.spin_until(lambda: shield.get_clock().now().nanoseconds >= round(seconds * 1e9))
+
+    for tick in range(5):  # the simulation has run for 5 s when its clock reaches the shield
+        advance(5.0 + 0.05 * tick)
+    ros.spin_for(0.2)
+    assert not ros.outputs  # nothing was judged or sent for the command before the clock
+    assert shield.shield.counters.fail_safe_episodes[Reason.FAIL_SAFE_COMMAND_TIMEOUT] == 0
+    ros.spin_until(lambda: ros.sensor.get_subscription_count() >= 1)
+    ros.sensor.publish(from_array(np.array([0.0], np.float32)))  # a safe state, read on the next control tick
+    ticks = iter(range(5, 200))
+    ros.spin_until(lambda: OBSTACLE in shield.state._readings or advance(5.0 + 0.05 * next(ticks)))
+    assert pair(ros.request(cmd, *HALF)) == HALF  # on the clock, commands are shielded as ever
 
 
 def change_state(ros: Ros, client, transition: int) -> None:

@@ -153,6 +153,7 @@ class ShieldNode(FearRosNode, LifecycleNode):
                 "safe_commands_sent",
                 "disabled_passes",
                 "inactive_drops",
+                "before_clock_drops",
             ),
             0,
         )
@@ -411,6 +412,11 @@ class ShieldNode(FearRosNode, LifecycleNode):
 
     def _on_command(self, msg: Any) -> None:
         now_ns = self.get_clock().now().nanoseconds
+        if now_ns == 0:
+            # use_sim_time before the first /clock: a command received now could not be aged, and once the clock
+            # jumped to the simulation's time it would look seconds old (a spurious timeout). Nothing is sent.
+            self.counts["before_clock_drops"] += 1
+            return
         try:
             request = self._request_of(msg, now_ns)
         except MessageRejected as err:
