@@ -36,6 +36,8 @@ RUN_TIMEOUT_S = 240
 MAX_STALE_SHARE = 0.05
 #: rclpy's console format: ``[INFO] [1734.5] [robot1.env_node]: ...``.
 LOGGER = re.compile(r"\[(?:INFO|WARN|ERROR|DEBUG)\] \[[0-9.]+\] \[([\w.]+)\]")
+#: shield_node's last line: ``[robot1.shield_node]: 57 decisions (filter): 50 passed, ...``.
+SHIELD_DECISIONS = re.compile(r"\[([\w.]*shield_node)\]: [0-9]+ decisions \((?:filter|observe|stop_only)\): ")
 
 
 def steps_for(config: Path) -> int:
@@ -75,6 +77,9 @@ def test_fear_ros_launch_runs_every_shipped_config(config, composed, tmp_path, r
     assert result.returncode == 0, output[-3000:]
     started = {name for name in LOGGER.findall(output) if name.endswith("_node")}
     assert started == expected, output[-3000:]
+    # Every shield says at the end what it did (it logged nothing on the way out before).
+    shields = {name for name in expected if name.endswith("shield_node")}
+    assert set(SHIELD_DECISIONS.findall(output)) == shields, output[-3000:]
     check_run(config, out, output)
     assert f"results: {out}/summary.json" in result.stdout
 

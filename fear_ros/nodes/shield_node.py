@@ -260,6 +260,7 @@ class ShieldNode(FearRosNode, LifecycleNode):
         self._destroy_entities()
         self._reset_configuration()
         self.state.clear()
+        self.get_logger().info("unconfigured: no subscriptions or publishers until configured again")
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -286,6 +287,18 @@ class ShieldNode(FearRosNode, LifecycleNode):
         self._publish_pending_states()
         if self.active and self.twist_mode and self.mode is not ShieldMode.OBSERVE and self.enabled:
             self._publish_command(self.space.safe_command, None)
+        if self.shield is not None and self.active:
+            self.get_logger().info(self._decisions_line())
+
+    def _decisions_line(self) -> str:
+        """What the shield did while active, for the log (observe mode: what it would have done)."""
+        counters = self.shield.counters
+        fail_safe = sum(counters.fail_safe_ticks.values())
+        return (
+            f"{counters.ticks} decisions ({self.mode.value}): {counters.passes} passed, {counters.interventions} "
+            f"interventions ({counters.replaced} replaced, {counters.fallbacks} fallbacks, {counters.stops} stops), "
+            f"{fail_safe} fail-safe; F(s, u) of fear step {self.model_step}"
+        )
 
     def _on_enable(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
         self.enabled = bool(request.data)
