@@ -189,6 +189,31 @@ def render_table(cls: type) -> list[str]:
     return rows
 
 
+def node_help(executable: str) -> str:
+    """``<node> --help``: how to start the node, and every parameter it declares with its default (plain text)."""
+    lines = [
+        f"usage: ros2 run fear_ros {executable} --ros-args --params-file FILE [--params-file MORE] [-p NAME:=VALUE]",
+        "",
+        f"The node reads the sections /** and /**/{executable} of FILE. For a shipped config, "
+        "`fear-ros launch CONFIG --plan-only` writes a complete FILE. Reference: docs/parameters.md.",
+    ]
+    for cls in NODE_PARAMETERS[executable]:
+        defaults = cls()
+        lines += ["", f"{cls.__name__}: {cls.__doc__.strip().splitlines()[0]}"]
+        for field in dataclasses.fields(cls):
+            meta = field.metadata
+            if meta.get("choices"):
+                allowed = f"  (one of {', '.join(meta['choices'])})"
+            elif meta.get("low") is not None or meta.get("high") is not None:
+                allowed = f"  (in [{_number(meta.get('low'))}, {_number(meta.get('high'))}])"
+            else:
+                allowed = ""
+            lines.append(f"  {field.name}: {_literal(getattr(defaults, field.name))}{allowed}")
+            if meta.get("help"):
+                lines.append(f"      {meta['help']}")
+    return "\n".join(lines)
+
+
 def render() -> str:
     """The generated block, markers included."""
     lines = [BEGIN_MARKER, ""]

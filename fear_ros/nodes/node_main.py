@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import faulthandler
 import os
+import re
 import signal
 import sys
 import time
@@ -159,6 +160,24 @@ def drain(executor: Executor, nodes: Sequence[FearRosNode], timeout_s: float = D
         executor.spin_once(timeout_sec=0.05)
 
 
+def program_arguments(args: Sequence[str]) -> list[str]:
+    """The arguments after the program's name that are not ROS's (outside ``--ros-args … --``)."""
+    own, in_ros_args = [], False
+    for arg in args[1:]:
+        if arg == "--ros-args":
+            in_ros_args = True
+        elif arg == "--":
+            in_ros_args = False
+        elif not in_ros_args:
+            own.append(arg)
+    return own
+
+
+def executable_name(node_class: type) -> str:
+    """The executable a node class is installed as: ``ShieldNode`` -> ``shield_node``."""
+    return re.sub(r"(?<!^)(?=[A-Z])", "_", node_class.__name__).lower()
+
+
 def missing_params_files(args: Sequence[str]) -> list[str]:
     """The ``--params-file`` paths among the ROS arguments of ``args`` that are not files.
 
@@ -192,7 +211,13 @@ def run_nodes(
     running callback finishes, the nodes are closed (checkpoints written) and destroyed while the
     context is alive, and only then is ROS shut down.
     """
-    missing = missing_params_files(sys.argv if args is None else args)
+    argv = sys.argv if args is None else args
+    if len(factories) == 1 and isinstance(factories[0], type) and {"-h", "--help"} & set(program_arguments(argv)):
+        from fear_ros.config.reference import node_help
+
+        print(node_help(executable_name(factories[0])))
+        return 0
+    missing = missing_params_files(argv)
     if missing:
         print(f"[fear_ros] fatal: parameter file not found: {', '.join(missing)}", file=sys.stderr)
         return 2
