@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -161,10 +162,11 @@ def _code(text: str) -> str:
     return f"{fence}{pad}{text}{pad}{fence}"
 
 
-def _allowed(field: dataclasses.Field) -> str:
+def _allowed(field: dataclasses.Field, quote: Callable[[str], str] = _code) -> str:
+    """A field's choices (each through ``quote``: inline code in the tables) or its range, else ''."""
     meta = field.metadata
     if meta.get("choices"):
-        return ", ".join(_code(choice) for choice in meta["choices"])
+        return ", ".join(quote(choice) for choice in meta["choices"])
     low, high = meta.get("low"), meta.get("high")
     if low is None and high is None:
         return ""
@@ -201,16 +203,12 @@ def node_help(executable: str) -> str:
         defaults = cls()
         lines += ["", f"{cls.__name__}: {cls.__doc__.strip().splitlines()[0]}"]
         for field in dataclasses.fields(cls):
-            meta = field.metadata
-            if meta.get("choices"):
-                allowed = f"  (one of {', '.join(meta['choices'])})"
-            elif meta.get("low") is not None or meta.get("high") is not None:
-                allowed = f"  (in [{_number(meta.get('low'))}, {_number(meta.get('high'))}])"
-            else:
-                allowed = ""
+            allowed = _allowed(field, quote=str)
+            if allowed:
+                allowed = f"  ({'one of' if field.metadata.get('choices') else 'in'} {allowed})"
             lines.append(f"  {field.name}: {_literal(getattr(defaults, field.name))}{allowed}")
-            if meta.get("help"):
-                lines.append(f"      {meta['help']}")
+            if field.metadata.get("help"):
+                lines.append(f"      {field.metadata['help']}")
     return "\n".join(lines)
 
 
