@@ -8,16 +8,20 @@ adapters would refuse to (an empty scan, say). Where a valid message is all a te
 from __future__ import annotations
 
 import array
+import time
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import pytest
+import rclpy
 from builtin_interfaces.msg import Time
+from rclpy.node import Node
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import LaserScan
-from std_msgs.msg import Header
+from std_msgs.msg import Header, Int32
 
+from fear_ros.qos import ACTION_QOS
 from msg_adapters import MessageRejected
 
 
@@ -26,6 +30,23 @@ def rejected_kind(call: Callable[..., object], *args: object, **kwargs: object) 
     with pytest.raises(MessageRejected) as caught:
         call(*args, **kwargs)
     return caught.value.kind
+
+
+def env_action_subscriber(agent: Any) -> Node:
+    """A stand-in for env_node's ``action`` subscriptions, matched by each of the agent's action publishers.
+
+    agent_node acts only once its action publisher has matched a subscriber (an earlier action would be
+    lost); a test that hands it records directly needs one. Keep the returned node alive.
+    """
+    stand_in = rclpy.create_node("env_node_stand_in", context=agent.context)
+    publishers = [stream.action_publisher for stream in agent.streams.values()]
+    for topic in {publisher.topic_name for publisher in publishers}:
+        stand_in.create_subscription(Int32, topic, lambda msg: None, ACTION_QOS)
+    deadline = time.monotonic() + 10
+    while any(publisher.get_subscription_count() == 0 for publisher in publishers):
+        assert time.monotonic() < deadline, "the stand-in action subscription was never matched"
+        time.sleep(0.01)
+    return stand_in
 
 
 def through_rclpy(msg: Any) -> Any:

@@ -55,6 +55,7 @@ from msg_adapters.observation import observation_to_msg
 from msg_adapters.odometry import OdometryAdapter, quaternion_from_yaw
 from msg_adapters.step_record import HEADER_BYTES, LABEL, LABEL_V2, record_to_msg
 from tests.configs import ros_arguments
+from tests.messages import env_action_subscriber
 
 SEED = 20240607
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "robot_sim.yaml"
@@ -327,9 +328,12 @@ def build(node_name: str, info: EnvInfo):
     from fear_ros.nodes.agent_node import AgentNode
     from fear_ros.nodes.fear_node import FearNode
 
-    node = FearNode() if node_name == "fear_node" else AgentNode()
-    subscriber = node.sources[0] if node_name == "fear_node" else node.streams[""].records
-    return node, subscriber
+    if node_name == "fear_node":
+        node = FearNode()
+        return node, node.sources[0]
+    node = AgentNode()
+    node.env_stand_in = env_action_subscriber(node)  # kept alive with the node
+    return node, node.streams[""].records
 
 
 @pytest.mark.parametrize("keep_order", [True, False], ids=["in_order", "reordered"])

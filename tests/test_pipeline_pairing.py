@@ -13,6 +13,7 @@ from fear_ros.envs.factory import describe_env, make_env
 from fear_ros.records import EnvInfo, StepEvent
 from msg_adapters.env_info import env_info_to_msg
 from msg_adapters.step_record import record_to_msg
+from tests.messages import env_action_subscriber
 
 FEAR_RADIUS = 5
 LOST = (40, 77)  # records that never arrive
@@ -92,6 +93,7 @@ def test_agent_assembles_exactly_the_env_transitions(ros):
 
     info, log = env_log()
     node = AgentNode()
+    stand_in = env_action_subscriber(node)
     actions: dict[int, int] = {}
     stream = node.streams[""]
     publish = stream.action_publisher.publish
@@ -116,6 +118,7 @@ def test_agent_assembles_exactly_the_env_transitions(ros):
         assert replay.actions[slot] == actions[before]
     stats = stream.records.assembler.stats
     assert stats.lost == len(LOST) and stats.duplicates > 0
+    stand_in.destroy_node()
     node.destroy_node()
 
 

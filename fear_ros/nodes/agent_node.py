@@ -318,30 +318,27 @@ class AgentNode(FearRosNode):
         return True
 
     def _route_ready(self, stream: RecordStream) -> bool:
-        """Behind a shield (``action_topic`` not ``action``), act only once the shield hears this agent and the
-        graph shows it publishing to env_node: an action sent before would be lost, and lockstep would wait
-        for it forever. Checked until it holds once; a direct route (env_node's subscription) needs no wait."""
+        """Act only once this agent's action publisher has matched its subscriber (env_node's, or the shield's
+        in front of it) and, behind a shield (``action_topic`` not ``action``), the graph shows the shield
+        publishing to env_node. An action sent before is lost (actions are volatile), and lockstep would wait
+        for it forever: env_node starts when it has matched the agent's record subscription, which says
+        nothing about whether the agent has yet discovered env_node's action subscription. Checked until it
+        holds once per source."""
         if stream.source in self.routed_sources:
             return True
-        if self.options.action_topic == topics.ACTION:
-            self.routed_sources.add(stream.source)
-            return True
-        env_topic = topics.in_source(stream.source, topics.ACTION)
-        ready = (
-            stream.action_publisher.get_subscription_count() > 0
-            and self.count_publishers(env_topic) > 0
-            and self.count_subscribers(env_topic) > 0
-        )
+        ready = stream.action_publisher.get_subscription_count() > 0
+        waiting_for = f"a subscriber on {stream.action_publisher.topic_name} (env_node's)"
+        if self.options.action_topic != topics.ACTION:
+            env_topic = self.resolve_topic_name(topics.in_source(stream.source, topics.ACTION))
+            ready = ready and self.count_publishers(env_topic) > 0 and self.count_subscribers(env_topic) > 0
+            waiting_for = (
+                f"the shield: a subscriber on {stream.action_publisher.topic_name} and a publisher to env_node "
+                f"on {env_topic}"
+            )
         if ready:
             self.routed_sources.add(stream.source)
         else:
-            self.run_log.once(
-                f"route/{stream.source}",
-                lambda: (
-                    f"waiting for the shield: a subscriber on {stream.action_publisher.topic_name} and a "
-                    f"publisher to env_node on {self.resolve_topic_name(env_topic)}"
-                ),
-            )
+            self.run_log.once(f"route/{stream.source}", lambda: f"waiting for {waiting_for} before acting")
         return ready
 
     def _ingest(self, stream: RecordStream, record: StepRecord) -> None:
