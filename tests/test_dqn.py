@@ -118,6 +118,32 @@ def test_epsilon_greedy_explores_then_exploits():
     assert {agent.act(obs, 1000) for _ in range(20)} == {greedy}
 
 
+def torch_greedy(agent: DQNAgent, observations: np.ndarray) -> np.ndarray:
+    with torch.no_grad():
+        return agent.q_network(torch.from_numpy(observations)).argmax(dim=1).numpy()
+
+
+def test_the_greedy_action_in_numpy_is_torchs_argmax_and_follows_training_and_new_parameter_memory():
+    agent = filled_agent()
+    assert agent._numpy_q is not None, "a CPU MLP acts in numpy"
+    states = np.random.default_rng(1).normal(size=(200, 2)).astype(np.float32)
+    assert [agent.greedy_action(s) for s in states] == torch_greedy(agent, states).tolist()
+    before = [agent.greedy_action(s) for s in states]
+    train(agent, None, 30)  # fused Adam updates the parameters in place: the numpy views see it
+    assert [agent.greedy_action(s) for s in states] == torch_greedy(agent, states).tolist() != before
+    torch.nn.utils.vector_to_parameters(  # new memory for every parameter: the numpy forward is rebuilt
+        -torch.nn.utils.parameters_to_vector(agent.q_network.parameters()).detach(), agent.q_network.parameters()
+    )
+    assert [agent.greedy_action(s) for s in states] == torch_greedy(agent, states).tolist()
+
+
+def test_a_pixel_agent_acts_through_torch():
+    agent = DQNAgent(CommonConfig(seed=3), AgentConfig(), (4, 84, 84), "uint8", 3, torch.device("cpu"))
+    assert agent._numpy_q is None
+    frames = np.random.default_rng(0).integers(0, 256, size=(4, 84, 84), dtype=np.uint8)
+    assert agent.greedy_action(frames) == int(torch_greedy(agent, frames[None])[0])
+
+
 def test_a_checkpoint_carries_the_replay_up_to_the_limit_a_full_atari_replay_included(monkeypatch):
     from fear_ros.core.dqn import REPLAY_CHECKPOINT_LIMIT_BYTES
 

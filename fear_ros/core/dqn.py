@@ -18,7 +18,7 @@ from fear_ros.core.buffers import ReplayBuffer, TransitionBatch
 from fear_ros.core.device import fused_if_supported
 from fear_ros.core.fear import FearModel
 from fear_ros.core.gradient_step import PendingUpdate, apply_updates
-from fear_ros.core.networks import build_network
+from fear_ros.core.networks import NumpyMLP, build_network
 from fear_ros.core.schedules import is_due, linear_schedule, phased_fear_factor
 from fear_ros.core.seeding import derive_seed, make_rng
 from fear_ros.records import Transition
@@ -95,6 +95,8 @@ class DQNAgent:
             config.replay_capacity, tuple(observation_shape), observation_dtype, derive_seed(common.seed, "replay")
         )
         self.exploration_rng = make_rng(common.seed, "exploration")
+        #: Acting's numpy forward of the Q-network (None: torch acts, for a CNN or a GPU).
+        self._numpy_q = NumpyMLP.of(self.q_network)
         self.updates = 0
 
     def epsilon(self, step: int) -> float:
@@ -113,6 +115,14 @@ class DQNAgent:
         random_action = int(self.exploration_rng.integers(self.num_actions))
         if explore:
             return random_action
+        return self.greedy_action(observation)
+
+    def greedy_action(self, observation: np.ndarray) -> int:
+        """argmax_a Q(s, a) for one observation: numpy on the parameters' memory for a CPU MLP (a sixth of
+        torch's time for one row), torch otherwise (a CNN, a GPU)."""
+        forward = self._numpy_q = NumpyMLP.refreshed(self._numpy_q, self.q_network)
+        if forward is not None:
+            return int(forward.outputs(np.asarray(observation)[None]).argmax())
         with torch.no_grad():
             q_values = self.q_network(torch.from_numpy(np.array(observation)[None]).to(self.device))
         return int(q_values.argmax(dim=1).item())

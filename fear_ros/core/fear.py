@@ -55,6 +55,12 @@ class FearModel:
         """F(s) for a batch of states, in [0, 1], on the model's device."""
         return self.fear_of(self._as_tensor(states))
 
+    def _numpy_scorer(self) -> NumpyMLP | None:
+        forward = self._numpy_forward = NumpyMLP.refreshed(self._numpy_forward, self.network)
+        if forward is not None and forward.num_outputs != 1:
+            return None  # the sigmoid score is of a single logit
+        return forward
+
     def score_inputs(self, inputs: np.ndarray) -> np.ndarray:
         """F of a batch of network inputs (states; F(s, u)'s state-command rows), as float32 numpy in [0, 1].
 
@@ -62,9 +68,7 @@ class FearModel:
         parameters' memory (:class:`~fear_ros.core.networks.NumpyMLP`) where the network is a CPU float32 MLP,
         within 1e-6 of torch and several times faster on one row; torch otherwise (a CNN, a GPU).
         """
-        forward = self._numpy_forward
-        if forward is None or not forward.matches(self.network):
-            forward = self._numpy_forward = NumpyMLP.of(self.network)
+        forward = self._numpy_scorer()
         if forward is not None:
             return forward(inputs)
         return self.torch_score_inputs(inputs)

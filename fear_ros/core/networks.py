@@ -111,12 +111,13 @@ def architecture_fingerprint(network: nn.Module) -> str:
 class NumpyMLP:
     """The forward pass of a CPU float32 Flatten/Linear/ReLU network in numpy, on views of its parameters.
 
-    fear_node scores one state per record and a shield 8 rows per command, each call often after an idle gap:
-    there torch's per-call dispatch dominates (0.71 ms p50 against numpy's 0.26 on this VM for the shield's 8
-    rows after ~20 ms idle, same numbers to 1e-8). The arrays are views of the parameters' memory, so in-place
-    changes (optimiser steps, ``load_state_dict``, hand-set weights) are seen with nothing to refresh; a parameter
-    given new memory (``vector_to_parameters`` assigns ``.data``) makes :meth:`matches` false and the owner
-    rebuilds. The views keep the old memory alive, so an address is never reused while it is checked.
+    fear_node scores one state per record, a shield 8 rows per command, and the agent picks each greedy action
+    from one row: there torch's per-call dispatch dominates (0.71 ms p50 against numpy's 0.26 on this VM for the
+    shield's 8 rows after ~20 ms idle, same numbers to 1e-8; ~100 against ~16 µs for one CartPole action). The
+    arrays are views of the parameters' memory, so in-place changes (optimiser steps, ``load_state_dict``,
+    hand-set weights) are seen with nothing to refresh; a parameter given new memory (``vector_to_parameters``
+    assigns ``.data``) makes :meth:`matches` false and the owner rebuilds (:meth:`refreshed`). The views keep the
+    old memory alive, so an address is never reused while it is checked.
     """
 
     def __init__(self, network: nn.Module, layers: list[tuple[np.ndarray, np.ndarray] | None]) -> None:
@@ -140,11 +141,18 @@ class NumpyMLP:
                 layers.append(None)
             elif not (isinstance(layer, nn.Flatten) and layer.start_dim == 1 and layer.end_dim == -1):
                 return None
-        # The first layer must make new memory (ReLU works in place) and the last be the one logit.
-        linear = [layer for layer in network.children() if isinstance(layer, nn.Linear)]
-        if not layers or layers[0] is None or linear[-1].out_features != 1:
+        # The first layer must make new memory (ReLU works in place).
+        if not layers or layers[0] is None:
             return None
         return cls(network, layers)
+
+    @classmethod
+    def refreshed(cls, forward: NumpyMLP | None, network: nn.Module) -> NumpyMLP | None:
+        """``forward`` while it still :meth:`matches` ``network``, else the numpy forward built anew (None for a
+        network that has none: a CNN, a GPU)."""
+        if forward is not None and forward.matches(network):
+            return forward
+        return cls.of(network)
 
     def matches(self, network: nn.Module) -> bool:
         """True while ``network`` is the network this was built from and no parameter has new memory."""
@@ -153,16 +161,30 @@ class NumpyMLP:
             for parameter, address in zip(self._parameters, self._addresses, strict=True)
         )
 
-    def __call__(self, inputs: np.ndarray) -> np.ndarray:
-        """sigmoid(network(inputs)) of a single-logit network, float32 (n,); NaN where torch gives NaN."""
-        hidden = np.asarray(inputs, dtype=np.float32).reshape(len(inputs), -1)
+    @property
+    def num_outputs(self) -> int:
+        """The width of the last layer (1 for a fear model's logit, one per action for a Q-network)."""
+        last_linear = next(layer for layer in reversed(self.layers) if layer is not None)
+        return last_linear[1].shape[0]
+
+    def outputs(self, inputs: np.ndarray) -> np.ndarray:
+        """network(inputs), float32 (n, num_outputs); NaN where torch gives NaN."""
         # Overflow to inf and 0 * inf = NaN are results here (a broken model scores NaN: the shield fails
         # safe), not warnings.
         with np.errstate(over="ignore", invalid="ignore"):
-            for layer in self.layers:
-                if layer is None:
-                    np.maximum(hidden, 0.0, out=hidden)
-                else:
-                    hidden = hidden @ layer[0]
-                    hidden += layer[1]
-            return 1.0 / (1.0 + np.exp(-hidden[:, 0]))
+            return self._forward(inputs)
+
+    def __call__(self, inputs: np.ndarray) -> np.ndarray:
+        """sigmoid(network(inputs)) of a single-logit network, float32 (n,); NaN where torch gives NaN."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            return 1.0 / (1.0 + np.exp(-self._forward(inputs)[:, 0]))
+
+    def _forward(self, inputs: np.ndarray) -> np.ndarray:
+        hidden = np.asarray(inputs, dtype=np.float32).reshape(len(inputs), -1)
+        for layer in self.layers:
+            if layer is None:
+                np.maximum(hidden, 0.0, out=hidden)
+            else:
+                hidden = hidden @ layer[0]
+                hidden += layer[1]
+        return hidden
