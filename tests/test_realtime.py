@@ -3,7 +3,7 @@
 import numpy as np
 
 from fear_ros.core.buffers import FearBuffers
-from fear_ros.core.realtime import RealtimeStepper, TickAction
+from fear_ros.core.realtime import RealtimeStepper, TickAction, UnheardStreak
 from fear_ros.records import StepEvent
 
 
@@ -96,3 +96,12 @@ def test_fear_segments_are_counted_in_ticks():
     buffers.record(record.observation, record.catastrophe, True, False)
     assert sorted(buffers.danger.contents()[:, 0].tolist()) == [5, 6, 7]
     assert sorted(buffers.safe.contents()[:, 0].tolist()) == [0, 1, 2, 3, 4]
+
+
+def test_unheard_commands_warn_once_after_a_streak_not_for_the_shields_start_up():
+    streak = UnheardStreak(warn_after=3)
+    assert [streak.unheard() for _ in range(2)] == [False, False]  # a shield still activating
+    streak.heard()
+    assert [streak.unheard() for _ in range(4)] == [False, False, True, False]  # the third in a row warns
+    streak.heard()
+    assert not any(streak.unheard() for _ in range(5)), "warned once: later streaks are only counted"

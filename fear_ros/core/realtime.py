@@ -171,3 +171,29 @@ def executed_action(
         return None, False
     action = table_action(table, heard, tolerance)
     return action, action != sent_action
+
+
+@dataclass
+class UnheardStreak:
+    """When to warn that the executed commands behind a shield go unheard: after ``warn_after`` in a row, once.
+
+    One unheard command is expected at start-up: a shield that is configured but not yet active already passes
+    the route check (its subscription is there) while its lifecycle publisher sends nothing. A streak says the
+    shield is not running or not active.
+    """
+
+    warn_after: int = 10
+    streak: int = 0
+    warned: bool = False
+
+    def unheard(self) -> bool:
+        """Count one unheard command; True the first time a streak reaches ``warn_after``."""
+        self.streak += 1
+        if self.warned or self.streak < self.warn_after:
+            return False
+        self.warned = True
+        return True
+
+    def heard(self) -> None:
+        """An executed command was heard: the streak is over."""
+        self.streak = 0

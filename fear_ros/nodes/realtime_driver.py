@@ -25,7 +25,7 @@ from std_srvs.srv import Empty as EmptyService
 from fear_ros.config import AgentNodeOptions, ConfigError
 from fear_ros.core.fear import FearModel
 from fear_ros.core.learning_step import LearningStep, replay_transitions
-from fear_ros.core.realtime import RealtimeStepper, TickAction, TickOutcome, executed_action
+from fear_ros.core.realtime import RealtimeStepper, TickAction, TickOutcome, UnheardStreak, executed_action
 from fear_ros.nodes.diagnostics import RejectionCounter
 from fear_ros.nodes.node_main import FearRosNode
 from fear_ros.nodes.record_publisher import RecordPublisher
@@ -81,6 +81,7 @@ class RealtimeDriver:
         self.heard_twist: tuple[float, float] | None = None
         #: Executed commands behind a shield: replaced (known and not the one sent), off the table, not heard.
         self.command_counts = {"replaced_commands": 0, "unmatched_commands": 0, "unheard_commands": 0}
+        self.unheard_streak = UnheardStreak()
         self.retry_timer = None
         #: Behind a shield: True once it hears this agent's commands and publishes what it sends (see _routed).
         self.shield_routed = not options.executed_command_topic
@@ -137,14 +138,16 @@ class RealtimeDriver:
             return sent, None if sent is None else sent.action, False
         heard = self.heard_twist
         if heard is None:
-            if not self.command_counts["unheard_commands"]:
+            self.command_counts["unheard_commands"] += 1
+            if self.unheard_streak.unheard():
                 topic = self.node.resolve_topic_name(options.executed_command_topic)
                 self.node.get_logger().warning(
-                    f"no executed command heard on {topic} after a tick's command: that tick is not learnt "
-                    "(is the shield running?); further ones only counted (unheard_commands)"
+                    f"no executed command heard on {topic} after {self.unheard_streak.streak} ticks' commands in a "
+                    "row: those ticks are not learnt (is the shield running and active?); further ones only "
+                    "counted (unheard_commands)"
                 )
-            self.command_counts["unheard_commands"] += 1
             return None, None, False
+        self.unheard_streak.heard()
         action, replaced = executed_action(
             self.robot.actions.actions, sent.action, heard, options.executed_action_tolerance
         )
