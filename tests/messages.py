@@ -1,4 +1,5 @@
-"""Shared helpers of the message tests: hand-built ROS messages, a trip through rclpy, a rejection's kind.
+"""Shared helpers of the message tests: hand-built ROS messages, a trip through rclpy, a rejection's kind, and
+a stand-in for env_node's action subscription (for tests that hand agent_node its messages directly).
 
 The messages here are built by hand, not by msg_adapters, so that a test can also build what the
 adapters would refuse to (an empty scan, say). Where a valid message is all a test needs,

@@ -177,9 +177,9 @@ def executed_action(
 class UnheardStreak:
     """When to warn that the executed commands behind a shield go unheard: after ``warn_after`` in a row, once.
 
-    One unheard command is expected at start-up: a shield that is configured but not yet active already passes
-    the route check (its subscription is there) while its lifecycle publisher sends nothing. A streak says the
-    shield is not running or not active.
+    A few unheard commands are expected at start-up: a shield that is configured but not yet active already
+    passes the route check (its subscription is there) while its lifecycle publisher sends nothing (2 of 60 ticks
+    in a `ros2 launch` of robot_sim_shield). A streak says the shield is not running or not active.
     """
 
     warn_after: int = 10
