@@ -21,6 +21,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
+from typing import Any
 
 import pytest
 
@@ -196,3 +197,22 @@ def _stop(proc: subprocess.Popen, own_group: bool, sig: int) -> None:
             proc.send_signal(sig)
     except ProcessLookupError:
         pass
+
+
+@pytest.fixture
+def env_node_stand_in() -> Iterator[Callable[..., tuple[Any, list[int]]]]:
+    """``env_node_stand_in(agent, name="env_node")``: :func:`tests.messages.env_node_stand_in`, destroyed at
+    teardown. A node left alive keeps its endpoints in this session's graph, where a later test would see one
+    more env node (a restart, an unexpected publisher)."""
+    from tests.messages import env_node_stand_in as build
+
+    made = []
+
+    def make(agent: Any, name: str = "env_node") -> tuple[Any, list[int]]:
+        node, heard = build(agent, name)
+        made.append(node)
+        return node, heard
+
+    yield make
+    for node in made:
+        node.destroy_node()

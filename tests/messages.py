@@ -1,5 +1,5 @@
 """Shared helpers of the message tests: hand-built ROS messages, a trip through rclpy, a rejection's kind, and
-a stand-in for env_node's action subscription (for tests that hand agent_node its messages directly).
+a stand-in env node in the graph (for tests that hand agent_node its messages directly).
 
 The messages here are built by hand, not by msg_adapters, so that a test can also build what the
 adapters would refuse to (an empty scan, say). Where a valid message is all a test needs,
@@ -20,9 +20,10 @@ from builtin_interfaces.msg import Time
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import LaserScan
-from std_msgs.msg import Header, Int32
+from std_msgs.msg import Header, Int32, String
 
-from fear_ros.qos import ACTION_QOS
+from fear_ros import topics
+from fear_ros.qos import ACTION_QOS, LATCHED_QOS
 from msg_adapters import MessageRejected
 
 
@@ -33,21 +34,32 @@ def rejected_kind(call: Callable[..., object], *args: object, **kwargs: object) 
     return caught.value.kind
 
 
-def env_action_subscriber(agent: Any) -> Node:
-    """A stand-in for env_node's ``action`` subscriptions, matched by each of the agent's action publishers.
+def env_node_stand_in(agent: Any, name: str = "env_node") -> tuple[Node, list[int]]:
+    """A stand-in for the env node of each of the agent's sources, as the graph shows one: a publisher of the
+    source's ``env_info`` and a subscription to its ``action`` (matched), under one node name.
 
-    agent_node acts only once its action publisher has matched a subscriber (an earlier action would be
-    lost); a test that hands it records directly needs one. Keep the returned node alive.
+    agent_node acts only once the graph shows that and its action publisher has matched the subscription (an
+    earlier action would be lost); a test that hands it its messages directly needs one. Returns the node
+    (keep it alive) and the list the actions land in (while the node is spun).
     """
-    stand_in = rclpy.create_node("env_node_stand_in", context=agent.context)
+    stand_in = rclpy.create_node(name, context=agent.context)
+    heard: list[int] = []
+    for stream in agent.streams.values():
+        stand_in.create_publisher(String, topics.in_source(stream.source, topics.ENV_INFO), LATCHED_QOS)
+        stand_in.create_subscription(
+            Int32, stream.action_publisher.topic_name, lambda m: heard.append(m.data), ACTION_QOS
+        )
     publishers = [stream.action_publisher for stream in agent.streams.values()]
-    for topic in {publisher.topic_name for publisher in publishers}:
-        stand_in.create_subscription(Int32, topic, lambda msg: None, ACTION_QOS)
     deadline = time.monotonic() + 10
-    while any(publisher.get_subscription_count() == 0 for publisher in publishers):
-        assert time.monotonic() < deadline, "the stand-in action subscription was never matched"
+    while any(
+        publisher.get_subscription_count() == 0
+        or agent.count_subscribers(publisher.topic_name) == 0
+        or agent.count_publishers(topics.in_source(stream.source, topics.ENV_INFO)) == 0
+        for stream, publisher in zip(agent.streams.values(), publishers, strict=True)
+    ):
+        assert time.monotonic() < deadline, "the agent never saw the stand-in env node in the graph"
         time.sleep(0.01)
-    return stand_in
+    return stand_in, heard
 
 
 def through_rclpy(msg: Any) -> Any:

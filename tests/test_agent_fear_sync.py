@@ -14,14 +14,13 @@ from fear_ros.records import EnvInfo, StepEvent
 from msg_adapters.env_info import env_info_to_msg
 from msg_adapters.step_record import record_to_msg
 from tests.configs import ros_arguments
-from tests.messages import env_action_subscriber
 
 INFO = EnvInfo("test/Vector-v0", (4,), "float32", 2)
 SYNC_INTERVAL = 5
 
 
 @pytest.fixture
-def agent_node(tmp_path: Path):
+def agent_node(tmp_path: Path, env_node_stand_in):
     """``agent_node(fear_sync)``: an AgentNode with fear on, a sync every 5 steps, and no fear node at all."""
 
     def make(fear_sync: str, total_steps: int = 1000):
@@ -40,7 +39,7 @@ def agent_node(tmp_path: Path):
         from fear_ros.nodes.agent_node import AgentNode
 
         node = AgentNode()
-        node.env_stand_in = env_action_subscriber(node)  # kept alive with the node
+        env_node_stand_in(node)
         receive = {s.topic_name: s.callback for s in node.subscriptions}
         receive["/env_info"](env_info_to_msg(INFO))
         receive = {s.topic_name: s.callback for s in node.subscriptions}

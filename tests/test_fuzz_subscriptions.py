@@ -55,7 +55,6 @@ from msg_adapters.observation import observation_to_msg
 from msg_adapters.odometry import OdometryAdapter, quaternion_from_yaw
 from msg_adapters.step_record import HEADER_BYTES, LABEL, LABEL_V2, record_to_msg
 from tests.configs import ros_arguments
-from tests.messages import env_action_subscriber
 
 SEED = 20240607
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "robot_sim.yaml"
@@ -328,21 +327,20 @@ def build(node_name: str, info: EnvInfo):
     from fear_ros.nodes.agent_node import AgentNode
     from fear_ros.nodes.fear_node import FearNode
 
-    if node_name == "fear_node":
-        node = FearNode()
-        return node, node.sources[0]
-    node = AgentNode()
-    node.env_stand_in = env_action_subscriber(node)  # kept alive with the node
-    return node, node.streams[""].records
+    node = FearNode() if node_name == "fear_node" else AgentNode()
+    subscriber = node.sources[0] if node_name == "fear_node" else node.streams[""].records
+    return node, subscriber
 
 
 @pytest.mark.parametrize("keep_order", [True, False], ids=["in_order", "reordered"])
 @pytest.mark.parametrize("info", [VECTOR_INFO, IMAGE_INFO], ids=["vector", "image"])
 @pytest.mark.parametrize("node_name", ["fear_node", "agent_node"])
-def test_record_topics_survive_fuzzing(ros, node_name, info, keep_order):
+def test_record_topics_survive_fuzzing(ros, env_node_stand_in, node_name, info, keep_order):
     ros()
     rng = np.random.default_rng([SEED, len(node_name), len(info.observation_shape), int(keep_order)])
     node, subscriber = build(node_name, info)
+    if node_name == "agent_node":
+        env_node_stand_in(node)  # the agent acts, and so learns, only once its actions reach an env node
     log = watch_rejections(node)
     expected = Counter()
     released: list[StepRecord] = []
@@ -494,12 +492,13 @@ def test_hostile_first_env_info_builds_nothing(ros, node_name, text, kind):
 # --- agent_node: fear_node's labelling acknowledgements ------------------------------------------
 
 
-def test_labelled_record_acknowledgements_survive_fuzzing(ros):
+def test_labelled_record_acknowledgements_survive_fuzzing(ros, env_node_stand_in):
     """Any UInt64 is a valid acknowledgement; it only decides when a stopping agent stops waiting for fear_node."""
     from fear_ros.nodes.agent_node import AgentNode
     from fear_ros.qos import LATCHED_QOS
 
     node, rng, _ = fuzzed_node(ros, AgentNode, 6)
+    env_node_stand_in(node)
     receive = callbacks(node)
     receive["/env_info"](env_info_to_msg(VECTOR_INFO))
     _, published = record_stream(VECTOR_INFO, 40, rng, bad_fraction=0.0)

@@ -13,7 +13,6 @@ from fear_ros.envs.factory import describe_env, make_env
 from fear_ros.records import EnvInfo, StepEvent
 from msg_adapters.env_info import env_info_to_msg
 from msg_adapters.step_record import record_to_msg
-from tests.messages import env_action_subscriber
 
 FEAR_RADIUS = 5
 LOST = (40, 77)  # records that never arrive
@@ -88,12 +87,12 @@ def feed(node, info: EnvInfo, messages) -> None:
         records.receive_record(message)
 
 
-def test_agent_assembles_exactly_the_env_transitions(ros):
+def test_agent_assembles_exactly_the_env_transitions(ros, env_node_stand_in):
     from fear_ros.nodes.agent_node import AgentNode
 
     info, log = env_log()
     node = AgentNode()
-    stand_in = env_action_subscriber(node)
+    env_node_stand_in(node)
     actions: dict[int, int] = {}
     stream = node.streams[""]
     publish = stream.action_publisher.publish
@@ -118,7 +117,6 @@ def test_agent_assembles_exactly_the_env_transitions(ros):
         assert replay.actions[slot] == actions[before]
     stats = stream.records.assembler.stats
     assert stats.lost == len(LOST) and stats.duplicates > 0
-    stand_in.destroy_node()
     node.destroy_node()
 
 

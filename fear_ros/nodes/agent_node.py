@@ -65,6 +65,9 @@ from msg_adapters import MessageRejected
 from msg_adapters.arrays import msg_to_flat_parameters
 from msg_adapters.scalars import action_to_msg
 
+#: How long a direct route's graph may stay unsettled before the agent acts anyway (see AgentNode._route_ready).
+ROUTE_GRACE_S = 5.0
+
 
 @dataclass
 class RecordStream:
@@ -77,6 +80,11 @@ class RecordStream:
     previous: StepRecord | None = None
     previous_action: int | None = None
     ingested_index: int = 0
+    #: The env_info publishers known when this source's route was found ready (None: not yet); more since then
+    #: is a restarted env node, whose action subscription is checked again.
+    routed_env_publishers: int | None = None
+    #: When the wait for the route began (monotonic seconds; None: not waiting).
+    route_wait_since: float | None = None
 
 
 class AgentNode(FearRosNode):
@@ -112,8 +120,6 @@ class AgentNode(FearRosNode):
         self.fear_resyncs = 0
         #: Lockstep steps whose executed action (the record's) differed from the one proposed (a shield's doing).
         self.replaced_commands = 0
-        #: Sources whose actions are known to reach env_node through the shield (see _route_ready).
-        self.routed_sources: set[str] = set()
         #: Counters of this run's earlier incarnations (from agent.pt on resume), added to this one's.
         self.carried_counts: dict[str, int] = {}
         self.known_fear_publishers: set[graph.Gid] = set()
@@ -318,28 +324,54 @@ class AgentNode(FearRosNode):
         return True
 
     def _route_ready(self, stream: RecordStream) -> bool:
-        """Act only once this agent's action publisher has matched its subscriber (env_node's, or the shield's
-        in front of it) and, behind a shield (``action_topic`` not ``action``), the graph shows the shield
-        publishing to env_node. An action sent before is lost (actions are volatile), and lockstep would wait
-        for it forever: env_node starts when it has matched the agent's record subscription, which says
-        nothing about whether the agent has yet discovered env_node's action subscription. Checked until it
-        holds once per source."""
-        if stream.source in self.routed_sources:
+        """Act only once an action reaches the env node: actions are volatile, so one sent before is lost, and
+        lockstep would wait for it forever. env_node starts when it has matched the agent's record subscription,
+        which says nothing about the agent having discovered env_node's action subscription. Checked at the
+        first record and again after an env node restart; after :data:`ROUTE_GRACE_S` a direct route whose
+        graph never settles (a subscriber of incompatible QoS, an env node that subscribes under another name)
+        is used as long as anyone is matched, with a warning."""
+        env_publishers = len(stream.records.known_env_publishers)
+        if stream.routed_env_publishers == env_publishers:
             return True
-        ready = stream.action_publisher.get_subscription_count() > 0
-        waiting_for = f"a subscriber on {stream.action_publisher.topic_name} (env_node's)"
+        stream.routed_env_publishers = None
+        missing = self._route_missing(stream)
+        if missing is not None:
+            now = time.monotonic()
+            if stream.route_wait_since is None:
+                stream.route_wait_since = now
+            direct = self.options.action_topic == topics.ACTION
+            matched = stream.action_publisher.get_subscription_count() > 0
+            if not (direct and matched and now - stream.route_wait_since > ROUTE_GRACE_S):
+                self.run_log.once(f"route/{stream.source}", lambda: f"waiting for {missing} before acting")
+                return False
+            self.get_logger().warning(f"still waiting for {missing} after {ROUTE_GRACE_S:.0f} s: acting anyway")
+        stream.routed_env_publishers = env_publishers
+        stream.route_wait_since = None
+        return True
+
+    def _route_missing(self, stream: RecordStream) -> str | None:
+        """What the route of ``stream``'s actions still lacks; None once an action sent now reaches its env node.
+
+        Direct: every env node of the source (each incarnation) subscribed to ``action`` in the graph, and every
+        subscription the graph shows matched by the agent's publisher (beside a recorder on ``action``, or a
+        restarted env node's killed predecessor, one match need not be the live env node's). Behind a shield:
+        the shield hears this agent, and the graph shows it publishing to env_node.
+        """
+        publisher = stream.action_publisher
+        matched = publisher.get_subscription_count()
         if self.options.action_topic != topics.ACTION:
             env_topic = self.resolve_topic_name(topics.in_source(stream.source, topics.ACTION))
-            ready = ready and self.count_publishers(env_topic) > 0 and self.count_subscribers(env_topic) > 0
-            waiting_for = (
-                f"the shield: a subscriber on {stream.action_publisher.topic_name} and a publisher to env_node "
-                f"on {env_topic}"
-            )
-        if ready:
-            self.routed_sources.add(stream.source)
-        else:
-            self.run_log.once(f"route/{stream.source}", lambda: f"waiting for {waiting_for} before acting")
-        return ready
+            if matched and self.count_publishers(env_topic) and self.count_subscribers(env_topic):
+                return None
+            return f"the shield: a subscriber on {publisher.topic_name} and a publisher to env_node on {env_topic}"
+        env_nodes = graph.publishers(self, topics.in_source(stream.source, topics.ENV_INFO))
+        subscriptions = graph.subscriptions(self, publisher.topic_name)
+        unsubscribed = graph.unsubscribed_env_nodes(env_nodes, subscriptions)
+        if unsubscribed:
+            return f"a subscription of {', '.join(unsubscribed)} on {publisher.topic_name}"
+        if matched < len(subscriptions):
+            return f"{publisher.topic_name}'s subscribers to be matched ({matched} of {len(subscriptions)})"
+        return None
 
     def _ingest(self, stream: RecordStream, record: StepRecord) -> None:
         """Turn (previous record, its action, this record) into a transition, if they belong together.
@@ -432,7 +464,7 @@ class AgentNode(FearRosNode):
         return all(self.count_publishers(topics.in_source(s, topics.LABELLED_RECORD)) == 0 for s in waiting)
 
     def _check_snapshot_timeout(self) -> None:
-        if self.blocked_since is not None or len(self.routed_sources) < len(self.streams):
+        if self.blocked_since is not None or any(s.routed_env_publishers is None for s in self.streams.values()):
             self._drain()
 
     def _pairing_counts(self) -> tuple[int, int]:

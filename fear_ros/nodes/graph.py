@@ -7,6 +7,7 @@ one, not a count that drops and comes back.
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 from typing import Any
 
@@ -56,3 +57,17 @@ def subscriptions(node: Node, topic: str) -> list[Endpoint]:
 def publisher_gids(node: Node, topic: str) -> set[Gid]:
     """GIDs of the publishers of ``topic``: one per incarnation of each publishing node."""
     return {endpoint.gid for endpoint in publishers(node, topic)}
+
+
+def unsubscribed_env_nodes(env_publishers: list[Endpoint], action_subscriptions: list[Endpoint]) -> list[str]:
+    """The env nodes (publishers of a source's ``env_info``) the graph does not yet show subscribed to ``action``.
+
+    Counted per node name, one subscription per incarnation: a restarted env node stands beside its killed
+    predecessor, under the same name, until the old lease runs out, and each has its own subscription. No env
+    node in the graph yet is one missing (``"env_node"``): an action now would find no env to hear it.
+    """
+    if not env_publishers:
+        return ["env_node"]
+    publishing = Counter(endpoint.node for endpoint in env_publishers)
+    subscribed = Counter(endpoint.node for endpoint in action_subscriptions)
+    return sorted(name for name, incarnations in publishing.items() if subscribed[name] < incarnations)
