@@ -111,3 +111,24 @@ def test_after_an_env_node_restart_the_agent_waits_for_the_new_ones_subscription
     new_env.create_subscription(Int32, topics.ACTION, lambda msg: new_heard.append(msg.data), ACTION_QOS)
     spin_until([agent, old_env, new_env], lambda: bool(new_heard), "the restarted env node never got its action")
     assert len(new_heard) == 1
+
+
+def test_a_graph_that_never_settles_delays_the_first_action_by_the_grace_period_only(agent, request, monkeypatch):
+    import fear_ros.nodes.agent_node as agent_node
+
+    monkeypatch.setattr(agent_node, "ROUTE_GRACE_S", 0.5)
+    # An env whose env_info and action endpoints live in two nodes: the graph never shows "env_node" subscribed.
+    env_info_node = rclpy.create_node("env_node", context=agent.context)
+    action_node = rclpy.create_node("env_action_shim", context=agent.context)
+    for node in (env_info_node, action_node):
+        request.addfinalizer(node.destroy_node)
+    env_info_node.create_publisher(String, topics.ENV_INFO, LATCHED_QOS)
+    heard: list[int] = []
+    action_node.create_subscription(Int32, topics.ACTION, lambda msg: heard.append(msg.data), ACTION_QOS)
+    spin_until([agent], lambda: agent.streams[""].action_publisher.get_subscription_count() == 1, "never matched")
+    callbacks(agent)["/env_info"](env_info_to_msg(INFO))
+    started = time.monotonic()
+    callbacks(agent)["/step_record"](reset_record())
+    assert agent.streams[""].routed_env_publishers is None, "held: no subscription of env_node in the graph"
+    spin_until([agent, action_node], lambda: bool(heard), "the grace period never let the action out")
+    assert time.monotonic() - started >= 0.5 and len(heard) == 1
