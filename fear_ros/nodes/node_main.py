@@ -162,6 +162,8 @@ def drain(executor: Executor, nodes: Sequence[FearRosNode], timeout_s: float = D
 
 def program_arguments(args: Sequence[str]) -> list[str]:
     """The arguments after the program's name that are not ROS's (outside ``--ros-args … --``)."""
+    # Not rclpy.utilities.remove_ros_args: it parses the ROS arguments, so a missing --params-file raises there
+    # before run_nodes can report it in one line (and --help would need a valid file).
     own, in_ros_args = [], False
     for arg in args[1:]:
         if arg == "--ros-args":
