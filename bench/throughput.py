@@ -13,7 +13,10 @@ Measured per mode:
   over the same steps), which a loaded shared machine inflates far less than wall time;
 - peak RSS and CPU (seconds, and % of one core over the process's life) per process, sampled with
   psutil: the trainer, the composed process, the launcher and each ``fear_ros.nodes.<node>`` child;
-- danger-score latency (composed and multi-process): a probe node in this process subscribes to
+- danger-score latency (composed and multi-process), from a second run of the same mode in the same round
+  (the throughput run has no listener: on 2 cores a fourth process that takes three topics per step cost the
+  multi-process pipeline about a third of its steps/s, which the table reports as *steps/s with the probe*):
+  a probe node in this process subscribes to
   ``observation`` and ``danger`` in the run's ROS domain; danger message n answers observation n
   (both paired by DDS publication sequence number). Two figures: *pipeline* = danger published −
   observation published (both stamped by their publishers: what the fear node adds), and *probe* =
@@ -536,6 +539,35 @@ def run_mode(
     return row
 
 
+#: The steps/s of a pipeline mode's latency run, with the probe listening (the row's own rate has no listener).
+PROBED_RATE_KEY = "steps_per_second_after_learning_starts_with_probe"
+
+
+def probed_run(
+    mode: str,
+    fear_sync: str,
+    args: Args,
+    config_path: Path,
+    config: Any,
+    run_dir: Path,
+    observation_type: type,
+) -> dict[str, Any]:
+    """The danger latency of ``mode``: the same run again (``<run_dir>-probed``) with the probe listening.
+
+    Returns the row's ``latency`` and that run's steps/s; an ``error`` if it failed.
+    """
+    probe = LatencyProbe(observation_type)
+    try:
+        listened = run_mode(
+            mode, fear_sync, args, config_path, config, run_dir.with_name(run_dir.name + "-probed"), None, probe
+        )
+    finally:
+        probe.close()
+    if "error" in listened:
+        return {"error": f"latency run: {listened['error']}"}
+    return {"latency": listened.get("latency", {}), PROBED_RATE_KEY: listened["steps_per_second_after_learning_starts"]}
+
+
 def first_learning_record(metrics_csv: Path, learning_starts: int) -> int | None:
     """The index of the record of env step ``learning_starts``: each episode adds one reset record before
     its steps, so it is ``learning_starts`` plus the episodes begun by then (metrics.csv: one row per episode)."""
@@ -633,6 +665,7 @@ def tables(rows: dict[str, dict[str, Any]], sb3_note: str) -> str:
                 rate_text,
                 _fmt(rate / base if rate and base else None, 2),
                 _fmt(rate / sb3 if rate and sb3 else None, 2),
+                _fmt(row.get(PROBED_RATE_KEY)) if row.get("mode") in PROBED_MODES else "–",
                 _fmt(row.get(CPU_KEY), 3),
                 row.get("catastrophes", "n/a"),
                 lat("pipeline"),
@@ -651,12 +684,13 @@ def tables(rows: dict[str, dict[str, Any]], sb3_note: str) -> str:
                 ]
             )
     if "sb3" not in rows:
-        main_rows.append(["sb3", f"not run: {sb3_note}", "n/a", "n/a", "n/a", "n/a", "–", "–", "n/a"])
+        main_rows.append(["sb3", f"not run: {sb3_note}", "n/a", "n/a", "–", "n/a", "n/a", "–", "–", "n/a"])
     header = [
         "mode",
         "env steps/s after learning starts",
         "× in-process",
         "× SB3",
+        "env steps/s with the probe listening (latency run)",
         "CPU ms per step after learning starts",
         "catastrophes",
         "danger latency p50 / p99 ms after learning starts (pipeline)",
@@ -728,35 +762,24 @@ def main(argv: list[str] | None = None) -> int:
     # The probe and every worker must share one domain, and no other run may be on it: claim a private
     # one here, before both (the children inherit it; the workers' own default, 73, is only a default).
     isolate_this_process()
-    probe = LatencyProbe(observation_type) if any(m in PROBED_MODES for m in modes) else None
     runs = run_labels(modes, args.fear_syncs)
     load_before = os.getloadavg()
     all_rows: dict[str, list[dict[str, Any]]] = {label: [] for label in runs}
-    try:
-        for repeat in range(args.repeats):
-            for label, (mode, fear_sync) in runs.items():
-                folder = label.replace(" (", "-").rstrip(")")
-                run_dir = args.out / (folder if args.repeats == 1 else f"{folder}-r{repeat}")
-                row = run_mode(
-                    mode,
-                    fear_sync,
-                    args,
-                    config_path,
-                    config,
-                    run_dir,
-                    sb3_python,
-                    probe if mode in PROBED_MODES else None,
-                )
-                all_rows[label].append(row)
-                print(
-                    f"{label} (round {repeat + 1}): {_fmt(row.get('steps_per_second_after_learning_starts'))} "
-                    f"steps/s after learning starts, {row['wall_s']:.1f} s"
-                    + (f", {row['error']}" if "error" in row else ""),
-                    flush=True,
-                )
-    finally:
-        if probe is not None:
-            probe.close()
+    for repeat in range(args.repeats):
+        for label, (mode, fear_sync) in runs.items():
+            folder = label.replace(" (", "-").rstrip(")")
+            run_dir = args.out / (folder if args.repeats == 1 else f"{folder}-r{repeat}")
+            row = run_mode(mode, fear_sync, args, config_path, config, run_dir, sb3_python, None)
+            if mode in PROBED_MODES and "error" not in row:
+                row.update(probed_run(mode, fear_sync, args, config_path, config, run_dir, observation_type))
+            all_rows[label].append(row)
+            print(
+                f"{label} (round {repeat + 1}): {_fmt(row.get('steps_per_second_after_learning_starts'))} "
+                f"steps/s after learning starts, {row['wall_s']:.1f} s"
+                + (f"; with the probe {_fmt(row.get(PROBED_RATE_KEY))}" if mode in PROBED_MODES else "")
+                + (f", {row['error']}" if "error" in row else ""),
+                flush=True,
+            )
     rows = {mode: median_row(r) for mode, r in all_rows.items()}
     markdown = tables(rows, sb3_note)
     results = {

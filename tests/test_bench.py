@@ -97,6 +97,9 @@ def test_throughput_quick(tmp_path: Path) -> None:
     names = {p["process"] for p in modes["multi-process"]["processes"]}
     assert {"env_node", "fear_node", "agent_node", "launcher"} <= names
     for mode in ("composed", "multi-process"):
+        # The latency comes from a second run with the probe listening; the row's own rate is the unprobed run's.
+        assert modes[mode]["steps_per_second_after_learning_starts_with_probe"] > 0
+        assert (out / f"{mode}-probed" / "latency.csv").exists() and not (out / mode / "latency.csv").exists()
         latency = modes[mode]["latency"]
         assert latency["paired"] > 0
         for kind in ("pipeline_all", "probe_all"):
