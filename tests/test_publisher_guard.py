@@ -115,6 +115,8 @@ class FakeGraph:
         self.publishers: dict[str, list[Endpoint]] = {}
         self.logger = LogRecorder()
         self.queries = 0
+        self.queried: list[str] = []
+        self.timers: list[tuple[float, Callable]] = []
 
     def get_logger(self) -> LogRecorder:
         return self.logger
@@ -123,10 +125,11 @@ class FakeGraph:
         return f"/{topic}"
 
     def create_timer(self, period: float, callback: Callable) -> None:
-        pass
+        self.timers.append((period, callback))
 
     def get_publishers_info_by_topic(self, topic: str) -> list[Info]:
         self.queries += 1
+        self.queried.append(topic)
         return [Info(e.node_name, e.node_namespace, list(e.gid)) for e in self.publishers.get(topic, [])]
 
     def count_publishers(self, topic: str) -> int:
@@ -159,6 +162,22 @@ def test_strict_guard_quarantines_a_topic_while_a_rogue_publishes_there():
     graph.publishers["/catastrophe"].remove(ROGUE)
     assert guard.admit("catastrophe")
     assert guard.as_values() == {"unexpected_publishers": 0, "unexpected_publishers/catastrophe": 0}
+
+
+def test_the_timer_looks_at_one_topic_per_tick_and_at_each_every_period():
+    # Ten graph queries in one callback held up the records queued behind it: the checks are spread out.
+    graph = FakeGraph()
+    graph.publishers["/reward"] = [ENV, ROGUE]
+    guard = PublisherGuard(graph, {t: TRUSTED for t in ("catastrophe", "reward", "danger")}, RejectionCounter(graph))
+    [(period, tick)] = graph.timers
+    assert period == pytest.approx(1.0 / 3)
+    tick()
+    assert graph.queried == ["/catastrophe"] and guard.as_values()["unexpected_publishers"] == 0
+    tick()
+    tick()
+    tick()
+    assert graph.queried == ["/catastrophe", "/reward", "/danger", "/catastrophe"]
+    assert guard.as_values()["unexpected_publishers/reward"] == 1
 
 
 def test_without_strict_mode_a_rogue_is_only_reported():

@@ -18,6 +18,7 @@ per topic).
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -106,7 +107,7 @@ class TopicWatch:
 
 
 class PublisherGuard:
-    """Checks the guarded topics' publishers every ``period_s``; warns once per unexpected (topic, node).
+    """Checks each guarded topic's publishers every ``period_s`` (in turn); warns once per unexpected (topic, node).
 
     With ``strict``, :meth:`admit` drops (and counts as ``untrusted``) every message on a topic while
     that topic has an unexpected publisher.
@@ -131,7 +132,11 @@ class PublisherGuard:
         }
         self.warned: set[tuple[str, str]] = set()
         self.unidentified_since: dict[Gid, float] = {}
-        node.create_timer(period_s, self.check)
+        if self.watches:
+            # One topic per tick, each still looked at every period_s: all ten graph queries in one callback
+            # (~0.7 ms) held up the records queued behind it (a composed pipeline's slowest 1 % of dangers).
+            self._turns = itertools.cycle(list(self.watches))
+            node.create_timer(period_s / len(self.watches), self._check_next)
 
     @classmethod
     def for_pipeline(
@@ -150,6 +155,9 @@ class PublisherGuard:
         """Look at every guarded topic's publishers now."""
         for topic in self.watches:
             self._check(topic)
+
+    def _check_next(self) -> None:
+        self._check(next(self._turns))
 
     def _check(self, topic: str) -> None:
         watch = self.watches[topic]
