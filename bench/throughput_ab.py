@@ -35,6 +35,21 @@ PIPELINE_MODES = ("composed", "multi-process")
 HEAD_VARIANTS = {"head-single": "single", "head-events": "events"}
 #: throughput.py's CPU figure (in-process and SB3 rows; absent from older checkouts).
 CPU_KEY = "cpu_ms_per_step_after_learning_starts"
+RATE_KEY = "steps_per_second_after_learning_starts"
+#: throughput.py's steps/s of a pipeline mode's latency run, with its probe listening. Older checkouts have only
+#: that run, under RATE_KEY; since 421d051 RATE_KEY is a run nobody listens to.
+PROBED_RATE_KEY = "steps_per_second_after_learning_starts_with_probe"
+
+
+def pipeline_rate_key(runs: dict[str, list[dict[str, Any]]]) -> str:
+    """The pipeline rate every variant has: the unprobed one, unless a checkout measured only with the probe."""
+    rows = [row for results in runs.values() for r in results for m, row in r["modes"].items() if m in PIPELINE_MODES]
+    return RATE_KEY if all(PROBED_RATE_KEY in row for row in rows) else PROBED_RATE_KEY
+
+
+def rate(row: dict[str, Any], mode: str, key: str) -> float:
+    """``row``'s steps/s by ``key`` (pipeline modes); an older checkout's probed run is under RATE_KEY."""
+    return row.get(key, row[RATE_KEY]) if mode in PIPELINE_MODES else row[RATE_KEY]
 
 
 def head_variants(modes: list[str]) -> dict[str, str | None]:
@@ -60,13 +75,15 @@ def run_variant(checkout: Path, executor: str | None, steps: int, out: Path, mod
 def summarise(runs: dict[str, list[dict[str, Any]]], modes: Sequence[str] = DEFAULT_MODES) -> dict[str, Any]:
     """Per variant and mode: medians over rounds of steps/s, ratio, CPU s per process, latency."""
     summary: dict[str, Any] = {}
+    key = pipeline_rate_key(runs)
     for variant, results in runs.items():
         summary[variant] = {}
-        inproc = [r["modes"]["in-process"]["steps_per_second_after_learning_starts"] for r in results]
+        inproc = [r["modes"]["in-process"][RATE_KEY] for r in results]
         for mode in modes:
             rows = [r["modes"][mode] for r in results]
-            speeds = [row["steps_per_second_after_learning_starts"] for row in rows]
+            speeds = [rate(row, mode, key) for row in rows]
             entry = {
+                "rate": key if mode in PIPELINE_MODES else RATE_KEY,
                 "steps_per_second": speeds,
                 "median_steps_per_second": statistics.median(speeds),
                 "median_ratio_to_in_process": statistics.median(s / i for s, i in zip(speeds, inproc, strict=True)),
@@ -84,7 +101,7 @@ def summarise(runs: dict[str, list[dict[str, Any]]], modes: Sequence[str] = DEFA
                 entry["median_" + CPU_KEY] = statistics.median(cpu)
             if mode == "in-process" and "sb3" in modes:
                 sb3_rows = [r["modes"]["sb3"] for r in results]
-                sb3 = [row["steps_per_second_after_learning_starts"] for row in sb3_rows]
+                sb3 = [row[RATE_KEY] for row in sb3_rows]
                 entry["over_sb3"] = [i / s for i, s in zip(inproc, sb3, strict=True)]
                 entry["median_over_sb3"] = statistics.median(entry["over_sb3"])
                 sb3_cpu = [row.get(CPU_KEY) for row in sb3_rows]
@@ -105,7 +122,10 @@ def summarise(runs: dict[str, list[dict[str, Any]]], modes: Sequence[str] = DEFA
 
 
 def markdown(summary: dict[str, Any], base: str) -> str:
+    probed = any(e["rate"] == PROBED_RATE_KEY for modes in summary.values() for e in modes.values())
+    note = ["Pipeline steps/s: the runs with the probe listening (the base measured no other).", ""] if probed else []
     lines = [
+        *note,
         "| variant | mode | env steps/s after learning starts (median; rounds) | × in-process (median of rounds) "
         "| in-process × SB3 (median; rounds) | CPU ms per step after learning starts (median) "
         "| in-process × SB3 in CPU per step (median; rounds) | CPU s per process (median) "

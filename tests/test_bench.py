@@ -206,6 +206,18 @@ def test_throughput_ab_summary_takes_medians_and_per_round_ratios(monkeypatch) -
     )
     assert with_cpu["sb3"]["median_" + throughput_ab.CPU_KEY] == 2.0
     assert throughput_ab.head_variants(["in-process", "sb3"]) == {"head": None}
+    # Like for like against a base whose only pipeline run had the probe listening: the head's probed runs.
+    unprobed = [result(100, 20, 40), result(200, 60, 80), result(400, 100, 120)]
+    for run in unprobed:
+        for mode in ("composed", "multi-process"):
+            run["modes"][mode][throughput_ab.PROBED_RATE_KEY] = 10.0
+    mixed = throughput_ab.summarise({"base": runs["base"], "head": unprobed})
+    assert mixed["head"]["composed"]["steps_per_second"] == [10.0] * 3
+    assert mixed["base"]["composed"]["steps_per_second"] == [20, 60, 100]
+    assert "probe listening" in throughput_ab.markdown(mixed, "abc1234")
+    both = throughput_ab.summarise({"base": unprobed, "head": unprobed})
+    assert both["head"]["multi-process"]["steps_per_second"] == [40, 80, 120]
+    assert "probe listening" not in throughput_ab.markdown(both, "abc1234")
 
 
 def test_throughput_runs_each_pipeline_mode_once_per_fear_sync(monkeypatch) -> None:
