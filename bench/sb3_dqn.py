@@ -81,6 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         import torch
         from stable_baselines3 import DQN
         from stable_baselines3.common.callbacks import BaseCallback
+        from stable_baselines3.common.logger import configure
     except ImportError as err:
         print(f"stable-baselines3 is not importable here ({err}); install bench/requirements.txt", file=sys.stderr)
         return 3
@@ -142,6 +143,8 @@ def main(argv: list[str] | None = None) -> int:
         device="cpu",
         verbose=0,
     )
+    # SB3's default logger leaves an empty SB3-<date> folder in the system's temp dir per run; this one logs nothing.
+    model.set_logger(configure(str(Path(args.out).parent), []))
     timing = Timing()
     start = time.perf_counter()
     model.learn(total_timesteps=args.steps, callback=timing, progress_bar=False)
