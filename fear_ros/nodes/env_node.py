@@ -30,6 +30,11 @@ from fear_ros.rules.auto import resolve_env_rule
 from msg_adapters import MessageRejected
 from msg_adapters.scalars import action_from_msg
 
+#: The restart watch's period, and every how many of its ticks it lists the graph's action publishers even when
+#: their count has not changed (one agent gone and one come between two ticks keeps the count).
+AGENT_WATCH_PERIOD_S = 0.25
+AGENT_WATCH_FULL_EVERY = 8
+
 
 class EnvNode(FearRosNode):
     """Publishes records of a gymnasium env and applies one action per record."""
@@ -56,9 +61,11 @@ class EnvNode(FearRosNode):
         self.agent_publishers: set[graph.Gid] = set()
         self.record_subscribers: set[graph.Gid] = set()
         self.agent_restarts = 0
+        self.watch_ticks = 0
+        self.watched_action_publishers = -1  # their count when the watch last found nothing pending
         self.last_observation: np.ndarray | None = None
         self.start_timer = self.create_timer(0.05, self._start_when_subscribed)
-        self.create_timer(0.25, self._watch_for_new_agent)
+        self.create_timer(AGENT_WATCH_PERIOD_S, self._watch_for_new_agent)
         self.create_timer(1.0, self._publish_diagnostics)
         self.run_log = RunLog(self, self._progress)
         self.run_log.info(
@@ -88,15 +95,22 @@ class EnvNode(FearRosNode):
 
         Endpoints are told apart by GID, not counted: a SIGKILLed agent stays in the graph until its
         DDS lease expires. The new episode starts only once the new agent also subscribes to the
-        records, so it hears the reset record.
+        records, so it hears the reset record. The endpoints are listed only when their count changed, or
+        every :data:`AGENT_WATCH_FULL_EVERY` ticks: the listing (~0.2 ms) held up the records queued behind it.
         """
         if not self.started:
             return
+        self.watch_ticks += 1
+        count = self.count_publishers(topics.ACTION)
+        if count == self.watched_action_publishers and self.watch_ticks % AGENT_WATCH_FULL_EVERY:
+            return
         new = [e for e in graph.publishers(self, topics.ACTION) if e.gid not in self.agent_publishers]
         if not new:
+            self.watched_action_publishers = count
             return
         if not self.agent_publishers:
             self.agent_publishers |= {e.gid for e in new}  # discovered late: the agent the run started with
+            self.watched_action_publishers = count
             return
         new_nodes = {e.node for e in new}
         subscribers = graph.subscriptions(self, topics.STEP_RECORD)
@@ -104,6 +118,7 @@ class EnvNode(FearRosNode):
             return  # its record subscriptions are not matched yet
         self.agent_publishers |= {e.gid for e in new}
         self.record_subscribers |= {e.gid for e in subscribers}
+        self.watched_action_publishers = count
         self.agent_restarts += 1
         self.get_logger().warning("a new agent appeared on 'action': truncating the episode, starting a new one")
         if self.awaiting_action and self.last_observation is not None:
