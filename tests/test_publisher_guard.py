@@ -22,6 +22,7 @@ from fear_ros import topics
 from fear_ros.nodes.diagnostics import RejectionCounter
 from fear_ros.nodes.graph import UNKNOWN_NODE_NAME, Endpoint
 from fear_ros.nodes.publisher_guard import (
+    LIST_EVERY,
     UNTRUSTED,
     PublisherGuard,
     pipeline_topics,
@@ -164,10 +165,12 @@ def test_strict_guard_quarantines_a_topic_while_a_rogue_publishes_there():
     assert guard.as_values() == {"unexpected_publishers": 0, "unexpected_publishers/catastrophe": 0}
 
 
-def test_the_timer_looks_at_one_topic_per_tick_and_at_each_every_period():
-    # Ten graph queries in one callback held up the records queued behind it: the checks are spread out.
+def test_the_timer_looks_at_one_topic_per_tick_and_lists_it_when_its_count_changed_or_in_a_listing_round():
+    # Ten graph queries in one callback held up the records queued behind it: the checks are spread out, and
+    # between listing rounds a topic whose publisher count is unchanged (and all expected) is not listed.
     graph = FakeGraph()
     graph.publishers["/reward"] = [ENV, ROGUE]
+    graph.publishers["/danger"] = [ENV]
     guard = PublisherGuard(graph, {t: TRUSTED for t in ("catastrophe", "reward", "danger")}, RejectionCounter(graph))
     [(period, tick)] = graph.timers
     assert period == pytest.approx(1.0 / 3)
@@ -175,9 +178,22 @@ def test_the_timer_looks_at_one_topic_per_tick_and_at_each_every_period():
     assert graph.queried == ["/catastrophe"] and guard.as_values()["unexpected_publishers"] == 0
     tick()
     tick()
-    tick()
-    assert graph.queried == ["/catastrophe", "/reward", "/danger", "/catastrophe"]
+    assert graph.queried == ["/catastrophe", "/reward", "/danger"], "the first round lists every topic"
     assert guard.as_values()["unexpected_publishers/reward"] == 1
+    graph.queried.clear()
+    graph.publishers["/catastrophe"] = [ROGUE]  # a publisher came
+    for _ in range(3):
+        tick()
+    assert graph.queried == ["/catastrophe", "/reward"], "a changed count, and a topic with a rogue, are listed"
+    graph.queried.clear()
+    graph.publishers["/danger"] = [ROGUE]  # one publisher gone, another come: the count stays 1
+    for _ in range(3 * (LIST_EVERY - 2)):
+        tick()
+    assert "/danger" not in graph.queried and guard.as_values()["unexpected_publishers"] == 2
+    for _ in range(3):
+        tick()
+    assert graph.queried[-3:] == ["/catastrophe", "/reward", "/danger"], "the listing round finds the swap"
+    assert guard.as_values()["unexpected_publishers"] == 3
 
 
 def test_without_strict_mode_a_rogue_is_only_reported():

@@ -30,6 +30,8 @@ from fear_ros.config import PublisherTrustOptions
 from fear_ros.nodes.diagnostics import RejectionCounter
 from fear_ros.nodes.graph import Endpoint, Gid
 
+#: Every how many periods a topic's publishers are listed even when their count has not changed.
+LIST_EVERY = 8
 #: Rejection kind of a message dropped because its topic is quarantined (strict mode).
 UNTRUSTED = "untrusted"
 #: Diagnostics key of the unexpected publishers, in total and per topic (``unexpected_publishers/<topic>``).
@@ -107,7 +109,8 @@ class TopicWatch:
 
 
 class PublisherGuard:
-    """Checks each guarded topic's publishers every ``period_s`` (in turn); warns once per unexpected (topic, node).
+    """Looks at each guarded topic's publishers every ``period_s``, one topic at a time; warns once per unexpected
+    (topic, node). A publisher that replaced another between two looks is found within ``LIST_EVERY`` periods.
 
     With ``strict``, :meth:`admit` drops (and counts as ``untrusted``) every message on a topic while
     that topic has an unexpected publisher.
@@ -132,6 +135,7 @@ class PublisherGuard:
         }
         self.warned: set[tuple[str, str]] = set()
         self.unidentified_since: dict[Gid, float] = {}
+        self.visits = 0  # turns taken by the timer, over all topics
         if self.watches:
             # One topic per tick, each still looked at every period_s: all ten graph queries in one callback
             # (~0.7 ms) held up the records queued behind it (a composed pipeline's slowest 1 % of dangers).
@@ -157,7 +161,15 @@ class PublisherGuard:
             self._check(topic)
 
     def _check_next(self) -> None:
-        self._check(next(self._turns))
+        """The next topic's turn: its publishers are listed (~0.2 ms) only when their count (~12 µs) changed, while
+        any is unexpected (a name may still be coming), and in every :data:`LIST_EVERY`-th round over the topics
+        (one publisher gone and another come between two turns keep the count)."""
+        topic = next(self._turns)
+        watch = self.watches[topic]
+        listing_round = (self.visits // len(self.watches)) % LIST_EVERY == 0
+        self.visits += 1
+        if listing_round or watch.unexpected or self.node.count_publishers(watch.resolved) != watch.publisher_count:
+            self._check(topic)
 
     def _check(self, topic: str) -> None:
         watch = self.watches[topic]
