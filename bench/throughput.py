@@ -15,7 +15,7 @@ Measured per mode:
   psutil: the trainer, the composed process, the launcher and each ``fear_ros.nodes.<node>`` child;
 - danger-score latency (composed and multi-process), from a second run of the same mode in the same round
   (the throughput run has no listener: on 2 cores a fourth process that takes three topics per step cost the
-  multi-process pipeline about a third of its steps/s, which the table reports as *steps/s with the probe*):
+  multi-process pipeline a quarter to a third of its steps/s, which the table reports as *steps/s with the probe*):
   a probe node in this process subscribes to
   ``observation`` and ``danger`` in the run's ROS domain; danger message n answers observation n
   (both paired by DDS publication sequence number). Two figures: *pipeline* = danger published −
