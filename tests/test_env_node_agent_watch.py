@@ -48,63 +48,72 @@ def knows_one_agent(env) -> bool:
     return env.started and len(env.agent_publishers) == 1 and env.watched_action_publishers == 1
 
 
-def spin_until(executor: SingleThreadedExecutor, done: Callable[[], bool], timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not done():
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        executor.spin_once(timeout_sec=0.05)
+class Graph:
+    """env_node and stand-in agents on one executor; the first agent is known to env_node when a test starts."""
+
+    def __init__(self, env) -> None:
+        self.env = env
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(env)
+        self.agents: list[Node] = []
+        self.first = self.add_agent()
+        self.spin_until(lambda: knows_one_agent(env), 10, "env_node to know the agent")
+
+    def add_agent(self) -> Node:
+        self.agents.append(stand_in_agent())
+        self.executor.add_node(self.agents[-1])
+        return self.agents[-1]
+
+    def remove_agent(self, agent: Node) -> None:
+        self.executor.remove_node(agent)
+        self.agents.remove(agent)
+        agent.destroy_node()
+
+    def spin_until(self, done: Callable[[], bool], timeout_s: float, what: str) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not done():
+            assert time.monotonic() < deadline, f"timed out waiting for {what}"
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        for agent in self.agents:
+            agent.destroy_node()
 
 
-def test_an_agent_swapped_between_two_ticks_is_found_by_the_periodic_listing(env):
-    executor = SingleThreadedExecutor()
-    executor.add_node(env)
-    first = stand_in_agent()
-    executor.add_node(first)
-    second = None
-    try:
-        spin_until(executor, lambda: knows_one_agent(env), 10, "env_node to know the agent")
-        env.count_publishers = lambda topic: 1  # the swap below never shows in the count
-        executor.remove_node(first)
-        first.destroy_node()
-        second = stand_in_agent()
-        executor.add_node(second)
-        records = env.record_publisher.count
-        spin_until(executor, lambda: env.agent_restarts == 1, 15, "the restart to be found")
-        assert len(env.agent_publishers) == 2, "the new agent's publisher is known now"
-        assert env.record_publisher.count == records + 2, "the episode truncated, and a fresh one's reset record"
-    finally:
-        executor.shutdown(timeout_sec=1.0)
-        if second is not None:
-            second.destroy_node()
+@pytest.fixture
+def watched(env) -> Iterator[Graph]:
+    graph = Graph(env)
+    yield graph
+    graph.close()
 
 
-def test_an_agent_added_beside_the_first_is_found_as_soon_as_the_count_changes(env):
-    executor = SingleThreadedExecutor()
-    executor.add_node(env)
-    first = stand_in_agent()
-    executor.add_node(first)
-    second = None
-    try:
-        spin_until(executor, lambda: knows_one_agent(env), 10, "env_node to know the agent")
-        listings = []
-        publishers = env.get_publishers_info_by_topic
+def test_an_agent_swapped_between_two_ticks_is_found_by_the_periodic_listing(watched):
+    env = watched.env
+    env.count_publishers = lambda topic: 1  # the swap below never shows in the count
+    watched.remove_agent(watched.first)
+    watched.add_agent()
+    records = env.record_publisher.count
+    watched.spin_until(lambda: env.agent_restarts == 1, 15, "the restart to be found")
+    assert len(env.agent_publishers) == 2, "the new agent's publisher is known now"
+    assert env.record_publisher.count == records + 2, "the episode truncated, and a fresh one's reset record"
 
-        def counted(topic: str):
-            listings.append(topic)
-            return publishers(topic)
 
-        env.get_publishers_info_by_topic = counted
-        ticks = env.watch_ticks
-        spin_until(executor, lambda: env.watch_ticks >= ticks + 3, 5, "three ticks of the watch")
-        quiet = len(listings)
-        second = stand_in_agent()
-        executor.add_node(second)
-        spin_until(executor, lambda: env.agent_restarts == 1, 10, "the restart to be found")
-        # A SIGKILLed agent's endpoint stays until its lease ends: the new one is a second publisher.
-        assert quiet <= 1, "an unchanged count lists the graph only on the periodic tick"
-        assert len(env.agent_publishers) == 2
-    finally:
-        executor.shutdown(timeout_sec=1.0)
-        first.destroy_node()
-        if second is not None:
-            second.destroy_node()
+def test_an_agent_added_beside_the_first_is_found_as_soon_as_the_count_changes(watched):
+    env = watched.env
+    listings = []
+    publishers = env.get_publishers_info_by_topic
+
+    def counted(topic: str):
+        listings.append(topic)
+        return publishers(topic)
+
+    env.get_publishers_info_by_topic = counted
+    ticks = env.watch_ticks
+    watched.spin_until(lambda: env.watch_ticks >= ticks + 3, 5, "three ticks of the watch")
+    quiet = len(listings)
+    watched.add_agent()
+    watched.spin_until(lambda: env.agent_restarts == 1, 10, "the restart to be found")
+    # A SIGKILLed agent's endpoint stays until its lease ends: the new one is a second publisher.
+    assert quiet <= 1, "an unchanged count lists the graph only on the periodic tick"
+    assert len(env.agent_publishers) == 2
