@@ -207,3 +207,35 @@ def test_the_run_plan_gives_an_exact_agent_an_exact_fear_node(tmp_path: Path):
 
     assert fear_sync("exact") == "exact"
     assert fear_sync(None) == "pipelined"
+
+
+def test_the_stamped_danger_carries_the_records_time_and_is_built_only_for_a_subscriber(fear_node):
+    """danger_stamped keeps no history: with nobody subscribed fear_node skips it, with a subscriber every record's
+    score goes out stamped with the record's own time, equal to the plain danger."""
+    from geometry_msgs.msg import Vector3Stamped
+
+    from fear_ros.qos import DANGER_QOS
+    from msg_adapters.danger import stamped_danger_from_msg
+
+    node, deliver, _, dangers = fear_node("exact")
+    (stamped_publisher,) = node.stamped_danger_publishers.values()
+    built = []
+    publish = stamped_publisher.publish
+    stamped_publisher.publish = lambda msg: (built.append(msg), publish(msg))
+    feed(deliver, 5)
+    assert len(dangers) == 5 and built == []
+
+    listener = rclpy.create_node("stamped_danger_listener")
+    received: list[tuple[float, int]] = []
+    listener.create_subscription(
+        Vector3Stamped, "/danger_stamped", lambda msg: received.append(stamped_danger_from_msg(msg)), DANGER_QOS
+    )
+    spin_until(listener, lambda: stamped_publisher.get_subscription_count() == 1)
+    stamps = [1_700_000_000_000_000_000 + 100_000_000 * k for k in range(6, 11)]
+    for index, stamp_ns in zip(range(6, 11), stamps, strict=True):
+        observation = np.full(4, index % 7, np.float32)
+        deliver(record_to_msg(index, observation, 1.0, False, StepEvent.STEP, "float32", stamp_ns=stamp_ns))
+    spin_until(listener, lambda: len(received) == 5)
+    assert [stamp for _, stamp in received] == stamps
+    assert [score for score, _ in received] == pytest.approx(dangers[5:], abs=0)
+    listener.destroy_node()

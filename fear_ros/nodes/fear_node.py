@@ -334,11 +334,18 @@ class FearNode(FearRosNode):
             self.training_timer.cancel()
 
     def _publish_danger(self, source: str, record: StepRecord) -> None:
-        """F(s) of the record, plain and stamped (the record's own time, else when it arrived here)."""
+        """F(s) of the record, plain and stamped (the record's own time, else when it arrived here).
+
+        The plain score always goes out: its publication sequence number pairs it with the record's observation.
+        The stamped one is built only while someone is subscribed. Its QoS keeps no history, so with nobody
+        matched it would go nowhere, and building and sending it costs ~35 µs a record, three times the plain one.
+        """
         score = float(self.learner.model.score_inputs(record.observation[None])[0])
         self.danger_publishers[source].publish(Float32(data=score))
-        stamp_ns = record.stamp_ns or self.get_clock().now().nanoseconds
-        self.stamped_danger_publishers[source].publish(stamped_danger_to_msg(score, stamp_ns, source))
+        stamped = self.stamped_danger_publishers[source]
+        if stamped.get_subscription_count():
+            stamp_ns = record.stamp_ns or self.get_clock().now().nanoseconds
+            stamped.publish(stamped_danger_to_msg(score, stamp_ns, source))
 
     def _publish_labelled(self) -> None:
         """Tell the agent how far labelling got (per source, only when it moved: cheap at any step rate)."""
