@@ -175,9 +175,13 @@ def test_after_escape_after_stops_stops_a_safe_motion_beats_stopping_again_until
     assert [sent(fresh_step(shield, wall, now_ns=i * MS)) for i in range(5)] == [STOP, STOP, LEFT, LEFT, LEFT]
     assert sent(fresh_step(shield, {FORWARD: 0.1}, now_ns=5 * MS)) == FORWARD  # turned away: passes
     assert sent(fresh_step(shield, wall, now_ns=6 * MS)) == STOP  # the count starts again
-    # Nothing moving is safe: stop it stays, however long.
-    boxed_in = {**wall, LEFT: 0.9, RIGHT: 0.9, REVERSE: 0.9}
-    assert {sent(fresh_step(shield, boxed_in, now_ns=(7 + i) * MS)) for i in range(4)} == {STOP}
+    # Nothing moving is safe: after the stops, the least dangerous way out, not stop for ever.
+    boxed_in = {**wall, LEFT: 0.8, RIGHT: 0.7, REVERSE: 0.85}
+    assert [sent(fresh_step(shield, boxed_in, now_ns=(7 + i) * MS)) for i in range(4)] == [STOP, RIGHT, RIGHT, RIGHT]
+    # ... unless every way out is more dangerous than the request itself: then stop stays.
+    shield = twist_shield(escape_after_stops=2)
+    walled_in = {**boxed_in, LEFT: 0.95, RIGHT: 0.95, REVERSE: 0.95}
+    assert {sent(fresh_step(shield, walled_in, now_ns=(20 + i) * MS)) for i in range(4)} == {STOP}
     # 0: always the nearest safe candidate.
     nearest = twist_shield(escape_after_stops=0)
     assert {sent(fresh_step(nearest, wall, now_ns=i * MS)) for i in range(5)} == {STOP}
@@ -318,6 +322,17 @@ def test_the_fallback_never_sends_something_more_dangerous_than_the_request():
     shield = discrete_shield(DiscreteActions.from_twist_table(TABLE))
     outcome = shield.step(0, 3, 0, STATE, 0, scorer({0: 0.9, 1: 0.8, 2: 0.8, 3: 0.6, 4: 0.7}))
     assert outcome.decision.reason is Reason.FALLBACK_LEAST_DANGEROUS and int(outcome.command) == 3
+
+
+def test_a_discrete_shield_escapes_through_the_tables_rotation_when_nothing_moving_is_safe():
+    """Stop is safe, every motion is not: after escape_after_stops stops the table's rotation (3), not stop for ever."""
+    shield = discrete_shield(DiscreteActions.from_twist_table(TABLE), escape_after_stops=2)
+    boxed_in = scorer({0: 0.9, 1: 0.85, 2: 0.85, 3: 0.6, 4: 0.0})
+    assert [int(shield.step(i * MS, 0, i * MS, STATE, i * MS, boxed_in).command) for i in range(4)] == [4, 4, 3, 3]
+    # Without a table nothing is known to be a way out: stop stays.
+    plain = discrete_shield(DiscreteActions(num_actions=3, safe_action=0), escape_after_stops=2)
+    stuck = scorer({0: 0.0, 1: 0.9, 2: 0.8})
+    assert {int(plain.step(i * MS, 1, i * MS, STATE, i * MS, stuck).command) for i in range(4)} == {0}
 
 
 @pytest.mark.parametrize(

@@ -73,7 +73,8 @@ class ShieldOptions:
     escape_after_stops: int = param(
         3,
         "After this many stops in a row, a safe moving candidate (a rotation, reverse, a slower request) is "
-        "sent instead of stopping again, even if stop is nearer the request; 0: always the nearest",
+        "sent instead of stopping again, even if stop is nearer the request, and when none is safe the least "
+        "dangerous rotation or reverse no more dangerous than the request; 0: always the nearest",
         0,
         10**9,
     )

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -91,7 +91,10 @@ class Decision:
 
 
 def choose_candidate(
-    scored: ScoredCommands, safe_threshold: float, avoid: np.ndarray | None = None
+    scored: ScoredCommands,
+    safe_threshold: float,
+    avoid: np.ndarray | None = None,
+    escape_rows: Sequence[int] = (),
 ) -> tuple[int, Reason]:
     """The row of the nearest candidate with danger at or under ``safe_threshold``, else the least dangerous.
 
@@ -99,7 +102,12 @@ def choose_candidate(
     something more dangerous than what was asked. Ties among safe candidates: the less dangerous, then the
     earlier row; in the fallback: the nearer, then the earlier row. A non-finite danger counts as +inf:
     never safe, last in the fallback. ``avoid`` (stop, when the robot has stood long enough) is chosen
-    only when no other candidate is safe.
+    only when no other candidate is safe. ``escape_rows`` (the rotations in place and reverses among the
+    candidates, given with ``avoid``): when nothing that moves is safe, the least dangerous of them is sent
+    instead of stop, safe or not, provided it is no more dangerous than the request. Otherwise a robot whose
+    every motion scores above the threshold would stand beside the obstacle for ever, collision_monitor's
+    known failure (a 3,900-tick freeze in bench/shield.py, BENCHMARKS.md). A rotation in place cannot hit
+    anything with a round base; a reverse can, and is chosen only when it scores lower.
     """
     # Plain Python over the few rows: after an idle gap each numpy call costs tens of microseconds.
     dangers = [danger if math.isfinite(danger) else math.inf for danger in scored.dangers.tolist()]
@@ -110,6 +118,10 @@ def choose_candidate(
         moving = [row for row in safe if commands[row] != avoided]
         if moving:
             safe = moving
+        elif escape_rows:
+            way_out = min(escape_rows, key=lambda row: (dangers[row], distances[row], row))
+            if dangers[way_out] <= dangers[0]:
+                return way_out, Reason.FALLBACK_LEAST_DANGEROUS
     if safe:
         return min(safe, key=lambda row: (distances[row], dangers[row], row)), Reason.REPLACED
     least = min(range(len(dangers)), key=lambda row: (dangers[row], distances[row], row))
@@ -123,19 +135,24 @@ def decide(
     safe_threshold: float,
     safe_command: np.ndarray,
     escape: bool = False,
+    escape_rows: Sequence[int] = (),
 ) -> Decision:
     """The shield's rule for one scored request. Observe mode decides as filter does: what it *would* send.
 
     ``escape``: the robot has been stopped long enough; any safe moving candidate beats stopping again.
     A controller that ignores obstacles keeps asking for the blocked command, and "stop" is nearer
     to it than any rotation: without this, the robot stands until the controller happens to turn.
+    ``escape_rows``: the candidates' rotations and reverses, for the case where nothing moving is safe
+    (:func:`choose_candidate`).
     """
     if not intervene:
         return Decision(scored.commands[0], Reason.PASS, float(scored.dangers[0]))
     if mode is ShieldMode.STOP_ONLY:
         stop_rows = [i for i, command in enumerate(scored.commands) if same_command(command, safe_command)]
         return Decision(safe_command, Reason.STOP, float(scored.dangers[stop_rows[0]]) if stop_rows else math.nan)
-    row, reason = choose_candidate(scored, safe_threshold, safe_command if escape else None)
+    row, reason = choose_candidate(
+        scored, safe_threshold, safe_command if escape else None, escape_rows if escape else ()
+    )
     return Decision(scored.commands[row], reason, float(scored.dangers[row]))
 
 
@@ -239,7 +256,10 @@ class Shield:
         self._fail_safe_cause = None
         intervene = self._update_hysteresis(requested_danger, now_ns)
         escape = 0 < self.options.escape_after_stops <= self._stops_in_row
-        decision = decide(scored, intervene, self.mode, self.options.off_threshold, self.space.safe_command, escape)
+        escape_rows = self.space.escape_rows(scored.commands) if escape else ()
+        decision = decide(
+            scored, intervene, self.mode, self.options.off_threshold, self.space.safe_command, escape, escape_rows
+        )
         # Escaping lasts until a request passes again: back at stop after one turn, the robot would only twitch.
         if decision.reason is Reason.PASS:
             self._stops_in_row = 0

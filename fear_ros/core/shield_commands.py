@@ -3,8 +3,8 @@
 A twist is a float array ``[linear_x, angular_z]`` (m/s, rad/s); a discrete action an ``np.int64``
 index into the action set. Both spaces offer what :class:`fear_ros.core.shield.Shield` needs:
 ``safe_command``, ``as_command``, ``candidates(requested)`` (always holding an escape motion: rotations
-in place, reverse), ``distances(requested, commands)``, and ``scored_rows(requested)``, the request and
-its candidates with their distances in one call (the hot path).
+in place, reverse), ``distances(requested, commands)``, ``scored_rows(requested)``, the request and
+its candidates with their distances in one call (the hot path), and ``escape_rows(commands)``.
 """
 
 from __future__ import annotations
@@ -84,6 +84,14 @@ class TwistCommands:
         steps = [((x - linear_x) / limit_x, (z - angular_z) / limit_z) for x, z in rows]
         distances = [math.sqrt(step_x * step_x + step_z * step_z) for step_x, step_z in steps]
         return np.array(rows, np.float64), np.array(distances, np.float64)
+
+    def escape_rows(self, commands: np.ndarray) -> list[int]:
+        """The rows of ``commands`` after the request (row 0) that are escape motions (:func:`is_escape_motion`)."""
+        return [
+            row
+            for row, (linear_x, angular_z) in enumerate(commands.tolist())
+            if row and is_escape_motion(linear_x, angular_z)
+        ]
 
     def _rows(self, requested: np.ndarray) -> list[tuple[float, float]]:
         """The request, then its candidates without repeats, as Python float pairs."""
@@ -166,6 +174,11 @@ class DiscreteActions:
             return (commands != requested).astype(np.float64)
         return np.linalg.norm(self._normalised[commands] - self._normalised[requested], axis=1)
 
+    def escape_rows(self, commands: np.ndarray) -> list[int]:
+        """The rows of ``commands`` after the request (row 0) whose action is one of :meth:`escape_actions`."""
+        escapes = self.escape_actions()
+        return [row for row, action in enumerate(commands.tolist()) if row and action in escapes]
+
     def escape_actions(self) -> tuple[int, ...]:
         """The table's rotations in place and reverses (empty without a table)."""
         if self.twists is None:
@@ -179,5 +192,5 @@ def same_command(first: np.ndarray | np.integer, second: np.ndarray | np.integer
 
 
 #: What the shield needs of a kind of command: ``safe_command``, ``as_command``, ``candidates``,
-#: ``distances``, and ``scored_rows`` (request and candidates with their distances in one call).
+#: ``distances``, ``scored_rows`` (request and candidates with their distances in one call) and ``escape_rows``.
 CommandSpace = TwistCommands | DiscreteActions
