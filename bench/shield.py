@@ -67,7 +67,7 @@ def _setting(text: str) -> tuple[str, Any]:
     """``NAME=YAML`` -> (name, value); the names are checked where every parameter is, by the run plan."""
     name, sep, value = text.partition("=")
     if not sep or not name:
-        raise SystemExit(f"--shield takes NAME=VALUE, got {text!r}")
+        raise SystemExit(f"--shield and --wander take NAME=VALUE, got {text!r}")
     return name.strip(), yaml.safe_load(value)
 
 
@@ -77,14 +77,15 @@ def write_config(
     real_time_factor: float,
     fear_checkpoint: str | None = None,
     shield: dict[str, Any] | None = None,
+    wander: dict[str, Any] | None = None,
 ) -> Path:
-    """config/robot_sim_observe.yaml with this run's seed and speed, and a shield_node section in phase 2."""
+    """config/robot_sim_observe.yaml with this run's seed, speed and wander settings, and a shield in phase 2."""
     document = yaml.safe_load(BASE_CONFIG.read_text())
     _section(document, "common")["seed"] = seed
     robot = _section(document, "robot_sim_node")
     robot["seed"] = seed
     robot["real_time_factor"] = real_time_factor
-    _section(document, "wander_node")["seed"] = seed
+    _section(document, "wander_node").update({**(wander or {}), "seed": seed})
     fear_node = _section(document, "fear_node")
     fear_node["fear_checkpoint_interval"] = 0  # fear.pt on exit only
     if fear_checkpoint:
@@ -117,9 +118,7 @@ class RunMonitor:
         if shield is not None and shield.last_command is not None:
             requested = float(shield.last_command[0]), float(shield.last_command[1])
         elif wander is not None:  # phase 1: the controller drives the robot directly
-            settings = wander.policy.settings
-            turning = wander.policy.turning
-            requested = (settings.turn_forward_speed, settings.turn_speed) if turning else (settings.forward_speed, 0.0)
+            requested = wander.policy.command
         else:
             requested = (0.0, 0.0)
         counters = shield.shield.counters if shield is not None and shield.shield is not None else None
@@ -425,6 +424,13 @@ def main(argv: list[str] | None = None) -> int:
         metavar="NAME=YAML",
         help="a phase-2 shield_node parameter over the defaults, e.g. 'scale_factors=[0.9, 0.75, 0.5]' (repeatable)",
     )
+    parser.add_argument(
+        "--wander",
+        action="append",
+        default=[],
+        metavar="NAME=YAML",
+        help="a wander_node parameter over the config's, both phases, e.g. 'turn_speeds=[0.75, 1.5]' (repeatable)",
+    )
     parser.add_argument("--phase1", help="reuse this phase-1 folder (its fear.pt) instead of learning again")
     parser.add_argument("--phase1-only", action="store_true", help="stop after phase 1 (its folder: OUT/phase1)")
     parser.add_argument("--jobs", type=int, default=2)
@@ -433,6 +439,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
+    wander = dict(_setting(text) for text in args.wander)
     info = _common.machine_info()
     load_before = list(__import__("os").getloadavg())
     context = multiprocessing.get_context("spawn")
@@ -442,7 +449,7 @@ def main(argv: list[str] | None = None) -> int:
         phase1 = json.loads((phase1_dir / "phase1.json").read_text())
     else:
         phase1_dir = out / "phase1"
-        config = write_config(out / "configs" / "phase1.yaml", PHASE1_SEED, args.real_time_factor)
+        config = write_config(out / "configs" / "phase1.yaml", PHASE1_SEED, args.real_time_factor, wander=wander)
         with context.Pool(1) as pool:
             phase1 = pool.apply(_worker, (("phase1", PHASE1_SEED, str(config), str(phase1_dir), args.phase1_ticks),))
         (phase1_dir / "phase1.json").write_text(json.dumps(phase1, indent=2))
@@ -469,7 +476,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.frozen:
                 shield["command_fear_model_topic"] = "command_fear_model_unused"
             config = write_config(
-                out / "configs" / f"{name}_seed{seed}.yaml", seed, args.real_time_factor, str(fear_pt), shield
+                out / "configs" / f"{name}_seed{seed}.yaml", seed, args.real_time_factor, str(fear_pt), shield, wander
             )
             jobs.append((name, seed, str(config), str(out / f"{name}_seed{seed}"), args.ticks))
     with context.Pool(args.jobs) as pool:
@@ -488,6 +495,7 @@ def main(argv: list[str] | None = None) -> int:
         }
         | {"target_recall": args.recall, "ece_raw": report.get("raw", {}).get("expected_calibration_error")},
         "shield": {**settings, **thresholds, "frozen": args.frozen},
+        "wander": wander,
         "summary": summary,
         "results": results,
         "table": markdown,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from fear_ros.config.fields import ConfigError, validate
 from fear_ros.config.node_options import WanderNodeOptions
 from fear_ros.robot_sim.wander import WanderPolicy
 
@@ -38,3 +39,22 @@ def test_stretch_lengths_follow_their_means():
 def test_a_mean_under_one_tick_is_refused():
     with pytest.raises(ValueError):
         WanderPolicy(WanderNodeOptions(mean_turn_ticks=0.5))
+
+
+def test_turn_speeds_draws_each_turns_rate_from_the_list_and_keeps_it_for_the_turn():
+    options = WanderNodeOptions(seed=2, forward_speed=0.25, turn_forward_speed=0.25, turn_speeds=[0.75, 1.5])
+    issued = commands(options, 5000)
+    assert set(issued) == {(0.25, 0.0), (0.25, 0.75), (0.25, -0.75), (0.25, 1.5), (0.25, -1.5)}
+    # A turn is never cut short by a change of rate: two turning ticks in a row issue the same command.
+    assert all(now == before for before, now in zip(issued[:-1], issued[1:], strict=True) if before[1] and now[1])
+
+
+def test_without_turn_speeds_the_stream_is_the_single_rate_one():
+    plain = commands(WanderNodeOptions(seed=5, turn_speed=1.5), 3000)
+    assert commands(WanderNodeOptions(seed=5, turn_speed=1.5, turn_speeds=[]), 3000) == plain
+
+
+@pytest.mark.parametrize("rates", [[-1.0], [float("nan")], [0.5, 101.0]])
+def test_a_turn_rate_outside_its_range_is_refused(rates):
+    with pytest.raises(ConfigError, match="turn_speeds"):
+        validate(WanderNodeOptions(turn_speeds=rates))

@@ -7,7 +7,7 @@ import math
 from dataclasses import dataclass
 
 from fear_ros import topics
-from fear_ros.config.fields import param, require_items
+from fear_ros.config.fields import ConfigError, param, require_items
 
 #: Bag storage formats (rosbag2 plugins) the recorder writes.
 BAG_STORAGES = ("mcap", "sqlite3")
@@ -288,9 +288,16 @@ class WanderNodeOptions:
     command_topic: str = param("cmd_vel", "Where the geometry_msgs/Twist commands go.")
     forward_speed: float = param(0.25, "Forward speed of a straight stretch (m/s).", -100.0, 100.0)
     turn_speed: float = param(1.5, "Turn rate of a turn (rad/s); the direction is drawn per turn.", 0.0, 100.0)
+    turn_speeds: list[float] = param(
+        [], "Turn rates to draw from, one per turn (uniformly, rad/s), in place of turn_speed; empty: turn_speed."
+    )
     turn_forward_speed: float = param(0.0, "Forward speed while turning (m/s; 0 turns in place).", -100.0, 100.0)
     mean_forward_ticks: float = param(20.0, "Mean length of a straight stretch in ticks (geometric).", 1.0, 1e9)
     mean_turn_ticks: float = param(5.0, "Mean length of a turn in ticks (geometric).", 1.0, 1e9)
+
+    def check(self) -> None:
+        if any(not 0.0 <= rate <= 100.0 for rate in self.turn_speeds):
+            raise ConfigError(f"parameter 'turn_speeds' = {self.turn_speeds}: each rate is in [0, 100] rad/s")
 
 
 #: What the recorder writes by default: everything the pipeline publishes except ``fear_model``

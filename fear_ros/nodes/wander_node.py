@@ -32,8 +32,9 @@ class WanderNode(FearRosNode):
         self.create_timer(1.0 / self.options.rate_hz, self._tick)
         self.diagnostics = DiagnosticsPublisher(self, "fear_ros/wander_node")
         self.create_timer(1.0, self._publish_diagnostics)
+        turn_rates = self.options.turn_speeds or self.options.turn_speed
         self.get_logger().info(
-            f"wandering at {self.options.forward_speed} m/s, turns at {self.options.turn_speed} rad/s, "
+            f"wandering at {self.options.forward_speed} m/s, turns at {turn_rates} rad/s, "
             f"{self.options.rate_hz} Hz on {self.resolve_topic_name(self.options.command_topic)} "
             f"(seed {self.options.seed})"
         )

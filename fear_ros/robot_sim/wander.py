@@ -14,7 +14,7 @@ from fear_ros.config.node_options import WanderNodeOptions
 
 
 class WanderPolicy:
-    """Alternates a forward stretch and a turn (random direction); each length is geometric with its mean.
+    """Alternates a forward stretch and a turn (random direction, and rate if several are given); lengths are geometric.
 
     ``settings`` gives the speeds and mean lengths (its ``seed`` seeds the draws).
     """
@@ -26,6 +26,7 @@ class WanderPolicy:
         self.rng = np.random.default_rng(settings.seed)
         self.turning = False
         self.direction = 1.0
+        self.turn_rate = settings.turn_speed
         self.remaining = self._length(settings.mean_forward_ticks)
 
     def _length(self, mean: float) -> int:
@@ -39,7 +40,14 @@ class WanderPolicy:
             self.remaining = self._length(mean)
             if self.turning:
                 self.direction = 1.0 if self.rng.random() < 0.5 else -1.0
+                if self.settings.turn_speeds:  # drawn after the direction: without a list the stream is as before
+                    self.turn_rate = float(self.rng.choice(self.settings.turn_speeds))
         self.remaining -= 1
+        return self.command
+
+    @property
+    def command(self) -> tuple[float, float]:
+        """The command of the current tick (the last ``step``'s)."""
         if self.turning:
-            return self.settings.turn_forward_speed, self.direction * self.settings.turn_speed
+            return self.settings.turn_forward_speed, self.direction * self.turn_rate
         return self.settings.forward_speed, 0.0
