@@ -9,11 +9,13 @@
 # --plan-only` writes that completed params.yaml and prints each node's `ros2 run` line.
 #
 # As shipped, the shield learns F(s, u) from scratch beside the agent (0.2x DQN's collisions). What met the
-# issue's agent target (0.07x DQN's collisions, return above IF-DQN alone; BENCHMARKS.md "HIRL's penalty sized
-# to the task reward") is a shield trained beforehand: in a copy of this file give shield_node
-# initial_fear_checkpoint (a fear.pt with F(s, u), e.g. from observe mode), command_fear_model_topic a topic
-# nobody publishes (it keeps that model) and on_threshold / off_threshold from `fear-ros shield-threshold`;
-# and agent_node replaced_command_penalty: 0.1 and fear_factor: 0.3.
+# issue's agent target (0.06-0.07x DQN's collisions, return above IF-DQN alone; BENCHMARKS.md "HIRL's penalty
+# sized to the task reward", "A phase 1 that drives the agent's own commands") is a shield trained beforehand:
+# in a copy of this file give shield_node initial_fear_checkpoint (a fear.pt with F(s, u) learnt from driving
+# that holds this table's twists, e.g. observe mode behind wander_node with turn_forward_speed 0.25 and
+# turn_speeds [0.75, 1.5]), command_fear_model_topic a topic nobody publishes (it keeps that model) and
+# on_threshold / off_threshold from `fear-ros shield-threshold` (recall 0.98 did best); and agent_node
+# replaced_command_penalty: 0.1 and fear_factor: 0.3.
 /**:
   ros__parameters:
     seed: 0
