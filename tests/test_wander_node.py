@@ -49,9 +49,15 @@ def test_turn_speeds_draws_each_turns_rate_from_the_list_and_keeps_it_for_the_tu
     assert all(now == before for before, now in zip(issued[:-1], issued[1:], strict=True) if before[1] and now[1])
 
 
-def test_without_turn_speeds_the_stream_is_the_single_rate_one():
-    plain = commands(WanderNodeOptions(seed=5, turn_speed=1.5), 3000)
-    assert commands(WanderNodeOptions(seed=5, turn_speed=1.5, turn_speeds=[]), 3000) == plain
+def test_each_turn_draws_its_rate_uniformly_from_the_list():
+    options = WanderNodeOptions(seed=6, turn_speeds=[0.5, 1.0, 2.0])
+    issued = commands(options, 60_000)
+    # A turn's first tick: turning now, not turning the tick before (stretches alternate, never two turns in a row).
+    first_ticks = [now for before, now in zip(issued[:-1], issued[1:], strict=True) if now[1] and not before[1]]
+    rates = np.abs([angular for _, angular in first_ticks])
+    assert len(rates) > 2000
+    for rate in (0.5, 1.0, 2.0):
+        assert np.mean(rates == rate) == pytest.approx(1 / 3, abs=0.04)
 
 
 @pytest.mark.parametrize("rates", [[-1.0], [float("nan")], [0.5, 101.0]])
