@@ -44,15 +44,15 @@ def shares_frames(observation_shape: tuple[int, ...], observation_dtype: str, sh
 
 @dataclass
 class TransitionBatch:
-    """A minibatch of transitions as tensors on the learner's device."""
+    """A minibatch of transitions: tensors on the learner's device, or numpy arrays (``sample_arrays``)."""
 
-    observations: torch.Tensor
-    actions: torch.Tensor
-    rewards: torch.Tensor
-    next_observations: torch.Tensor
-    terminated: torch.Tensor
-    truncated: torch.Tensor
-    catastrophes: torch.Tensor
+    observations: torch.Tensor | np.ndarray
+    actions: torch.Tensor | np.ndarray
+    rewards: torch.Tensor | np.ndarray
+    next_observations: torch.Tensor | np.ndarray
+    terminated: torch.Tensor | np.ndarray
+    truncated: torch.Tensor | np.ndarray
+    catastrophes: torch.Tensor | np.ndarray
 
 
 class ReplayBuffer:
@@ -129,7 +129,26 @@ class ReplayBuffer:
         return (self.position - self.size + np.arange(self.size)) % self.capacity
 
     def sample(self, batch_size: int, device: torch.device) -> TransitionBatch:
-        """Uniform minibatch with replacement."""
+        """Uniform minibatch with replacement, as tensors on ``device``."""
+        arrays = self.sample_arrays(batch_size)
+        on_cpu = device.type == "cpu"
+
+        def tensor(values: np.ndarray) -> torch.Tensor:
+            values = torch.from_numpy(values)
+            return values if on_cpu else values.to(device)
+
+        return TransitionBatch(
+            observations=tensor(arrays.observations),
+            actions=tensor(arrays.actions),
+            rewards=tensor(arrays.rewards),
+            next_observations=tensor(arrays.next_observations),
+            terminated=tensor(arrays.terminated),
+            truncated=tensor(arrays.truncated),
+            catastrophes=tensor(arrays.catastrophes),
+        )
+
+    def sample_arrays(self, batch_size: int) -> TransitionBatch:
+        """:meth:`sample`'s minibatch (the same draws) as numpy arrays, for the numpy MLP update."""
         if self.size == 0:
             raise ValueError("cannot sample from an empty replay buffer")
         idx = self.rng.integers(0, self.size, size=batch_size)
@@ -137,21 +156,14 @@ class ReplayBuffer:
             # The rows end at ``position``: they start at row 0 until the buffer first fills (this
             # changes nothing then), later only after old transitions made room for frames.
             idx = (self.position - self.size + idx) % self.capacity
-
-        on_cpu = device.type == "cpu"
-
-        def tensor(array: np.ndarray | FrameStacks) -> torch.Tensor:
-            values = torch.from_numpy(array[idx])
-            return values if on_cpu else values.to(device)
-
         return TransitionBatch(
-            observations=tensor(self.observations),
-            actions=tensor(self.actions),
-            rewards=tensor(self.rewards),
-            next_observations=tensor(self.next_observations),
-            terminated=tensor(self.terminated),
-            truncated=tensor(self.truncated),
-            catastrophes=tensor(self.catastrophes),
+            observations=self.observations[idx],
+            actions=self.actions[idx],
+            rewards=self.rewards[idx],
+            next_observations=self.next_observations[idx],
+            terminated=self.terminated[idx],
+            truncated=self.truncated[idx],
+            catastrophes=self.catastrophes[idx],
         )
 
     def filled_bytes(self) -> int:

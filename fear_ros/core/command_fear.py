@@ -11,8 +11,8 @@ Commands are encoded by :class:`CommandEncoding`: a discrete action index as a o
 planar twist ``[linear_x, angular_z]`` divided by configured limits and clipped to [-1, 1].
 
 Scoring (the shield's hot path) runs the MLP in numpy (``FearModel.score_inputs``, through
-:class:`~fear_ros.core.networks.NumpyMLP`), on arrays that share memory with the torch parameters; training
-stays in torch.
+:class:`~fear_ros.core.networks.NumpyMLP`), on arrays that share memory with the torch parameters; on the CPU
+its updates are computed in numpy too (:mod:`fear_ros.core.numpy_gradients`), and torch makes the Adam step.
 """
 
 from __future__ import annotations

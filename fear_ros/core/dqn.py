@@ -7,7 +7,7 @@ it is the plain DQN target, so the baseline and the IF agent share every other l
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Protocol
+from typing import Protocol, TypeVar
 
 import numpy as np
 import torch
@@ -19,6 +19,7 @@ from fear_ros.core.device import fused_if_supported
 from fear_ros.core.fear import FearModel
 from fear_ros.core.gradient_step import PendingUpdate, apply_updates
 from fear_ros.core.networks import NumpyMLP, build_network
+from fear_ros.core.numpy_gradients import MLPGradients, loss_tensor, smooth_l1_loss_of_taken
 from fear_ros.core.schedules import is_due, linear_schedule, phased_fear_factor
 from fear_ros.core.seeding import derive_seed, make_rng
 from fear_ros.records import Transition
@@ -31,15 +32,18 @@ class FearScorer(Protocol):
         """Start ``model.score(states)``; the returned call waits for its result."""
 
 
+Array = TypeVar("Array", torch.Tensor, np.ndarray)
+
+
 def intrinsic_fear_target(
-    rewards: torch.Tensor,
-    no_bootstrap: torch.Tensor,
-    catastrophes: torch.Tensor,
-    next_values: torch.Tensor,
-    next_fear: torch.Tensor,
+    rewards: Array,
+    no_bootstrap: Array,
+    catastrophes: Array,
+    next_values: Array,
+    next_fear: Array,
     gamma: float,
     fear_factor: float,
-) -> torch.Tensor:
+) -> Array:
     """The Q-learning target y with the fear penalty (docs/algorithm.md, The Q target).
 
     - terminal with catastrophe:    y = r - lambda_t
@@ -47,11 +51,12 @@ def intrinsic_fear_target(
     - otherwise (truncation too):   y = r + gamma * max_a' Q_target(s', a') - lambda_t * F(s')
 
     The paper's non-terminal branch writes lambda, not lambda_t; we read that as a typo and use
-    the phased-in lambda_t in both branches.
+    the phased-in lambda_t in both branches. Tensors or numpy arrays (the numpy MLP update), float32 alike.
     """
-    terminal = rewards - fear_factor * catastrophes.float()
+    where = torch.where if isinstance(rewards, torch.Tensor) else np.where
+    terminal = where(catastrophes, rewards - fear_factor, rewards)
     bootstrapped = rewards + gamma * next_values - fear_factor * next_fear
-    return torch.where(no_bootstrap, terminal, bootstrapped)
+    return where(no_bootstrap, terminal, bootstrapped)
 
 
 #: The largest replay a checkpoint carries. Saving holds it twice in memory (checkpoint.py writes a whole
@@ -97,6 +102,9 @@ class DQNAgent:
         self.exploration_rng = make_rng(common.seed, "exploration")
         #: Acting's numpy forward of the Q-network (None: torch acts, for a CNN or a GPU).
         self._numpy_q = NumpyMLP.of(self.q_network)
+        #: The Q update's numpy backward and the target network's forward (None: torch's autograd trains).
+        self._q_gradients = MLPGradients.of(self.q_network)
+        self._numpy_target = NumpyMLP.of(self.target_network)
         self.updates = 0
 
     def epsilon(self, step: int) -> float:
@@ -162,11 +170,14 @@ class DQNAgent:
                 next_fear = fear_model.fear_of(batch.next_observations)
             else:
                 next_fear = torch.zeros_like(next_values)
-        no_bootstrap = batch.terminated
-        if self.config.catastrophe_is_terminal:
-            no_bootstrap = no_bootstrap | batch.catastrophes
         return intrinsic_fear_target(
-            batch.rewards, no_bootstrap, batch.catastrophes, next_values, next_fear, self.config.gamma, fear_factor
+            batch.rewards,
+            self._no_bootstrap(batch),
+            batch.catastrophes,
+            next_values,
+            next_fear,
+            self.config.gamma,
+            fear_factor,
         )
 
     def pending_update(
@@ -179,11 +190,54 @@ class DQNAgent:
         """
         if not self.wants_update(step):
             return None
+        numpy_update = self._numpy_pending_update(step, fear_model)
+        if numpy_update is not None:
+            return numpy_update
         batch = self.replay.sample(self.config.batch_size, self.device)
         targets = self.compute_targets(batch, fear_model, self.fear_factor(step), fear_scorer)
         q_taken = self.q_network(batch.observations).gather(1, batch.actions[:, None]).squeeze(1)
         self.updates += 1
         return PendingUpdate(nn.functional.smooth_l1_loss(q_taken, targets), self.optimizer, self.config.max_grad_norm)
+
+    def _numpy_pending_update(self, step: int, fear_model: FearModel | None) -> PendingUpdate | None:
+        """:meth:`pending_update` for a CPU MLP, its forward and backward in numpy; None where torch must do it.
+
+        The same batch, targets and loss as the torch path, to float32 rounding (:mod:`fear_ros.core.numpy_gradients`).
+        F(s') is scored here, not by a ``fear_scorer``: on an MLP that is a few µs.
+        """
+        fear_factor = self.fear_factor(step)
+        fear_on = fear_model is not None and fear_factor > 0
+        gradients = self._q_gradients = MLPGradients.refreshed(self._q_gradients, self.q_network)
+        target = self._numpy_target = NumpyMLP.refreshed(self._numpy_target, self.target_network)
+        if gradients is None or target is None:
+            return None
+        batch = self.replay.sample_arrays(self.config.batch_size)
+        if self.config.double_dqn:
+            best = gradients.forward.outputs(batch.next_observations).argmax(axis=1)
+            next_values = target.outputs(batch.next_observations)[np.arange(len(best)), best]
+        else:
+            next_values = target.outputs(batch.next_observations).max(axis=1)
+        next_fear = fear_model.score_inputs(batch.next_observations) if fear_on else np.zeros_like(next_values)
+        targets = intrinsic_fear_target(
+            batch.rewards,
+            self._no_bootstrap(batch),
+            batch.catastrophes,
+            next_values,
+            next_fear,
+            self.config.gamma,
+            fear_factor,
+        )
+        activations = gradients.activations(batch.observations)
+        loss, output_gradient = smooth_l1_loss_of_taken(activations[-1], batch.actions, targets)
+        gradients.backward_from(activations, output_gradient)
+        self.updates += 1
+        return PendingUpdate(loss_tensor(loss), self.optimizer, self.config.max_grad_norm, gradients_ready=True)
+
+    def _no_bootstrap(self, batch: TransitionBatch) -> torch.Tensor | np.ndarray:
+        """Where the target does not bootstrap: termination, and a catastrophe where it ends the episode."""
+        if self.config.catastrophe_is_terminal:
+            return batch.terminated | batch.catastrophes
+        return batch.terminated
 
     def sync_target(self, step: int) -> None:
         """Copy the Q-network into the target network if env step ``step`` is a sync step (after its update)."""

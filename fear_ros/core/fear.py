@@ -18,6 +18,7 @@ from fear_ros.core.buffers import FearBuffers
 from fear_ros.core.device import fused_if_supported
 from fear_ros.core.gradient_step import PendingUpdate, apply_updates
 from fear_ros.core.networks import NumpyMLP, architecture_fingerprint, build_network
+from fear_ros.core.numpy_gradients import MLPGradients, binary_cross_entropy_with_logits, loss_tensor
 from fear_ros.core.seeding import derive_seed, make_rng
 
 
@@ -41,8 +42,10 @@ class FearModel:
         self.optimizer = torch.optim.Adam(self.network.parameters(), lr=learning_rate, **fused_if_supported(device))
         self.fingerprint = architecture_fingerprint(self.network)
         self.num_parameters = sum(p.numel() for p in self.network.parameters())
-        self._label_cache: dict[tuple[int, int], torch.Tensor] = {}
+        self._label_cache: dict[tuple[int, int, bool], torch.Tensor | np.ndarray] = {}
         self._numpy_forward: NumpyMLP | None = None
+        #: The update's numpy backward (None: torch's autograd trains, for a CNN or a GPU).
+        self._gradients = MLPGradients.of(self.network)
 
     def _as_tensor(self, states: np.ndarray | torch.Tensor) -> torch.Tensor:
         if isinstance(states, np.ndarray):
@@ -95,16 +98,27 @@ class FearModel:
         labels = self._labels(len(danger_states), len(safe_states))
         return nn.functional.binary_cross_entropy_with_logits(self.network(states).squeeze(-1), labels)
 
-    def _labels(self, danger: int, safe: int) -> torch.Tensor:
+    def _labels(self, danger: int, safe: int, as_numpy: bool = False) -> torch.Tensor | np.ndarray:
         # Built once per batch split: every update of a run has the same one.
-        key = (danger, safe)
+        key = (danger, safe, as_numpy)
         if key not in self._label_cache:
-            self._label_cache[key] = torch.cat([torch.ones(danger), torch.zeros(safe)]).to(self.device)
+            labels = torch.cat([torch.ones(danger), torch.zeros(safe)])
+            self._label_cache[key] = labels.numpy() if as_numpy else labels.to(self.device)
         return self._label_cache[key]
 
     def pending_update(self, danger_states: np.ndarray, safe_states: np.ndarray) -> PendingUpdate:
-        """This batch's update, for :func:`~fear_ros.core.gradient_step.apply_updates` to make with others."""
-        return PendingUpdate(self.loss(danger_states, safe_states), self.optimizer)
+        """This batch's update, for :func:`~fear_ros.core.gradient_step.apply_updates` to make with others.
+
+        For a CPU MLP the loss and its gradients are computed in numpy (:mod:`fear_ros.core.numpy_gradients`).
+        """
+        gradients = self._gradients = MLPGradients.refreshed(self._gradients, self.network)
+        if gradients is None:
+            return PendingUpdate(self.loss(danger_states, safe_states), self.optimizer)
+        activations = gradients.activations(np.concatenate([danger_states, safe_states]))
+        labels = self._labels(len(danger_states), len(safe_states), as_numpy=True)
+        loss, output_gradient = binary_cross_entropy_with_logits(activations[-1], labels)
+        gradients.backward_from(activations, output_gradient)
+        return PendingUpdate(loss_tensor(loss), self.optimizer, gradients_ready=True)
 
     def update(self, danger_states: np.ndarray, safe_states: np.ndarray) -> float:
         """One gradient step on a balanced batch (danger labelled 1, safe 0); returns the BCE loss."""

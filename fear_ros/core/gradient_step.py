@@ -33,11 +33,14 @@ class PendingUpdate:
         loss: Scalar loss of one learner (its graph reaches only ``optimizer``'s parameters).
         optimizer: The learner's optimizer.
         max_grad_norm: Clip this learner's gradients to this global L2 norm first; 0 = no clip.
+        gradients_ready: The loss's gradients are already in the parameters' ``.grad`` (computed in numpy,
+            :mod:`fear_ros.core.numpy_gradients`); ``loss`` is then its value only, with no graph.
     """
 
     loss: torch.Tensor
     optimizer: torch.optim.Optimizer
     max_grad_norm: float = 0.0
+    gradients_ready: bool = False
 
 
 def apply_updates(updates: Sequence[PendingUpdate]) -> None:
@@ -45,24 +48,26 @@ def apply_updates(updates: Sequence[PendingUpdate]) -> None:
 
     The losses must depend on disjoint parameters (separate networks), as the Q-network's and the fear
     models' do; then this equals, update by update, ``zero_grad(set_to_none=True); loss.backward();
-    clip_grad_norm_(...); step()``.
+    clip_grad_norm_(...); step()``. An update whose gradients are ready skips the backward.
     """
     if not updates:
         return
+    losses = tuple(update.loss for update in updates if not update.gradients_ready)
     for update in updates:
-        _clear_gradients(update.optimizer)
-    losses = tuple(update.loss for update in updates)
-    # torch.autograd.backward's argument checks and ones_like per loss took a quarter of the whole
-    # backward (~40 of ~180 µs on CartPole); the engine gets the same unit gradients from a cache.
-    _engine_run_backward(
-        losses,
-        tuple(_unit_gradient(loss) for loss in losses),
-        False,
-        False,
-        (),
-        allow_unreachable=True,
-        accumulate_grad=True,
-    )
+        if not update.gradients_ready:
+            _clear_gradients(update.optimizer)
+    if losses:
+        # torch.autograd.backward's argument checks and ones_like per loss took a quarter of the whole
+        # backward (~40 of ~180 µs on CartPole); the engine gets the same unit gradients from a cache.
+        _engine_run_backward(
+            losses,
+            tuple(_unit_gradient(loss) for loss in losses),
+            False,
+            False,
+            (),
+            allow_unreachable=True,
+            accumulate_grad=True,
+        )
     for update in updates:
         if update.max_grad_norm > 0:
             clip_gradients(_gradients(update.optimizer), update.max_grad_norm)
