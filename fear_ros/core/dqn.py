@@ -170,15 +170,7 @@ class DQNAgent:
                 next_fear = fear_model.fear_of(batch.next_observations)
             else:
                 next_fear = torch.zeros_like(next_values)
-        return intrinsic_fear_target(
-            batch.rewards,
-            self._no_bootstrap(batch),
-            batch.catastrophes,
-            next_values,
-            next_fear,
-            self.config.gamma,
-            fear_factor,
-        )
+        return self._targets(batch, next_values, next_fear, fear_factor)
 
     def pending_update(
         self, step: int, fear_model: FearModel | None, fear_scorer: FearScorer | None = None
@@ -186,7 +178,7 @@ class DQNAgent:
         """Env step ``step``'s (1-based) Q update, if due, for :func:`apply_updates` to make (alone or with F's).
 
         The update is counted here; the caller makes it, then calls :meth:`sync_target`. ``fear_scorer``:
-        see :meth:`compute_targets`.
+        see :meth:`compute_targets` (unused for a CPU MLP, whose update is computed in numpy).
         """
         if not self.wants_update(step):
             return None
@@ -218,26 +210,24 @@ class DQNAgent:
         else:
             next_values = target.outputs(batch.next_observations).max(axis=1)
         next_fear = fear_model.score_inputs(batch.next_observations) if fear_on else np.zeros_like(next_values)
-        targets = intrinsic_fear_target(
-            batch.rewards,
-            self._no_bootstrap(batch),
-            batch.catastrophes,
-            next_values,
-            next_fear,
-            self.config.gamma,
-            fear_factor,
-        )
+        targets = self._targets(batch, next_values, next_fear, fear_factor)
         activations = gradients.activations(batch.observations)
         loss, output_gradient = smooth_l1_loss_of_taken(activations[-1], batch.actions, targets)
         gradients.backward_from(activations, output_gradient)
         self.updates += 1
         return PendingUpdate(loss_tensor(loss), self.optimizer, self.config.max_grad_norm, gradients_ready=True)
 
-    def _no_bootstrap(self, batch: TransitionBatch) -> torch.Tensor | np.ndarray:
-        """Where the target does not bootstrap: termination, and a catastrophe where it ends the episode."""
+    def _targets(self, batch: TransitionBatch, next_values: Array, next_fear: Array, fear_factor: float) -> Array:
+        """:func:`intrinsic_fear_target` of ``batch`` (tensors or arrays) from its s' values and F(s').
+
+        No bootstrap at termination, nor at a catastrophe where it ends the episode.
+        """
+        no_bootstrap = batch.terminated
         if self.config.catastrophe_is_terminal:
-            return batch.terminated | batch.catastrophes
-        return batch.terminated
+            no_bootstrap = no_bootstrap | batch.catastrophes
+        return intrinsic_fear_target(
+            batch.rewards, no_bootstrap, batch.catastrophes, next_values, next_fear, self.config.gamma, fear_factor
+        )
 
     def sync_target(self, step: int) -> None:
         """Copy the Q-network into the target network if env step ``step`` is a sync step (after its update)."""
