@@ -1,9 +1,10 @@
 """Gradients of a CPU MLP computed in numpy: the Q update and F's update without torch's per-op cost.
 
 On CartPole's networks (4 -> 128 -> 2 and 4 -> 128 -> 1, batch 32) one torch op costs 5-10 µs of dispatch,
-autograd bookkeeping included, for a few hundred flops; a numpy op on the same arrays costs 1-3 µs. A Q update
-and an F update together are ~60 ops, so computing their forward and backward passes in numpy takes about a
-third of the CPU time of torch's (BENCHMARKS.md, "The MLP updates in numpy"). The gradients are written into
+autograd bookkeeping included, for a few hundred flops; a numpy op on the same arrays costs 1-4 µs. A Q update
+and an F update together are ~60 ops: with their forward and backward passes in numpy, the two updates and their
+shared Adam step take ~570 µs of CPU against ~970 through torch (BENCHMARKS.md, "The MLP updates in numpy"),
+and the CartPole trainer's whole step 0.62 ms against 1.1. The gradients are written into
 the parameters' ``.grad``, so torch still clips them and makes the (fused Adam) step, and the parameters,
 optimizer state and checkpoints are torch's as before.
 
