@@ -125,7 +125,7 @@ def torch_greedy(agent: DQNAgent, observations: np.ndarray) -> np.ndarray:
 
 def test_the_greedy_action_in_numpy_is_torchs_argmax_and_follows_training_and_new_parameter_memory():
     agent = filled_agent()
-    assert agent._numpy_q is not None, "a CPU MLP acts in numpy"
+    assert agent._q_gradients is not None, "a CPU MLP acts in numpy"
     states = np.random.default_rng(1).normal(size=(200, 2)).astype(np.float32)
     assert [agent.greedy_action(s) for s in states] == torch_greedy(agent, states).tolist()
     before = [agent.greedy_action(s) for s in states]
@@ -139,7 +139,7 @@ def test_the_greedy_action_in_numpy_is_torchs_argmax_and_follows_training_and_ne
 
 def test_a_pixel_agent_acts_through_torch():
     agent = DQNAgent(CommonConfig(seed=3), AgentConfig(), (4, 84, 84), "uint8", 3, torch.device("cpu"))
-    assert agent._numpy_q is None
+    assert agent._q_gradients is None
     frames = np.random.default_rng(0).integers(0, 256, size=(4, 84, 84), dtype=np.uint8)
     assert agent.greedy_action(frames) == int(torch_greedy(agent, frames[None])[0])
 

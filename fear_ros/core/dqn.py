@@ -100,9 +100,8 @@ class DQNAgent:
             config.replay_capacity, tuple(observation_shape), observation_dtype, derive_seed(common.seed, "replay")
         )
         self.exploration_rng = make_rng(common.seed, "exploration")
-        #: Acting's numpy forward of the Q-network (None: torch acts, for a CNN or a GPU).
-        self._numpy_q = NumpyMLP.of(self.q_network)
-        #: The Q update's numpy backward and the target network's forward (None: torch's autograd trains).
+        #: The Q-network in numpy: its forward acts, its backward makes the update (None: torch does both, for a
+        #: CNN or a GPU). The target network's numpy forward goes with it.
         self._q_gradients = MLPGradients.of(self.q_network)
         self._numpy_target = NumpyMLP.of(self.target_network)
         self.updates = 0
@@ -128,9 +127,9 @@ class DQNAgent:
     def greedy_action(self, observation: np.ndarray) -> int:
         """argmax_a Q(s, a) for one observation: numpy on the parameters' memory for a CPU MLP (a sixth of
         torch's time for one row), torch otherwise (a CNN, a GPU)."""
-        forward = self._numpy_q = NumpyMLP.refreshed(self._numpy_q, self.q_network)
-        if forward is not None:
-            return int(forward.outputs(np.asarray(observation)[None]).argmax())
+        gradients = self._q_gradients = MLPGradients.refreshed(self._q_gradients, self.q_network)
+        if gradients is not None:
+            return int(gradients.forward.outputs(np.asarray(observation)[None]).argmax())
         with torch.no_grad():
             q_values = self.q_network(torch.from_numpy(np.array(observation)[None]).to(self.device))
         return int(q_values.argmax(dim=1).item())
