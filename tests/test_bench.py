@@ -125,6 +125,30 @@ def test_throughput_quick(tmp_path: Path) -> None:
     assert "| composed | mid-episode |" in (out / "throughput.md").read_text()
 
 
+@pytest.mark.slow
+def test_step_costs_quick_times_the_same_learning_in_every_mode(tmp_path: Path) -> None:
+    out = tmp_path / "step_costs"
+    run_bench("step_costs.py", "--quick", "--publishes", "3", "--out", str(out), timeout=240)
+    results = json.loads((out / "results.json").read_text())
+    assert_machine(results)
+    modes = results["modes"]
+    assert set(modes) == {"in-process", "in-process+publishes", "composed"}
+    per_step = {mode: {k: v["calls_per_step"] for k, v in row["functions"].items()} for mode, row in modes.items()}
+    # Like for like: one Q update per env step once learning starts, and as many F updates, in every mode.
+    q, f = "Q update: batch, targets, loss and gradients", "F update: loss and gradients"
+    learning_share = (results["steps"] - results["learning_starts"]) / results["steps"]
+    for mode, calls in per_step.items():
+        assert calls[q] == pytest.approx(learning_share, abs=0.01), (mode, calls)
+        assert calls[f] == pytest.approx(per_step["in-process"][f], abs=0.01), (mode, calls)
+    # The trainer makes Q's and F's Adam steps in one call; the composed pipeline's two nodes each make their own.
+    adam = "fused Adam step (torch)"
+    assert per_step["composed"][adam] > 1.5 * per_step["in-process"][adam]
+    assert per_step["in-process+publishes"]["rclpy publish"] == pytest.approx(3.0, abs=0.01)  # + node start-up
+    assert "rclpy publish" not in per_step["in-process"]
+    assert per_step["composed"]["step_record decode"] == pytest.approx(2.0, abs=0.1)  # fear_node and agent_node
+    assert "| **steps/s after learning starts** |" in (out / "step_costs.md").read_text()
+
+
 def assert_atari_results(out: Path, mode: str, game: str, steps: int) -> dict:
     """The schema of an Atari quick run's results.json: one DQN and one IF-DQN run of ``steps`` env steps."""
     results = json.loads((out / "results.json").read_text())
