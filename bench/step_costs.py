@@ -73,8 +73,13 @@ TIMED = (
     Timed("fear_ros.nodes.record_publisher", None, "record_to_msg", "step_record encode"),
     Timed("fear_ros.nodes.record_subscriber", None, "msg_to_record", "step_record decode"),
 )
-#: Modules a trainer-only mode does not import (their functions are not timed there).
-ROS_MODULES = ("rclpy.", "fear_ros.nodes.")
+#: Per mode, the modules it never imports: their functions are not timed there (importing them would change the
+#: process being measured).
+NOT_IMPORTED = {
+    "in-process": ("rclpy.", "fear_ros.nodes."),
+    "in-process+publishes": ("fear_ros.nodes.",),
+    "composed": (),
+}
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -122,10 +127,10 @@ class CallCosts:
 
         setattr(owner, attribute, timed)
 
-    def wrap_all(self, with_ros: bool) -> None:
-        """Wrap every :data:`TIMED` function (before anything imports them by name)."""
+    def wrap_all(self, mode: str) -> None:
+        """Wrap every :data:`TIMED` function ``mode`` uses (before anything imports them by name)."""
         for timed_function in TIMED:
-            if not with_ros and timed_function.module.startswith(ROS_MODULES):
+            if timed_function.module.startswith(NOT_IMPORTED[mode]):
                 continue
             module = importlib.import_module(timed_function.module)
             owner = getattr(module, timed_function.owner) if timed_function.owner else module
@@ -158,7 +163,7 @@ def publish_beside(trainer: Any, publishes: int) -> None:
 def worker_main(mode: str, config_path: Path, run_dir: Path, publishes: int) -> int:
     """One run of ``mode``; the call costs land in ``run_dir/costs.json`` beside the run's summary.json."""
     costs = CallCosts()
-    costs.wrap_all(with_ros=mode != "in-process")
+    costs.wrap_all(mode)
     from fear_ros.config import load_experiment
 
     if mode == "composed":
