@@ -71,6 +71,25 @@ def run_composed_plan(plan: Any, monitor: Callable[[dict], Any], what: str) -> t
     return nodes, watcher, wall_s
 
 
+def write_timed_config(config_path: Path, steps: int, learning_starts: int | None, out: Path) -> tuple[Any, Path]:
+    """The experiment at ``config_path`` for a timed run: ``steps`` env steps, no checkpoints and, if given,
+    ``learning_starts``; validated and written to ``out/config.yaml``. Returns it and that file's path."""
+    import dataclasses
+
+    from fear_ros.config import experiment_to_dict, load_experiment, validate, write_parameter_file
+
+    config = load_experiment(config_path)
+    changes: dict[str, Any] = {"total_steps": steps, "checkpoint_interval": 0}
+    if learning_starts is not None:
+        changes["learning_starts"] = learning_starts
+    config = dataclasses.replace(config, agent=dataclasses.replace(config.agent, **changes))
+    validate(config)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "config.yaml"
+    write_parameter_file(experiment_to_dict(config), path)
+    return config, path
+
+
 def copy_figures(out: Path, names: Mapping[str, str], figures: Path | None = FIGURES_DIR) -> None:
     """Copy each file ``out/<file>`` of ``names`` to ``figures/<name>`` (the folder made if missing; None: none)."""
     if figures is None:

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import dataclasses
 import importlib
 import json
 import shlex
@@ -262,18 +261,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     if args.worker:
         return worker_main(args.worker, args.config, args.run_dir, args.publishes)
-    from fear_ros.config import experiment_to_dict, load_experiment, validate, write_parameter_file
     from fear_ros.ros_domain import isolate_this_process
 
-    args.out.mkdir(parents=True, exist_ok=True)
-    config = load_experiment(args.config)
-    changes: dict[str, Any] = {"total_steps": args.steps, "checkpoint_interval": 0}
-    if args.learning_starts is not None:
-        changes["learning_starts"] = args.learning_starts
-    config = dataclasses.replace(config, agent=dataclasses.replace(config.agent, **changes))
-    validate(config)
-    config_path = args.out / "config.yaml"
-    write_parameter_file(experiment_to_dict(config), config_path)
+    config, config_path = _common.write_timed_config(args.config, args.steps, args.learning_starts, args.out)
     isolate_this_process()
     rounds: dict[str, list[dict[str, Any]]] = {mode: [] for mode in args.modes}
     for repeat in range(args.repeats):

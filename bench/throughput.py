@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import dataclasses
 import json
 import os
 import shlex
@@ -730,23 +729,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     if isinstance(args, argparse.Namespace):
         return worker_main(args.worker, args.config, args.run_dir, args.worker_fear_sync)
-    from fear_ros.config import experiment_to_dict, load_experiment, validate, write_parameter_file
     from fear_ros.envs.factory import describe_env, make_env
     from fear_ros.ros_domain import isolate_this_process
     from msg_adapters.observation import observation_message_type
 
     start = time.perf_counter()
-    args.out.mkdir(parents=True, exist_ok=True)
-    config = load_experiment(args.config)
-    agent_changes: dict[str, Any] = {"total_steps": args.steps, "checkpoint_interval": 0}
-    if args.learning_starts is not None:
-        agent_changes["learning_starts"] = args.learning_starts
-    config = dataclasses.replace(config, agent=dataclasses.replace(config.agent, **agent_changes))
-    validate(config)
+    config, config_path = _common.write_timed_config(args.config, args.steps, args.learning_starts, args.out)
     if config.agent.fear_factor == 0:
         raise SystemExit("the throughput benchmark measures IF-DQN: the config's fear_factor must be > 0")
-    config_path = args.out / "config.yaml"
-    write_parameter_file(experiment_to_dict(config), config_path)
     env = make_env(config.env, seed=0)
     info = describe_env(env, config.env.env_id)
     env.close()
