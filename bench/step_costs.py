@@ -192,9 +192,9 @@ def run_mode(mode: str, args: argparse.Namespace, config_path: Path, run_dir: Pa
     command += ["--run-dir", str(run_dir), "--publishes", str(args.publishes)]
     run_dir.mkdir(parents=True, exist_ok=True)
     with (run_dir.parent / f"{run_dir.name}.log").open("w") as log:
-        code = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, timeout=args.timeout_s, check=False)
-    if code.returncode:
-        raise SystemExit(f"{mode} exited with {code.returncode}: see {run_dir.parent / (run_dir.name + '.log')}")
+        completed = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, timeout=args.timeout_s, check=False)
+    if completed.returncode:
+        raise SystemExit(f"{mode} exited with {completed.returncode}: see {log.name}")
     summary = json.loads((run_dir / "summary.json").read_text())
     steps = int(summary["steps"])
     costs = json.loads((run_dir / COSTS_FILE).read_text())
@@ -251,7 +251,7 @@ def table(rows: dict[str, dict[str, Any]]) -> str:
     timed = [f"{timed_us_per_step(rows[mode]):.0f}" for mode in modes]
     step = [f"{1e6 / rows[mode]['steps_per_second_after_learning_starts']:.0f}" for mode in modes]
     rates = [f"{rows[mode]['steps_per_second_after_learning_starts']:,.0f}" for mode in modes]
-    body.append(["**timed functions: CPU µs per env step**", *timed, *pad])
+    body.append(["**timed functions: CPU µs per env step, whole run**", *timed, *pad])
     body.append(["**whole step: wall µs after learning starts**", *step, *pad])
     body.append(["**steps/s after learning starts**", *rates, *pad])
     return _common.markdown_table(header, body)
