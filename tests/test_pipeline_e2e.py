@@ -38,6 +38,7 @@ def test_pipeline_learns_exactly_like_the_reference_trainer(tmp_path, composed):
         assert summary[key] == reference[key], key
     assert summary["lost_records"] == 0 and summary["stale_syncs"] == summary["late_syncs"] == 0
     assert summary["source"] == ("composed" if composed else "multi-process")
+    assert summary["learning_started_unix_s"] < summary["last_step_unix_s"] <= time.time()
     for name in ("summary.json", "curves.png", AGENT_CHECKPOINT, FEAR_CHECKPOINT, "params.yaml"):
         assert (tmp_path / "pipeline" / name).stat().st_size > 0
 

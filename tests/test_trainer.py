@@ -3,6 +3,7 @@
 import csv
 import dataclasses
 import json
+import time
 from pathlib import Path
 
 import pytest
@@ -58,6 +59,7 @@ def test_result_files(tmp_path):
         "seed",
     ):
         assert key in summary
+    assert summary["learning_started_unix_s"] < summary["last_step_unix_s"] <= time.time()
     rows = list(csv.DictReader((tmp_path / "metrics.csv").open()))
     assert tuple(rows[0]) == METRIC_COLUMNS
     assert (

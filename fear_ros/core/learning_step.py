@@ -103,7 +103,8 @@ class LearningStep:
             self.save()
 
     def rates(self) -> dict[str, float | None]:
-        """Steps per second, overall and after ``learning_starts`` (summary.json)."""
+        """Steps per second, overall and after ``learning_starts``, and when learning started and the last
+        step ran (summary.json: :meth:`StepTimer.rates`)."""
         return self.timer.rates(self.step)
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import time
 from collections.abc import Hashable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -190,26 +191,41 @@ def plot_curves(rows: list[EpisodeRow], catastrophe_steps: list[int], total_step
 
 
 class StepTimer:
-    """Wall-clock throughput of a run, overall and after learning starts (the benchmark's figure)."""
+    """Wall-clock throughput of a run, overall and after learning starts (the benchmark's figure).
+
+    Counted to the last env step: what a run does after it (the final checkpoint, the result files) is not
+    a step's cost. The two Unix times let a benchmark read other processes' CPU over the same steps.
+    """
 
     def __init__(self, start_step: int, learning_starts: int) -> None:
-        import time
-
         self._clock = time.perf_counter
         self.start_step, self.start_time = start_step, self._clock()
+        # perf_counter has no epoch: this offset turns its readings into Unix times.
+        self._unix_offset = time.time() - self.start_time
         self.learning_starts = learning_starts
         self.learning_step: int | None = start_step if start_step >= learning_starts else None
         self.learning_time = self.start_time
+        self.last_step, self.last_time = start_step, self.start_time
 
     def tick(self, step: int) -> None:
-        """Call after each env step; remembers when ``learning_starts`` was reached."""
+        """Call after each env step; remembers when ``learning_starts`` was reached and the last step."""
+        now = self._clock()
         if self.learning_step is None and step >= self.learning_starts:
-            self.learning_step, self.learning_time = step, self._clock()
+            self.learning_step, self.learning_time = step, now
+        self.last_step, self.last_time = step, now
 
     def rates(self, step: int) -> dict[str, float | None]:
-        now = self._clock()
+        """Steps/s overall and after ``learning_starts``, and the Unix times (s) learning started and of
+        the last step (summary.json's fields)."""
+        now = self.last_time if step == self.last_step else self._clock()
         overall = (step - self.start_step) / max(now - self.start_time, 1e-9)
-        learning = None
+        learning = learning_started = None
         if self.learning_step is not None and step > self.learning_step:
             learning = (step - self.learning_step) / max(now - self.learning_time, 1e-9)
-        return {"steps_per_second": overall, "steps_per_second_after_learning_starts": learning}
+            learning_started = self.learning_time + self._unix_offset
+        return {
+            "steps_per_second": overall,
+            "steps_per_second_after_learning_starts": learning,
+            "learning_started_unix_s": learning_started,
+            "last_step_unix_s": now + self._unix_offset,
+        }

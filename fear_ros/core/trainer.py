@@ -249,6 +249,7 @@ def run_training(run: SteppedRun, progress: bool) -> dict:
         signal.signal(signal.SIGTERM, previous_handler)
         bar.close()
     rates = learning.rates()
+    steps_per_second = rates.pop("steps_per_second")
     learners.save()
     learners.close()
     run.close()
@@ -256,10 +257,10 @@ def run_training(run: SteppedRun, progress: bool) -> dict:
         "env_id": config.env.env_id,
         "interrupted": interrupted,
         **learners.counters(),
-        "steps_per_second_after_learning_starts": rates["steps_per_second_after_learning_starts"],
+        **rates,
         **run.summary_extras(),
     }
-    return recorder.finish(rates["steps_per_second"], extra)
+    return recorder.finish(steps_per_second, extra)
 
 
 def passed_multiple(before: int, after: int, interval: int) -> bool:

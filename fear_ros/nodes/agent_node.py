@@ -518,9 +518,9 @@ class AgentNode(FearRosNode):
         self.save()
         rates = self.learning.rates()
         self.recorder.finish(
-            rates["steps_per_second"],
+            rates.pop("steps_per_second"),
             {
-                "steps_per_second_after_learning_starts": rates["steps_per_second_after_learning_starts"],
+                **rates,
                 "interrupted": self.step < self.config.total_steps,
                 "q_updates": self.agent.updates,
                 **self._run_counts(),
