@@ -9,8 +9,12 @@ one's memory is its own. The pipeline modes run with agent_node's ``fear_sync`` 
 
 Measured per mode:
 - env steps/s after learning starts (``summary.json``'s ``steps_per_second_after_learning_starts``);
-- in-process and SB3: CPU ms of the process per env step after learning starts (``time.process_time``
-  over the same steps), which a loaded shared machine inflates far less than wall time;
+- CPU ms per env step after learning starts, which a loaded shared machine inflates far less than wall
+  time. In-process and SB3: the process's ``time.process_time`` over those steps. Composed and
+  multi-process: every process of the run (launcher included), read from the psutil samples below between
+  summary.json's ``learning_started_unix_s`` and ``last_step_unix_s``. From it, the most steps/s that CPU
+  allows with every core busy (``cpu_ceilings`` in results.json: a ceiling a pipeline mode cannot pass,
+  whatever its processes' waiting, beside the ratio its target asks);
 - peak RSS and CPU (seconds, and % of one core over the process's life) per process, sampled with
   psutil: the trainer, the composed process, the launcher and each ``fear_ros.nodes.<node>`` child;
 - danger-score latency (composed and multi-process), from a second run of the same mode in the same round
@@ -53,6 +57,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -233,6 +238,7 @@ class ProcessSampler(threading.Thread):
                             "cpu_s": 0.0,
                             "last_seen": created,
                             "name": "?",
+                            "cpu_series": [(created, 0.0)],
                         }
                     # Named on every sample: a child caught between fork and exec still shows its
                     # parent's command line (a fear_node once stayed labelled "launcher"). An exiting one has none.
@@ -242,6 +248,7 @@ class ProcessSampler(threading.Thread):
                     entry["peak_rss"] = max(entry["peak_rss"], rss)
                     entry["cpu_s"] = cpu.user + cpu.system
                     entry["last_seen"] = now
+                    entry["cpu_series"].append((now, entry["cpu_s"]))
             except (self.psutil.NoSuchProcess, self.psutil.AccessDenied, self.psutil.ZombieProcess):
                 continue
 
@@ -250,8 +257,9 @@ class ProcessSampler(threading.Thread):
             self._sample()
             self._stop_event.wait(self.interval_s)
 
-    def stop(self) -> list[dict[str, Any]]:
-        """Stop sampling; one entry per process seen: name, peak RSS (MiB), CPU s and % of one core."""
+    def stop(self, window: tuple[float, float] | None = None) -> list[dict[str, Any]]:
+        """Stop sampling; one entry per process seen: name, peak RSS (MiB), CPU s and % of one core, and
+        with ``window`` (two Unix times) the CPU s it used between them (:func:`cpu_seconds_between`)."""
         self._stop_event.set()
         self.join(timeout=5)
         report = []
@@ -266,14 +274,28 @@ class ProcessSampler(threading.Thread):
                     "alive_s": alive,
                 }
             )
+            if window is not None:
+                report[-1]["cpu_s_in_window"] = cpu_seconds_between(entry["cpu_series"], *window)
         return sorted(report, key=lambda r: r["process"])
 
 
+def cpu_seconds_between(series: list[tuple[float, float]], start: float, end: float) -> float:
+    """CPU seconds a process used from ``start`` to ``end`` (Unix times), from its samples of (time,
+    cumulative CPU s), starting with (its creation, 0): linear between samples, its last value after the last."""
+    times, cpu = zip(*series, strict=True)
+    return float(np.interp(end, times, cpu) - np.interp(start, times, cpu))
+
+
 def run_sampled(
-    command: list[str], log_path: Path, interval_s: float, timeout_s: float
+    command: list[str],
+    log_path: Path,
+    interval_s: float,
+    timeout_s: float,
+    window: Callable[[], tuple[float, float] | None] | None = None,
 ) -> tuple[int, float, list[dict[str, Any]]]:
     """Run ``command`` (output to ``log_path``) while :class:`ProcessSampler` samples it and its children;
-    terminated after ``timeout_s``. Returns the exit code, the wall seconds and the per-process report."""
+    terminated after ``timeout_s``. Returns the exit code, the wall seconds and the per-process report;
+    ``window``, called once the command has ended, gives the times between which each process's CPU is summed."""
     with log_path.open("w") as log:
         start = time.perf_counter()
         process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy())
@@ -285,7 +307,7 @@ def run_sampled(
             process.terminate()
             code = process.wait(timeout=30)
         wall = time.perf_counter() - start
-    return code, wall, sampler.stop()
+    return code, wall, sampler.stop(window() if window is not None else None)
 
 
 def _process_name(cmdline: list[str]) -> str:
@@ -502,7 +524,10 @@ def run_mode(
         ]
     if probe is not None:
         probe.reset()
-    code, wall, processes = run_sampled(command, run_dir / "log.txt", args.sample_interval_s, args.timeout_s)
+    summary_path = run_dir / "summary.json"
+    code, wall, processes = run_sampled(
+        command, run_dir / "log.txt", args.sample_interval_s, args.timeout_s, lambda: learning_window(summary_path)
+    )
     row: dict[str, Any] = {
         "mode": mode,
         "fear_sync": None if mode in ("in-process", "sb3") else fear_sync,
@@ -510,7 +535,6 @@ def run_mode(
         "wall_s": wall,
         "processes": processes,
     }
-    summary_path = run_dir / "summary.json"
     if code != 0 or not summary_path.exists():
         row["error"] = f"exit code {code}; see {run_dir / 'log.txt'}"
         return row
@@ -531,11 +555,39 @@ def run_mode(
     )
     if (run_dir / CPU_FILE).exists():
         row.update(json.loads((run_dir / CPU_FILE).read_text()))
+    if mode in PROBED_MODES:
+        row[CPU_KEY] = pipeline_cpu_ms_per_step(processes, summary["steps"] - agent.learning_starts)
     if probe is not None:
         time.sleep(0.2)  # let the last samples in flight arrive
         first = first_learning_record(run_dir / "metrics.csv", agent.learning_starts)
         row["latency"] = probe.result(run_dir / "latency.csv", first)
     return row
+
+
+def learning_window(summary_path: Path) -> tuple[float, float] | None:
+    """When learning started and when the last env step was (Unix s), from a run's summary.json."""
+    if not summary_path.exists():
+        return None
+    summary = json.loads(summary_path.read_text())
+    start, end = summary.get("learning_started_unix_s"), summary.get("last_step_unix_s")
+    return (start, end) if start is not None and end is not None else None
+
+
+def pipeline_cpu_ms_per_step(processes: list[dict[str, Any]], steps: int) -> float | None:
+    """CPU ms per env step after learning starts, summed over every process of a pipeline run (each
+    process's own figure added to its entry); None without the window or the steps."""
+    if steps <= 0 or not processes or any("cpu_s_in_window" not in p for p in processes):
+        return None
+    for process in processes:
+        process[CPU_KEY] = 1000 * process["cpu_s_in_window"] / steps
+    return sum(p[CPU_KEY] for p in processes)
+
+
+def cpu_bound_rate(row: dict[str, Any], cores: int) -> float | None:
+    """The most env steps/s a mode's CPU work per step allows on ``cores`` cores: all of them busy with it
+    all the time. A ceiling, not a forecast: a chain of processes waiting on each other stays below it."""
+    cpu_ms = row.get(CPU_KEY)
+    return 1000 * cores / cpu_ms if cpu_ms else None
 
 
 #: The steps/s of a pipeline mode's latency run, with the probe listening (the row's own rate has no listener).
@@ -637,11 +689,29 @@ def evaluate_targets(rows: dict[str, dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def cpu_ceilings(rows: dict[str, dict[str, Any]], cores: int) -> dict[str, Any]:
+    """Per pipeline mode: the most steps/s, and the most × in-process, that its CPU per step allows on
+    ``cores`` cores (:func:`cpu_bound_rate`), beside the ratio its target asks for."""
+    base = rows.get("in-process", {}).get("steps_per_second_after_learning_starts")
+    ceilings = {}
+    for mode, target in (("composed", 0.9), ("multi-process", 0.8)):
+        rate = cpu_bound_rate(rows.get(mode, {}), cores)
+        ratio = rate / base if rate and base else None
+        ceilings[mode] = {
+            "cores": cores,
+            "steps_per_second_at_most": rate,
+            "over_in_process_at_most": ratio,
+            "target_over_in_process": target,
+            "target_within_reach": None if ratio is None else ratio >= target,
+        }
+    return ceilings
+
+
 def _fmt(value: float | None, digits: int = 0) -> str:
     return "n/a" if value is None else f"{value:,.{digits}f}"
 
 
-def tables(rows: dict[str, dict[str, Any]], sb3_note: str) -> str:
+def tables(rows: dict[str, dict[str, Any]], sb3_note: str, cores: int) -> str:
     """The markdown: one row per mode, then one row per process."""
     base = rows.get("in-process", {}).get("steps_per_second_after_learning_starts")
     sb3 = rows.get("sb3", {}).get("steps_per_second_after_learning_starts")
@@ -666,6 +736,7 @@ def tables(rows: dict[str, dict[str, Any]], sb3_note: str) -> str:
                 _fmt(rate / sb3 if rate and sb3 else None, 2),
                 _fmt(row.get(PROBED_RATE_KEY)) if row.get("mode") in PROBED_MODES else "–",
                 _fmt(row.get(CPU_KEY), 3),
+                _fmt(cpu_bound_rate(row, cores)),
                 row.get("catastrophes", "n/a"),
                 lat("pipeline"),
                 lat("probe"),
@@ -680,23 +751,32 @@ def tables(rows: dict[str, dict[str, Any]], sb3_note: str) -> str:
                     _fmt(proc["peak_rss_mib"], 0),
                     _fmt(proc["cpu_s"], 1),
                     _fmt(proc["cpu_percent"], 0),
+                    _fmt(proc.get(CPU_KEY), 3),
                 ]
             )
     if "sb3" not in rows:
-        main_rows.append(["sb3", f"not run: {sb3_note}", "n/a", "n/a", "–", "n/a", "n/a", "–", "–", "n/a"])
+        main_rows.append(["sb3", f"not run: {sb3_note}", "n/a", "n/a", "–", "n/a", "n/a", "n/a", "–", "–", "n/a"])
     header = [
         "mode",
         "env steps/s after learning starts",
         "× in-process",
         "× SB3",
         "env steps/s with the probe listening (latency run)",
-        "CPU ms per step after learning starts",
+        "CPU ms per step after learning starts (all its processes)",
+        f"at most steps/s for that CPU on {cores} cores",
         "catastrophes",
         "danger latency p50 / p99 ms after learning starts (pipeline)",
         "danger latency p50 / p99 ms after learning starts (probe)",
         "wall s",
     ]
-    proc_header = ["mode", "process", "peak RSS MiB", "CPU s", "CPU % of one core"]
+    proc_header = [
+        "mode",
+        "process",
+        "peak RSS MiB",
+        "CPU s",
+        "CPU % of one core",
+        "CPU ms per step after learning starts",
+    ]
     tables = [_common.markdown_table(header, main_rows), _common.markdown_table(proc_header, process_rows)]
     kind_rows = latency_by_kind_rows(rows)
     if kind_rows:
@@ -771,7 +851,8 @@ def main(argv: list[str] | None = None) -> int:
                 flush=True,
             )
     rows = {mode: median_row(r) for mode, r in all_rows.items()}
-    markdown = tables(rows, sb3_note)
+    cores = os.cpu_count() or 1
+    markdown = tables(rows, sb3_note, cores)
     results = {
         "benchmark": "throughput",
         "machine": _common.machine_info(),
@@ -791,6 +872,7 @@ def main(argv: list[str] | None = None) -> int:
         "modes": rows,
         "rounds": all_rows,
         "targets": evaluate_targets(rows),
+        "cpu_ceilings": cpu_ceilings(rows, cores),
         "table": markdown,
         "wall_s": time.perf_counter() - start,
     }
@@ -800,6 +882,12 @@ def main(argv: list[str] | None = None) -> int:
     _common.copy_figures(args.out, copies, args.figures)
     print(markdown)
     _common.print_targets(results["targets"])
+    for mode, ceiling in results["cpu_ceilings"].items():
+        print(
+            f"ceiling {mode}: its CPU per step allows at most {_fmt(ceiling['steps_per_second_at_most'])} steps/s "
+            f"on {cores} cores, {_fmt(ceiling['over_in_process_at_most'], 2)} × in-process "
+            f"(target {ceiling['target_over_in_process']} ×)"
+        )
     print(f"results: {args.out / 'results.json'} ({results['wall_s']:.0f} s; median of {args.repeats} round(s))")
     return 0
 

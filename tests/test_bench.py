@@ -94,8 +94,16 @@ def test_throughput_quick(tmp_path: Path) -> None:
         assert row["steps"] == 400
         assert row["steps_per_second_after_learning_starts"] > 0
         assert row["processes"] and all(p["peak_rss_mib"] > 0 for p in row["processes"])
+        assert row["cpu_ms_per_step_after_learning_starts"] > 0
     names = {p["process"] for p in modes["multi-process"]["processes"]}
     assert {"env_node", "fear_node", "agent_node", "launcher"} <= names
+    # A pipeline's CPU per step is that of all its processes, each read over the steps after learning starts.
+    for mode in ("composed", "multi-process"):
+        processes = modes[mode]["processes"]
+        assert all(p["cpu_ms_per_step_after_learning_starts"] >= 0 for p in processes)
+        total = sum(p["cpu_ms_per_step_after_learning_starts"] for p in processes)
+        assert modes[mode]["cpu_ms_per_step_after_learning_starts"] == pytest.approx(total)
+        assert results["cpu_ceilings"][mode]["steps_per_second_at_most"] > 0
     for mode in ("composed", "multi-process"):
         # The latency comes from a second run with the probe listening; the row's own rate is the unprobed run's.
         assert modes[mode]["steps_per_second_after_learning_starts_with_probe"] > 0
@@ -260,6 +268,36 @@ def test_throughput_runs_each_pipeline_mode_once_per_fear_sync(monkeypatch) -> N
         "sb3": ("sb3", "pipelined"),
     }
     assert list(throughput.run_labels(["multi-process"], ["exact"])) == ["multi-process (exact)"]
+
+
+def test_throughput_sums_each_process_cpu_over_the_steps_after_learning_starts(monkeypatch) -> None:
+    """A pipeline's CPU per step: every process's samples read between the summary's two times, then the
+    steps/s that CPU allows on the machine's cores, against the ratio the target asks for (synthetic samples)."""
+    import importlib
+
+    monkeypatch.syspath_prepend(str(BENCH))
+    throughput = importlib.import_module("throughput")
+    # Created at t = 0, sampled at 1, 2, 3 s; 0.5 CPU s per wall s, then idle after t = 2.
+    series = [(0.0, 0.0), (1.0, 0.5), (2.0, 1.0), (3.0, 1.0)]
+    assert throughput.cpu_seconds_between(series, 0.5, 1.5) == pytest.approx(0.5)
+    assert throughput.cpu_seconds_between(series, 1.5, 9.0) == pytest.approx(0.25)  # nothing after it ended
+    assert throughput.cpu_seconds_between(series, -5.0, 0.0) == 0.0  # nothing before it began
+    processes = [{"process": "agent_node", "cpu_s_in_window": 0.3}, {"process": "env_node", "cpu_s_in_window": 0.1}]
+    assert throughput.pipeline_cpu_ms_per_step(processes, 200) == pytest.approx(2.0)
+    assert [p[throughput.CPU_KEY] for p in processes] == pytest.approx([1.5, 0.5])
+    assert throughput.pipeline_cpu_ms_per_step([{"process": "agent_node"}], 200) is None  # no window: no figure
+    rows = {
+        "in-process": {"steps_per_second_after_learning_starts": 1000.0},
+        "composed": {throughput.CPU_KEY: 1.0},
+        "multi-process": {throughput.CPU_KEY: 4.0},
+    }
+    ceilings = throughput.cpu_ceilings(rows, cores=2)
+    assert ceilings["composed"]["steps_per_second_at_most"] == pytest.approx(2000.0)
+    assert ceilings["composed"]["over_in_process_at_most"] == pytest.approx(2.0)
+    assert ceilings["composed"]["target_within_reach"] is True
+    assert ceilings["multi-process"]["over_in_process_at_most"] == pytest.approx(0.5)
+    assert ceilings["multi-process"]["target_within_reach"] is False
+    assert throughput.cpu_ceilings({}, cores=2)["composed"]["target_within_reach"] is None
 
 
 def test_learning_shielded_agent_runs_its_shield_config_through_the_pipeline(monkeypatch, capsys) -> None:
