@@ -84,3 +84,35 @@ def test_a_node_asked_for_help_prints_it_and_starts_nothing():
     assert done.stdout.startswith("usage: ros2 run fear_ros wander_node")
     assert "  command_topic: 'cmd_vel'" in done.stdout
     assert "[INFO]" not in done.stdout + done.stderr  # no node was created
+
+
+STUCK_TEARDOWN = """
+import sys, threading
+from fear_ros.nodes.node_main import FearRosNode, run_nodes
+
+class StuckTeardownNode(FearRosNode):
+    def __init__(self):
+        super().__init__("stuck_teardown_node")
+        self.finished = True  # the spin loop ends at once
+
+    def close(self):
+        print("results written", flush=True)
+
+    def destroy_node(self):
+        if "--stuck" in sys.argv:
+            threading.Event().wait()  # never returns, as rclpy's destroy_node once did
+        super().destroy_node()
+
+sys.exit(run_nodes([StuckTeardownNode], sys.argv))
+"""
+
+
+@pytest.mark.parametrize("stuck", [True, False], ids=["stuck", "clean"])
+def test_a_teardown_that_hangs_after_the_results_are_written_ends_the_process_with_its_code(stuck):
+    """rclpy's destroy_node once never returned after a finished run: the launcher killed the node after its
+    grace and reported the run failed. Once every node is closed, the teardown has a deadline of its own."""
+    command = [sys.executable, "-c", STUCK_TEARDOWN, *(["--stuck"] if stuck else [])]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.count("results written") == 1
+    assert ("teardown did not finish" in done.stderr) == stuck, done.stderr

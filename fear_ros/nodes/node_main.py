@@ -8,6 +8,7 @@ import os
 import re
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -43,6 +44,11 @@ STACK_DUMP_SIGNAL = getattr(signal, "SIGUSR1", None)
 #: The longest a stop waits for the nodes to drain (records in flight labelled, acknowledged).
 #: Well inside the launcher's grace before SIGKILL, and only reached when a peer is stuck.
 DRAIN_TIMEOUT_S = 10.0
+
+#: The longest destroying the nodes and shutting ROS down may take once every node is closed (its results
+#: written). rclpy's ``destroy_node`` did not return after a finished multi-process run (one in ~80 launches on
+#: 2026-12-18); the launcher killed the node after its grace and reported the finished run as failed.
+TEARDOWN_TIMEOUT_S = 5.0
 
 
 class FearRosNode(Node):
@@ -253,11 +259,34 @@ def run_nodes(
         for node in reversed(nodes):
             if not node.load_failed:
                 node.close()
+        teardown = exit_if_teardown_hangs(code if sys.exc_info()[0] is None else 1)
+        for node in reversed(nodes):
             node.destroy_node()
         rclpy.try_shutdown()
+        teardown.set()
         signal.signal(signal.SIGTERM, previous_sigterm)
         signal.signal(signal.SIGINT, previous_sigint)
     return code
+
+
+def exit_if_teardown_hangs(code: int, timeout_s: float = TEARDOWN_TIMEOUT_S) -> threading.Event:
+    """Watch ROS's teardown: unless the returned event is set within ``timeout_s``, say so and end the process
+    with ``code``. Called once every node is closed, so everything the run must keep is on disk already."""
+    finished = threading.Event()
+
+    def watch() -> None:
+        if not finished.wait(timeout_s):
+            print(
+                f"[fear_ros] ROS teardown did not finish within {timeout_s:.0f} s (results already written): "
+                f"exiting with code {code}",
+                file=sys.stderr,
+                flush=True,
+            )
+            sys.stdout.flush()
+            os._exit(code)
+
+    threading.Thread(target=watch, name="teardown_watchdog", daemon=True).start()
+    return finished
 
 
 def skip_dynamo_import_if_torch_loaded() -> None:
