@@ -46,8 +46,8 @@ STACK_DUMP_SIGNAL = getattr(signal, "SIGUSR1", None)
 DRAIN_TIMEOUT_S = 10.0
 
 #: The longest destroying the nodes and shutting ROS down may take once every node is closed (its results
-#: written). rclpy's ``destroy_node`` did not return after a finished multi-process run (one in ~80 launches on
-#: 2026-12-18); the launcher killed the node after its grace and reported the finished run as failed.
+#: written). rclpy's ``destroy_node`` did not return after a finished multi-process run (once in more than 100
+#: launches on 2026-12-18); the launcher killed the node after its grace and reported the finished run as failed.
 TEARDOWN_TIMEOUT_S = 5.0
 
 
