@@ -75,6 +75,8 @@ FEAR_SYNCS = ("pipelined", "exact")
 DEFAULT_SB3_PYTHON = "/tmp/benchvenv/bin/python"
 SB3_SCRIPT = Path(__file__).resolve().parent / "sb3_dqn.py"
 NODE_NAMES = ("env_node", "fear_node", "agent_node")
+#: Issue 14's steps/s targets for the pipeline modes, as a fraction of the in-process trainer's.
+RATIO_TARGETS = {"composed": 0.9, "multi-process": 0.8}
 
 
 @dataclass
@@ -677,9 +679,17 @@ def evaluate_targets(rows: dict[str, dict[str, Any]]) -> dict[str, Any]:
     checks = {
         "in_process_over_sb3": (ratio("in-process", "sb3"), ">= 1.5", lambda v: v >= 1.5),
         "in_process_over_sb3_cpu": (cpu_ratio("in-process", "sb3"), ">= 1.5", lambda v: v >= 1.5),
-        "multi_process_over_in_process": (ratio("multi-process", "in-process"), ">= 0.8", lambda v: v >= 0.8),
+        "multi_process_over_in_process": (
+            ratio("multi-process", "in-process"),
+            f">= {RATIO_TARGETS['multi-process']}",
+            lambda v: v >= RATIO_TARGETS["multi-process"],
+        ),
         "multi_process_over_in_process_stretch": (ratio("multi-process", "in-process"), ">= 1.0", lambda v: v >= 1.0),
-        "composed_over_in_process": (ratio("composed", "in-process"), ">= 0.9", lambda v: v >= 0.9),
+        "composed_over_in_process": (
+            ratio("composed", "in-process"),
+            f">= {RATIO_TARGETS['composed']}",
+            lambda v: v >= RATIO_TARGETS["composed"],
+        ),
         "multi_process_danger_p99_ms_probe": (p99("multi-process", "probe"), "<= 2", lambda v: v <= 2.0),
         "composed_danger_p99_ms_pipeline": (p99("composed", "pipeline"), "<= 0.5", lambda v: v <= 0.5),
     }
@@ -694,7 +704,7 @@ def cpu_ceilings(rows: dict[str, dict[str, Any]], cores: int) -> dict[str, Any]:
     ``cores`` cores (:func:`cpu_bound_rate`), beside the ratio its target asks for."""
     base = rows.get("in-process", {}).get("steps_per_second_after_learning_starts")
     ceilings = {}
-    for mode, target in (("composed", 0.9), ("multi-process", 0.8)):
+    for mode, target in RATIO_TARGETS.items():
         rate = cpu_bound_rate(rows.get(mode, {}), cores)
         ratio = rate / base if rate and base else None
         ceilings[mode] = {
